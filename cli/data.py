@@ -1,0 +1,96 @@
+"""``offroad-data``: simulate drives, inspect bags (and, later, build and inspect datasets)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from offroad_data import OffroadDataError, __version__
+
+
+def _fail(err: Exception) -> None:
+    click.echo(f"ERROR: {err}", err=True)
+    sys.exit(1)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="offroad-data")
+def main() -> None:
+    """Turn off-road driving logs into scene datasets for traversability IRL."""
+
+
+@main.command()
+@click.option("--out", "out", required=True, type=click.Path(path_type=Path),
+              help="Bag to write: a .bag file (ros1) or a bag folder (ros2).")
+@click.option("--seed", type=click.IntRange(min=0), default=None, help="World and noise seed.")
+@click.option("--scenario", type=click.Choice(["flat-road", "negative-obstacles", "mixed"]),
+              default=None, help="Road without pits, with pits, or alternating stretches.")
+@click.option("--duration", type=float, default=None, help="Seconds of driving.")
+@click.option("--format", "fmt", type=click.Choice(["ros1", "ros2"]), default=None,
+              help="ROS1 .bag or ROS2 bag folder (sqlite3).")
+@click.option("--scan-rate", type=float, default=None,
+              help="Published LiDAR sweeps per second (at most the 10 Hz rotation rate).")
+@click.option("--compression", type=click.Choice(["none", "lz4", "bz2", "zstd"]), default=None,
+              help="Chunk compression: lz4 or bz2 for ros1, zstd for ros2.")
+@click.option("--config", "config_file", type=click.Path(path_type=Path), default=None,
+              help="TOML file with [terrain], [road], [lidar], ... sections.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing bag and truth folder.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def simulate(out: Path, seed: int | None, scenario: str | None, duration: float | None,
+             fmt: str | None, scan_rate: float | None, compression: str | None,
+             config_file: Path | None, overwrite: bool, quiet: bool) -> None:
+    """Simulate an off-road drive: a bag with HDL-64E clouds, GNSS, IMU, and ground truth."""
+    from offroad_data.sim.config import load_config
+    from offroad_data.sim.simulate import simulate as run
+
+    try:
+        config = load_config(config_file)
+        changes = {k: v for k, v in (("seed", seed), ("scenario", scenario),
+                                     ("duration", duration), ("scan_rate", scan_rate),
+                                     ("format", fmt)) if v is not None}
+        if fmt == "ros2" and compression is None and config.compression in ("lz4", "bz2"):
+            changes["compression"] = "zstd"
+        if compression is not None:
+            changes["compression"] = compression
+        config = config.replace(**changes)
+        summary = run(config, out, overwrite=overwrite, progress=not quiet)
+    except OffroadDataError as err:
+        _fail(err)
+    click.echo(
+        f"wrote {summary.bag} ({summary.bag_bytes / 1e6:.1f} MB): {summary.scans} scans, "
+        f"{summary.points} points, {summary.gnss} GNSS fixes, {summary.imu} IMU samples, "
+        f"{summary.distance_m:.1f} m driven, {summary.pits} pits, in {summary.wall_s:.1f} s"
+    )
+    click.echo(f"ground truth in {summary.truth}")
+
+
+@main.command()
+@click.argument("path", type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
+@click.option("--png", type=click.Path(path_type=Path), default=None,
+              help="Also draw the drive (ground truth and LiDAR points) to this PNG.")
+def inspect(path: Path, as_json: bool, png: Path | None) -> None:
+    """Summarise a bag: topics, rates, point-cloud layout and its ground truth."""
+    from offroad_data.baginfo import bag_info, format_bag_info
+
+    try:
+        info = bag_info(path)
+        if png is not None:
+            from offroad_data.render import render_drive
+
+            render_drive(path, png)
+    except OffroadDataError as err:
+        _fail(err)
+    if as_json:
+        click.echo(json.dumps(info.to_dict(), indent=2))
+    else:
+        click.echo(format_bag_info(info))
+        if png is not None:
+            click.echo(f"\npicture: {png}")
+
+
+if __name__ == "__main__":
+    main()
