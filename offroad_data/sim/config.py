@@ -1,0 +1,306 @@
+"""Configuration of a simulated drive: one frozen section per part, defaults in code.
+
+A config file is TOML with the section names below (``[road]``, ``[lidar]``, ...); any key left
+out keeps its default, an unknown key is an error. The effective config is written next to
+every output (``<bag>.truth/config.json``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from offroad_data.errors import OffroadDataError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+SCENARIOS = ("flat-road", "negative-obstacles", "mixed")
+FORMATS = ("ros1", "ros2")
+
+
+@dataclass(frozen=True)
+class TerrainConfig:
+    """Rolling ground with small-scale roughness; heights in metres, wavelengths in metres."""
+
+    rolling_amplitude: float = 1.5
+    rolling_wavelength: float = 70.0
+    roughness: float = 0.03  # off-road roughness amplitude
+    roughness_wavelength: float = 0.8
+    road_roughness: float = 0.006
+    offroad_rise: float = 0.06  # vegetation and soft soil beside the road sit a little higher
+
+
+@dataclass(frozen=True)
+class RoadConfig:
+    """A dirt road with gentle curves and a crown."""
+
+    width_min: float = 3.0
+    width_max: float = 5.0
+    crown: float = 0.06  # centre above the edges, metres
+    min_curve_radius: float = 30.0
+    shoulder: float = 1.0  # drivable strip beside each edge, metres
+
+
+@dataclass(frozen=True)
+class ObstaclesConfig:
+    """Positive obstacles beside and off the road, densities per square metre."""
+
+    tree_density: float = 0.004
+    bush_density: float = 0.010
+    rock_density: float = 0.006
+    clearance: float = 2.5  # free strip between the road edge and any obstacle footprint
+
+
+@dataclass(frozen=True)
+class PitsConfig:
+    """Negative obstacles on the road: pits, potholes and ditch pieces."""
+
+    size_min: float = 0.5  # across, metres
+    size_max: float = 2.0
+    depth_min: float = 0.2
+    depth_max: float = 1.0
+    spacing_min: float = 12.0  # along the road between consecutive pits
+    spacing_max: float = 22.0
+    stretch_length: float = 40.0  # length of each stretch in the 'mixed' scenario
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """Car-like kinematic model; base_link is on the ground below the rear axle."""
+
+    wheelbase: float = 2.8
+    track: float = 1.6
+    width: float = 1.9
+    max_steer_deg: float = 32.0
+    max_steer_rate_deg: float = 40.0
+    speed_min: float = 2.0
+    speed_max: float = 5.0
+    speed_near_pits: float = 2.5
+    max_accel: float = 1.0
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    """Human-like road following: lateral wander and avoidance of pits ahead."""
+
+    wander_amplitude: float = 0.35
+    wander_wavelength: float = 25.0
+    avoid_margin: float = 0.4  # clearance between a wheel track and a pit rim
+    avoid_ramp: float = 10.0  # metres of travel to shift sideways
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    """Velodyne HDL-64E: the real per-laser calibration, 10 Hz rotation."""
+
+    rotation_hz: float = 10.0
+    azimuth_step_deg: float = 0.1728
+    max_range: float = 120.0
+    min_range: float = 1.0
+    range_noise: float = 0.02
+    distance_resolution: float = 0.002
+    intensity_noise: float = 4.0
+    mount_xyz: tuple[float, float, float] = (1.2, 0.0, 1.8)
+    mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    frame_id: str = "velodyne"
+    topic: str = "/velodyne_points"
+
+
+@dataclass(frozen=True)
+class GnssConfig:
+    """GNSS receiver: white noise plus a slowly drifting (Gauss-Markov) bias."""
+
+    rate_hz: float = 10.0
+    datum_lat: float = 39.9925
+    datum_lon: float = 116.3055
+    datum_alt: float = 50.0
+    white_noise: float = 0.05
+    bias: float = 0.5  # standard deviation of the horizontal bias, metres
+    vertical_bias: float = 0.8
+    bias_time_constant: float = 120.0
+    mount_xyz: tuple[float, float, float] = (0.6, 0.0, 1.6)
+    frame_id: str = "gnss_link"
+    topic: str = "/gnss/fix"
+
+
+@dataclass(frozen=True)
+class ImuConfig:
+    """IMU with an attitude filter: orientation (REP-145, relative to ENU), rates, accelerations."""
+
+    rate_hz: float = 100.0
+    gyro_noise: float = 0.002  # rad/s
+    gyro_bias: float = 0.0005
+    accel_noise: float = 0.05  # m/s^2
+    accel_bias: float = 0.02
+    tilt_noise_deg: float = 0.05
+    yaw_noise_deg: float = 0.15
+    mount_xyz: tuple[float, float, float] = (0.6, 0.0, 1.0)
+    frame_id: str = "imu_link"
+    topic: str = "/imu/data"
+
+
+@dataclass(frozen=True)
+class TruthConfig:
+    """Ground-truth grids written beside the bag."""
+
+    resolution: float = 0.1
+    margin: float = 20.0  # around the driven path, metres
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything that determines a simulated drive; the same config gives the same bag."""
+
+    seed: int = 0
+    scenario: str = "mixed"
+    duration: float = 30.0  # seconds
+    scan_rate: float = 10.0  # published sweeps per second (each sweep lasts 1/rotation_hz)
+    format: str = "ros1"
+    compression: str = "lz4"  # ros1: none|lz4|bz2; ros2: none|zstd
+    start_time_ns: int = 1_600_000_000_000_000_000
+    terrain: TerrainConfig = field(default_factory=TerrainConfig)
+    road: RoadConfig = field(default_factory=RoadConfig)
+    obstacles: ObstaclesConfig = field(default_factory=ObstaclesConfig)
+    pits: PitsConfig = field(default_factory=PitsConfig)
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    driver: DriverConfig = field(default_factory=DriverConfig)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    gnss: GnssConfig = field(default_factory=GnssConfig)
+    imu: ImuConfig = field(default_factory=ImuConfig)
+    truth: TruthConfig = field(default_factory=TruthConfig)
+
+    def __post_init__(self) -> None:
+        _check(self)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON form of the config."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], *, where: str = "config") -> SimConfig:
+        """Build from a nested mapping; unknown keys and wrong types raise OffroadDataError."""
+        return _build(cls, data, where)
+
+    def replace(self, **changes: Any) -> SimConfig:
+        """A copy with top-level fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+
+def load_config(path: str | Path | None) -> SimConfig:
+    """Read a TOML config file (or return the defaults for None)."""
+    if path is None:
+        return SimConfig()
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError as err:
+        raise OffroadDataError(f"config file {path} does not exist") from err
+    except tomllib.TOMLDecodeError as err:
+        raise OffroadDataError(f"config file {path} is not valid TOML: {err}") from err
+    return SimConfig.from_dict(data, where=str(path))
+
+
+def _build(cls: type, data: dict[str, Any], where: str) -> Any:
+    if not isinstance(data, dict):
+        raise OffroadDataError(f"{where}: expected a table, got {data!r}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise OffroadDataError(
+            f"{where}: unknown key(s) {', '.join(unknown)}; known: {', '.join(fields)}"
+        )
+    defaults = cls()
+    kwargs: dict[str, Any] = {}
+    for name, value in data.items():
+        default = getattr(defaults, name)
+        if dataclasses.is_dataclass(default):
+            kwargs[name] = _build(type(default), value, f"{where} [{name}]")
+        else:
+            kwargs[name] = _coerce(value, default, f"{where}: {name}")
+    try:
+        return cls(**kwargs)
+    except OffroadDataError:
+        raise
+    except (TypeError, ValueError) as err:
+        raise OffroadDataError(f"{where}: {err}") from err
+
+
+def _coerce(value: Any, default: Any, where: str) -> Any:
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise OffroadDataError(f"{where} must be true or false, got {value!r}")
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise OffroadDataError(f"{where} must be an integer, got {value!r}")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise OffroadDataError(f"{where} must be a number, got {value!r}")
+        return float(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise OffroadDataError(f"{where} must be a string, got {value!r}")
+        return value
+    if isinstance(default, tuple):
+        if not isinstance(value, (list, tuple)) or len(value) != len(default):
+            raise OffroadDataError(f"{where} must be a list of {len(default)} numbers, got {value!r}")
+        return tuple(_coerce(v, d, where) for v, d in zip(value, default, strict=True))
+    return value
+
+
+def _positive(where: str, **values: float) -> None:
+    for name, value in values.items():
+        if not value > 0:
+            raise OffroadDataError(f"{where}.{name} must be > 0, got {value!r}")
+
+
+def _check(c: SimConfig) -> None:
+    if c.scenario not in SCENARIOS:
+        raise OffroadDataError(f"scenario must be one of {', '.join(SCENARIOS)}, got {c.scenario!r}")
+    if c.format not in FORMATS:
+        raise OffroadDataError(f"format must be one of {', '.join(FORMATS)}, got {c.format!r}")
+    allowed = {"ros1": ("none", "lz4", "bz2"), "ros2": ("none", "zstd")}[c.format]
+    if c.compression not in allowed:
+        raise OffroadDataError(
+            f"compression {c.compression!r} does not fit format {c.format}: use {', '.join(allowed)}"
+        )
+    if not 0 < c.duration <= 3600:
+        raise OffroadDataError(f"duration must be in (0, 3600] seconds, got {c.duration!r}")
+    if not 0 < c.scan_rate <= c.lidar.rotation_hz:
+        raise OffroadDataError(
+            f"scan rate must be in (0, {c.lidar.rotation_hz:g}] Hz (one sweep per rotation at most),"
+            f" got {c.scan_rate!r}"
+        )
+    if c.seed < 0:
+        raise OffroadDataError(f"seed must be >= 0, got {c.seed}")
+    _positive("road", width_min=c.road.width_min, min_curve_radius=c.road.min_curve_radius)
+    if c.road.width_max < c.road.width_min:
+        raise OffroadDataError("road.width_max must be >= road.width_min")
+    _positive("pits", size_min=c.pits.size_min, depth_min=c.pits.depth_min,
+              spacing_min=c.pits.spacing_min, stretch_length=c.pits.stretch_length)
+    if c.pits.size_max < c.pits.size_min or c.pits.depth_max < c.pits.depth_min:
+        raise OffroadDataError("pits: the max of size and depth must be >= their min")
+    if c.pits.spacing_max < c.pits.spacing_min:
+        raise OffroadDataError("pits.spacing_max must be >= pits.spacing_min")
+    v = c.vehicle
+    _positive("vehicle", wheelbase=v.wheelbase, track=v.track, width=v.width,
+              max_steer_deg=v.max_steer_deg, speed_min=v.speed_min, max_accel=v.max_accel)
+    if v.speed_max < v.speed_min:
+        raise OffroadDataError("vehicle.speed_max must be >= vehicle.speed_min")
+    _positive("lidar", rotation_hz=c.lidar.rotation_hz, azimuth_step_deg=c.lidar.azimuth_step_deg,
+              max_range=c.lidar.max_range)
+    _positive("gnss", rate_hz=c.gnss.rate_hz, bias_time_constant=c.gnss.bias_time_constant)
+    _positive("imu", rate_hz=c.imu.rate_hz)
+    _positive("truth", resolution=c.truth.resolution)
+    for name, value in (("gnss", c.gnss.white_noise), ("gnss bias", c.gnss.bias),
+                        ("lidar range_noise", c.lidar.range_noise)):
+        if value < 0:
+            raise OffroadDataError(f"{name} must be >= 0, got {value}")
