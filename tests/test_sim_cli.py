@@ -1,0 +1,155 @@
+"""offroad-data simulate and inspect from the command line: determinism and bad input."""
+
+from __future__ import annotations
+
+import filecmp
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from cli.data import main
+from conftest import REPO, Drive
+from offroad_data.sim.config import SimConfig
+
+TINY = ["--duration", "0.6", "--scan-rate", "5", "--quiet"]
+
+
+def _run(*args: str):
+    return CliRunner().invoke(main, list(args), catch_exceptions=False)
+
+
+def _sha(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_same_seed_gives_identical_bags_and_truth(tmp_path):
+    for name in ("a", "b"):
+        r = _run("simulate", "--out", str(tmp_path / f"{name}.bag"), "--seed", "5", *TINY)
+        assert r.exit_code == 0, r.output
+    assert _sha(tmp_path / "a.bag") == _sha(tmp_path / "b.bag")
+    cmp = filecmp.dircmp(tmp_path / "a.truth", tmp_path / "b.truth")
+    assert cmp.left_only == cmp.right_only == [] and cmp.diff_files == []
+    r = _run("simulate", "--out", str(tmp_path / "c.bag"), "--seed", "6", *TINY)
+    assert r.exit_code == 0
+    assert _sha(tmp_path / "a.bag") != _sha(tmp_path / "c.bag")
+
+
+def test_same_seed_gives_identical_ros2_bags(tmp_path):
+    drives = []
+    for name in ("a", "b"):
+        r = _run("simulate", "--out", str(tmp_path / name), "--seed", "5", "--format", "ros2",
+                 *TINY)
+        assert r.exit_code == 0, r.output
+        cfg = SimConfig(seed=5, format="ros2", compression="zstd")
+        drives.append(Drive(bag=tmp_path / name, truth=tmp_path / f"{name}.truth", config=cfg))
+    a, b = (d.clouds() for d in drives)
+    assert len(a) == len(b) == 3
+    for (sa, pa), (sb, pb) in zip(a, b, strict=True):
+        assert sa == sb and np.array_equal(pa, pb)
+    assert (tmp_path / "a" / "metadata.yaml").exists()
+
+
+def test_inspect_reports_the_bag(tmp_path):
+    out = tmp_path / "x.bag"
+    assert _run("simulate", "--out", str(out), *TINY).exit_code == 0
+    r = _run("inspect", str(out), "--json")
+    info = json.loads(r.output)
+    topics = {t["topic"]: t for t in info["topics"]}
+    assert topics["/imu/data"]["count"] == 61
+    assert topics["/velodyne_points"]["points"]["rings"] == 64
+    assert info["truth"]["scenario"] == "mixed"
+    png = tmp_path / "x.png"
+    r = _run("inspect", str(out), "--png", str(png))
+    assert r.exit_code == 0 and png.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--scan-rate", "0"], "scan rate must be in (0, 10]"),
+        (["--scan-rate", "20"], "scan rate must be in (0, 10]"),
+        (["--duration", "-1"], "duration must be in (0, 3600]"),
+        (["--duration", "0.05"], "shorter than one sweep"),
+        (["--format", "ros3"], "Invalid value for '--format'"),
+        (["--scenario", "swamp"], "Invalid value for '--scenario'"),
+        (["--seed", "-2"], "Invalid value for '--seed'"),
+        (["--format", "ros2", "--compression", "bz2"], "does not fit format ros2"),
+    ],
+)
+def test_bad_options_get_a_clear_error(tmp_path, args, message):
+    r = CliRunner().invoke(main, ["simulate", "--out", str(tmp_path / "x.bag"), *args])
+    assert r.exit_code != 0
+    assert message in r.output
+    assert not (tmp_path / "x.bag").exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_bad_config_file_names_the_file_and_key(tmp_path):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[lidar]\nmax_rnge = 100\n")
+    r = CliRunner().invoke(main, ["simulate", "--out", str(tmp_path / "x.bag"), "--config",
+                                  str(cfg)])
+    assert r.exit_code == 1
+    assert "bad.toml [lidar]: unknown key(s) max_rnge" in r.output
+    cfg.write_text("[lidar]\nmax_range = 'far'\n")
+    r = CliRunner().invoke(main, ["simulate", "--out", str(tmp_path / "x.bag"), "--config",
+                                  str(cfg)])
+    assert "max_range must be a number" in r.output
+    cfg.write_text("seed = \n")
+    r = CliRunner().invoke(main, ["simulate", "--out", str(tmp_path / "x.bag"), "--config",
+                                  str(cfg)])
+    assert "is not valid TOML" in r.output
+
+
+def test_existing_output_is_kept_unless_overwrite(tmp_path):
+    out = tmp_path / "x.bag"
+    assert _run("simulate", "--out", str(out), *TINY).exit_code == 0
+    before = _sha(out)
+    r = CliRunner().invoke(main, ["simulate", "--out", str(out), "--seed", "9", *TINY])
+    assert r.exit_code == 1 and "already exists; pass --overwrite" in r.output
+    assert _sha(out) == before
+    r = _run("simulate", "--out", str(out), "--seed", "9", "--overwrite", *TINY)
+    assert r.exit_code == 0 and _sha(out) != before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.bag", "x.truth"]
+
+
+def test_missing_output_folder_is_an_error(tmp_path):
+    r = CliRunner().invoke(main, ["simulate", "--out", str(tmp_path / "no" / "x.bag"), *TINY])
+    assert r.exit_code == 1 and "does not exist" in r.output
+
+
+def test_inspect_of_a_missing_bag_is_an_error(tmp_path):
+    r = CliRunner().invoke(main, ["inspect", str(tmp_path / "none.bag")])
+    assert r.exit_code == 1 and "does not exist" in r.output
+
+
+SAMPLE = REPO / "sample_data"
+
+
+def test_sample_bag_regenerates_identically(tmp_path):
+    """The committed sample is exactly what the documented command makes."""
+    r = _run("simulate", "--config", str(SAMPLE / "sample.toml"), "--out",
+             str(tmp_path / "sample.bag"), "--quiet")
+    assert r.exit_code == 0, r.output
+    assert _sha(tmp_path / "sample.bag") == _sha(SAMPLE / "sample.bag")
+    cmp = filecmp.dircmp(tmp_path / "sample.truth", SAMPLE / "sample.truth")
+    assert cmp.left_only == cmp.right_only == [] and cmp.diff_files == []
+
+
+def test_sample_holds_a_flat_stretch_and_pits_within_20_mb():
+    total = sum(p.stat().st_size for p in SAMPLE.rglob("*") if p.is_file())
+    assert total <= 20_000_000
+    info = json.loads((SAMPLE / "sample.truth" / "truth.json").read_text())
+    assert info["summary"]["distance_m"] >= 50
+    import pandas as pd
+
+    poses = pd.read_parquet(SAMPLE / "sample.truth" / "poses.parquet")
+    pits = pd.read_parquet(SAMPLE / "sample.truth" / "pits.parquet")
+    s_end = poses["s"].iloc[-1]
+    on_drive = pits[(pits["s"] > 0) & (pits["s"] < s_end)]
+    assert len(on_drive) >= 2
+    assert on_drive["s"].min() > 15  # the drive starts with a flat stretch

@@ -1,0 +1,103 @@
+"""The procedural world: determinism, seamless tiles, road and pit geometry, config."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from offroad_data.errors import OffroadDataError
+from offroad_data.sim.config import SimConfig
+from offroad_data.sim.mesh import TILE, SceneCache, terrain_tile
+from offroad_data.sim.noise import value_noise
+from offroad_data.sim.world import World
+
+
+def test_value_noise_is_deterministic_bounded_and_continuous():
+    x = np.linspace(-50, 50, 20001)
+    a = value_noise(x, np.full_like(x, 3.3), wavelength=2.0, seed=4)
+    b = value_noise(x, np.full_like(x, 3.3), wavelength=2.0, seed=4)
+    assert np.array_equal(a, b)
+    assert np.abs(a).max() <= 1.0
+    # Continuous: a step of 5 mm never jumps by more than the slope allows.
+    assert np.abs(np.diff(a)).max() < 0.02
+    assert not np.array_equal(a, value_noise(x, np.full_like(x, 3.3), wavelength=2.0, seed=5))
+
+
+def test_road_curvature_and_width_within_the_config():
+    cfg = SimConfig(seed=11)
+    world = World(cfg, 400)
+    road = world.road
+    kappa = np.diff(np.unwrap(road.heading)) / np.diff(road.s)
+    assert np.abs(kappa).max() <= 1.0 / cfg.road.min_curve_radius
+    assert road.half_width.min() >= cfg.road.width_min / 2 - 1e-9
+    assert road.half_width.max() <= cfg.road.width_max / 2 + 1e-9
+    s, d, _ = road.locate(road.xy[:, 0], road.xy[:, 1])
+    assert np.allclose(s, road.s, atol=1e-6) and np.allclose(d, 0, atol=1e-6)
+
+
+def test_scenarios_place_pits_where_they_say():
+    flat = World(SimConfig(scenario="flat-road"), 300)
+    assert flat.pits == []
+    neg = World(SimConfig(scenario="negative-obstacles"), 300)
+    mixed = World(SimConfig(scenario="mixed"), 300)
+    assert len(neg.pits) >= 10
+    L = mixed.config.pits.stretch_length
+    for pit in mixed.pits:
+        assert int(pit.s // L) % 2 == 1  # odd stretches carry pits, even ones are flat
+    for pit in neg.pits:
+        p = neg.config.pits
+        assert p.depth_min <= pit.depth <= p.depth_max
+        assert p.size_min / 2 - 1e-9 <= min(pit.half_length, pit.half_width)
+        assert max(pit.half_length, pit.half_width) <= p.size_max / 2 + 1e-9
+        # On the road: the pit centre lies within the road.
+        assert abs(pit.d) < neg.road.half_width_at(np.array(pit.s))
+        # Its floor is `depth` below the undisturbed surface.
+        drop = neg.height(pit.x, pit.y, pits=False) - neg.height(pit.x, pit.y)
+        assert drop == pytest.approx(pit.depth)
+
+
+def test_neighbouring_tiles_meet_without_a_step():
+    """Shared edge vertices of adjacent tiles have the same height, at any two levels."""
+    world = World(SimConfig(scenario="negative-obstacles"), 200)
+    for la, lb in ((0, 0), (0, 1), (0, 2), (1, 2)):
+        a = terrain_tile(world, 0, 0, la).vertices
+        b = terrain_tile(world, 1, 0, lb).vertices
+        ea = a[np.isclose(a[:, 0], TILE) & (a[:, 2] > -1e3)]
+        eb = b[np.isclose(b[:, 0], TILE)]
+        za = {round(y, 6): z for _, y, z in ea}
+        zb = {round(y, 6): z for _, y, z in eb}
+        common = set(za) & set(zb)
+        assert len(common) >= TILE / 0.5
+        # Skirt vertices hang SKIRT below the surface; compare the surface ones (the max).
+        top_a = {y: max(z for _, yy, z in ea if round(yy, 6) == y) for y in common}
+        top_b = {y: max(z for _, yy, z in eb if round(yy, 6) == y) for y in common}
+        assert all(abs(top_a[y] - top_b[y]) < 1e-9 for y in common)
+
+
+def test_a_vertical_ray_hits_the_terrain_height():
+    world = World(SimConfig(scenario="negative-obstacles"), 200)
+    scenes = SceneCache(world, 120.0)
+    scenes.update(np.array([0.0, 0.0]))
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-15, 15, (200, 2))
+    origins = np.column_stack([xy, np.full(200, 50.0)])
+    hit = scenes.cast(origins, np.tile([0.0, 0.0, -1.0], (200, 1)))
+    z_hit = 50.0 - hit["t_hit"]
+    ok = np.ones(len(xy), bool)
+    for ob in world.obstacles_in_box(-20, -20, 20, 20, TILE):
+        reach = max(ob.radius, ob.crown_radius) * 1.3 + 0.2  # crowns are lumpy ellipsoids
+        ok &= np.hypot(xy[:, 0] - ob.x, xy[:, 1] - ob.y) > reach
+    assert ok.sum() > 100
+    # The 0.1 m mesh follows the height function to within its interpolation error.
+    assert np.abs(z_hit[ok] - world.height(xy[ok, 0], xy[ok, 1])).max() < 0.02
+
+
+def test_config_rejects_inconsistent_values():
+    with pytest.raises(OffroadDataError, match="road.width_max must be >= road.width_min"):
+        SimConfig.from_dict({"road": {"width_min": 5.0, "width_max": 4.0}})
+    with pytest.raises(OffroadDataError, match="vehicle.speed_max"):
+        SimConfig.from_dict({"vehicle": {"speed_min": 5.0, "speed_max": 3.0}})
+    with pytest.raises(OffroadDataError, match="must be a list of 3 numbers"):
+        SimConfig.from_dict({"lidar": {"mount_xyz": [1, 2]}})
+    c = SimConfig.from_dict({"seed": 2, "lidar": {"max_range": 80}})
+    assert SimConfig.from_dict(c.to_dict()) == c
