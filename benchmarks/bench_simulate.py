@@ -1,0 +1,69 @@
+"""Simulate a full-resolution drive and report the speed and size of what it writes.
+
+    python benchmarks/bench_simulate.py [--duration 10] [--scenario mixed]
+
+Prints the time per stage, the ratio of simulation speed to the sensor's 10 Hz (real time),
+and the ratio of the time per scan to a bare open3d cast of the same rays against the same
+scene in this process (the floor for ray casting). Last line:
+``scans_per_s=<float> mb_per_scan=<float>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+
+from offroad_data.sim.config import SimConfig
+from offroad_data.sim.lidar import Hdl64e
+from offroad_data.sim.mesh import SceneCache
+from offroad_data.sim.simulate import simulate
+from offroad_data.sim.vehicle import drive
+from offroad_data.sim.world import World
+
+
+def bare_cast_ms(config: SimConfig, repeats: int = 10) -> float:
+    """Milliseconds for one open3d cast of a full sweep's rays (scene already built)."""
+    world = World(config, 200.0)
+    traj = drive(world, 2.0, 0.01)
+    scenes = SceneCache(world, config.lidar.max_range)
+    lidar = Hdl64e(config.lidar, 0)
+    lidar.sweep(scenes, 0.5, traj.pose_at)  # builds the scene
+    d = lidar.directions.reshape(-1, 3)
+    rays = np.concatenate([np.tile([0.0, 0.0, 2.0], (len(d), 1)), d], 1).astype(np.float32)
+    tensor = o3d.core.Tensor(rays)
+    scenes.scene.cast_rays(tensor)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        scenes.scene.cast_rays(tensor)
+    return (time.perf_counter() - t0) / repeats * 1e3
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--scenario", default="mixed")
+    args = ap.parse_args()
+    config = SimConfig(duration=args.duration, scenario=args.scenario, scan_rate=10.0)
+    floor_ms = bare_cast_ms(config)
+    with tempfile.TemporaryDirectory() as tmp:
+        summary = simulate(config, Path(tmp) / "bench.bag", progress=False)
+    per_scan_ms = summary.wall_s / summary.scans * 1e3
+    scans_per_s = summary.scans / summary.wall_s
+    mb_per_scan = summary.bag_bytes / summary.scans / 1e6
+    print(f"drive: {args.duration:g} s, {summary.distance_m:.1f} m, {summary.scans} scans, "
+          f"{summary.points / summary.scans:.0f} points/scan, lz4 chunks")
+    print(f"wall: {summary.wall_s:.2f} s in all, {per_scan_ms:.1f} ms per scan (everything "
+          f"included: world, driver, mesh tiles, casting, packing, bag, truth)")
+    print(f"bare open3d cast of one sweep: {floor_ms:.1f} ms -> per-scan time / cast = "
+          f"{per_scan_ms / floor_ms:.2f}")
+    print(f"real-time factor (scans/s over the 10 Hz sensor): {scans_per_s / 10.0:.2f}")
+    print(f"scans_per_s={scans_per_s:.2f} mb_per_scan={mb_per_scan:.2f}")
+
+
+if __name__ == "__main__":
+    main()

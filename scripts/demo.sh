@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# The README's main job: set up, then run the toolkit on the bundled sample bag.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+mkdir -p out
+echo
+echo "== offroad-data inspect sample_data/sample.bag"
+offroad-data inspect sample_data/sample.bag --png out/sample_drive.png
+echo
+echo "== offroad-data simulate (a fresh 3 s drive through pits, ROS2)"
+offroad-data simulate --out out/pits_ros2 --scenario negative-obstacles --duration 3 \
+  --scan-rate 2 --format ros2 --seed 1 --overwrite --quiet
+offroad-data inspect out/pits_ros2
