@@ -1,16 +1,20 @@
 """Simulate a full-resolution drive and report the speed and size of what it writes.
 
-    python benchmarks/bench_simulate.py [--duration 10] [--scenario mixed]
+    python benchmarks/bench_simulate.py [--duration 10] [--scenario mixed] [--memory]
 
-Prints the time per stage, the ratio of simulation speed to the sensor's 10 Hz (real time),
+Prints the wall time, the ratio of simulation speed to the sensor's 10 Hz (real time),
 and the ratio of the time per scan to a bare open3d cast of the same rays against the same
-scene in this process (the floor for ray casting). Last line:
+scene in this process (the floor for ray casting). ``--memory`` also simulates drives of 10 s
+and 30 s in fresh processes and prints their peak memory (it should not grow). Last line:
 ``scans_per_s=<float> mb_per_scan=<float>``.
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -43,11 +47,31 @@ def bare_cast_ms(config: SimConfig, repeats: int = 10) -> float:
     return (time.perf_counter() - t0) / repeats * 1e3
 
 
+def peak_mb_of_drive(duration: float) -> float:
+    """Peak resident memory (MB) of a fresh process that simulates a drive of ``duration`` s."""
+    code = (
+        "import resource, tempfile, pathlib\n"
+        "from offroad_data.sim.config import SimConfig\n"
+        "from offroad_data.sim.simulate import simulate\n"
+        "with tempfile.TemporaryDirectory() as d:\n"
+        f"    simulate(SimConfig(duration={duration}, scan_rate=10.0), pathlib.Path(d) / 'm.bag',"
+        " progress=False)\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--scenario", default="mixed")
+    ap.add_argument("--memory", action="store_true", help="peak memory of 10 s and 30 s drives")
     args = ap.parse_args()
+    if args.memory:
+        m10, m30 = peak_mb_of_drive(10.0), peak_mb_of_drive(30.0)
+        print(f"peak memory: 10 s drive {m10:.0f} MB, 30 s drive {m30:.0f} MB "
+              f"(ratio 30 s / 10 s = {m30 / m10:.2f})")
     config = SimConfig(duration=args.duration, scenario=args.scenario, scan_rate=10.0)
     floor_ms = bare_cast_ms(config)
     with tempfile.TemporaryDirectory() as tmp:
@@ -62,6 +86,8 @@ def main() -> None:
     print(f"bare open3d cast of one sweep: {floor_ms:.1f} ms -> per-scan time / cast = "
           f"{per_scan_ms / floor_ms:.2f}")
     print(f"real-time factor (scans/s over the 10 Hz sensor): {scans_per_s / 10.0:.2f}")
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"peak memory of this process: {peak:.0f} MB")
     print(f"scans_per_s={scans_per_s:.2f} mb_per_scan={mb_per_scan:.2f}")
 
 

@@ -35,13 +35,15 @@ def main() -> None:
               help="Published LiDAR sweeps per second (at most the 10 Hz rotation rate).")
 @click.option("--compression", type=click.Choice(["none", "lz4", "bz2", "zstd"]), default=None,
               help="Chunk compression: lz4 or bz2 for ros1, zstd for ros2.")
+@click.option("--storage", type=click.Choice(["sqlite3", "mcap"]), default=None,
+              help="ROS2 storage plugin (default sqlite3).")
 @click.option("--config", "config_file", type=click.Path(path_type=Path), default=None,
               help="TOML file with [terrain], [road], [lidar], ... sections.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing bag and truth folder.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def simulate(out: Path, seed: int | None, scenario: str | None, duration: float | None,
              fmt: str | None, scan_rate: float | None, compression: str | None,
-             config_file: Path | None, overwrite: bool, quiet: bool) -> None:
+             storage: str | None, config_file: Path | None, overwrite: bool, quiet: bool) -> None:
     """Simulate an off-road drive: a bag with HDL-64E clouds, GNSS, IMU, and ground truth."""
     from offroad_data.sim.config import load_config
     from offroad_data.sim.simulate import simulate as run
@@ -50,7 +52,7 @@ def simulate(out: Path, seed: int | None, scenario: str | None, duration: float 
         config = load_config(config_file)
         changes = {k: v for k, v in (("seed", seed), ("scenario", scenario),
                                      ("duration", duration), ("scan_rate", scan_rate),
-                                     ("format", fmt)) if v is not None}
+                                     ("format", fmt), ("storage", storage)) if v is not None}
         if fmt == "ros2" and compression is None and config.compression in ("lz4", "bz2"):
             changes["compression"] = "zstd"
         if compression is not None:

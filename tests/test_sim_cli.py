@@ -153,3 +153,20 @@ def test_sample_holds_a_flat_stretch_and_pits_within_20_mb():
     on_drive = pits[(pits["s"] > 0) & (pits["s"] < s_end)]
     assert len(on_drive) >= 2
     assert on_drive["s"].min() > 15  # the drive starts with a flat stretch
+
+
+def test_ros2_mcap_storage_holds_the_same_messages_and_latches_tf_static(tmp_path):
+    drives = {}
+    for storage in ("sqlite3", "mcap"):
+        out = tmp_path / storage
+        r = _run("simulate", "--out", str(out), "--format", "ros2", "--storage", storage, *TINY)
+        assert r.exit_code == 0, r.output
+        drives[storage] = Drive(bag=out, truth=tmp_path / f"{storage}.truth",
+                                config=SimConfig(format="ros2", compression="zstd"))
+    assert (tmp_path / "mcap" / "mcap.mcap").exists()
+    a, b = drives["sqlite3"].clouds(), drives["mcap"].clouds()
+    assert len(a) == len(b) == 3
+    assert all(sa == sb and np.array_equal(pa, pb) for (sa, pa), (sb, pb) in zip(a, b, strict=True))
+    meta = (tmp_path / "mcap" / "metadata.yaml").read_text()
+    tf_block = meta[meta.index("name: /tf_static"):][:400]
+    assert "durability: 1" in tf_block  # TRANSIENT_LOCAL, as tf2's static broadcaster offers

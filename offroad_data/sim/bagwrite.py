@@ -6,8 +6,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
 from rosbags.rosbag1 import Writer as Writer1
-from rosbags.rosbag2 import CompressionFormat, CompressionMode
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 
 from offroad_data.rostypes import typestore
@@ -15,12 +23,20 @@ from offroad_data.rostypes import typestore
 POINTFIELD_FLOAT32 = 7
 POINTFIELD_UINT16 = 4
 _NUMPY_TO_POINTFIELD = {"<f4": POINTFIELD_FLOAT32, "<u2": POINTFIELD_UINT16}
+_INFINITE = QosTime(sec=0, nsec=0)
+# What a latched ROS2 publisher (tf2's static broadcaster) offers: reliable, transient local.
+LATCHED_QOS = Qos(
+    history=QosHistory.KEEP_LAST, depth=1, reliability=QosReliability.RELIABLE,
+    durability=QosDurability.TRANSIENT_LOCAL, deadline=_INFINITE, lifespan=_INFINITE,
+    liveliness=QosLiveliness.AUTOMATIC, liveliness_lease_duration=_INFINITE,
+    avoid_ros_namespace_conventions=False,
+)
 
 
 class BagSink:
     """Writes messages in time order to a ROS1 ``.bag`` file or a ROS2 bag folder."""
 
-    def __init__(self, path: Path, fmt: str, compression: str) -> None:
+    def __init__(self, path: Path, fmt: str, compression: str, storage: str = "sqlite3") -> None:
         self.fmt = fmt
         self.store = typestore(fmt)
         self.types = self.store.types
@@ -32,7 +48,8 @@ class BagSink:
             elif compression == "bz2":
                 self.writer.set_compression(Writer1.CompressionFormat.BZ2)
         else:
-            self.writer = Writer2(path, version=8)
+            plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+            self.writer = Writer2(path, version=8, storage_plugin=plugin)
             if compression == "zstd":
                 self.writer.set_compression(CompressionMode.MESSAGE, CompressionFormat.ZSTD)
         self.writer.open()
@@ -43,7 +60,9 @@ class BagSink:
             conn = self.writer.add_connection(topic, msgtype, typestore=self.store,
                                               latching=1 if latching else None)
         else:
-            conn = self.writer.add_connection(topic, msgtype, typestore=self.store)
+            conn = self.writer.add_connection(
+                topic, msgtype, typestore=self.store,
+                offered_qos_profiles=[LATCHED_QOS] if latching else [])
         self._conns[topic] = conn
 
     def write(self, topic: str, time_ns: int, msg: Any) -> None:

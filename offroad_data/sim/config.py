@@ -164,6 +164,7 @@ class SimConfig:
     scan_rate: float = 10.0  # published sweeps per second (each sweep lasts 1/rotation_hz)
     format: str = "ros1"
     compression: str = "lz4"  # ros1: none|lz4|bz2; ros2: none|zstd
+    storage: str = "sqlite3"  # ros2 only: sqlite3|mcap
     start_time_ns: int = 1_600_000_000_000_000_000
     terrain: TerrainConfig = field(default_factory=TerrainConfig)
     road: RoadConfig = field(default_factory=RoadConfig)
@@ -272,6 +273,8 @@ def _check(c: SimConfig) -> None:
         raise OffroadDataError(
             f"compression {c.compression!r} does not fit format {c.format}: use {', '.join(allowed)}"
         )
+    if c.storage not in ("sqlite3", "mcap"):
+        raise OffroadDataError(f"storage must be sqlite3 or mcap, got {c.storage!r}")
     if not 0 < c.duration <= 3600:
         raise OffroadDataError(f"duration must be in (0, 3600] seconds, got {c.duration!r}")
     if not 0 < c.scan_rate <= c.lidar.rotation_hz:

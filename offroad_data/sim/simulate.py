@@ -9,6 +9,7 @@ never leaves a half-written bag under the requested name.
 
 from __future__ import annotations
 
+import json
 import shutil
 import tempfile
 import time
@@ -111,7 +112,7 @@ def _simulate_into(config: SimConfig, bag_path: Path, truth_path: Path,
     events += [(ns(t + lidar.sweep_time), 3, "scan", k) for k, t in enumerate(starts)]
     events.sort()
 
-    sink = BagSink(bag_path, config.format, config.compression)
+    sink = BagSink(bag_path, config.format, config.compression, config.storage)
     lc, gc, ic = config.lidar, config.gnss, config.imu
     sink.add_topic(TF_TOPIC, "tf2_msgs/msg/TFMessage", latching=True)
     sink.add_topic(ic.topic, "sensor_msgs/msg/Imu")
@@ -169,5 +170,6 @@ def _simulate_into(config: SimConfig, bag_path: Path, truth_path: Path,
     write_truth(truth_path, world=world, traj=traj, gnss=gnss, scans=scans, start_ns=t0,
                 meta=meta)
     step = np.hypot(*np.diff(traj.position[:, :2], axis=0).T)
+    n_pits = json.loads((truth_path / "truth.json").read_text())["summary"]["pits"]
     return {"scans": len(scans), "points": points, "gnss": len(gnss.t), "imu": len(imu.t),
-            "distance_m": float(step.sum()), "pits": len(world.pits)}
+            "distance_m": float(step.sum()), "pits": n_pits}

@@ -125,14 +125,17 @@ def write_truth(out: Path, *, world: World, traj: Trajectory, gnss: GnssFixes,
     _parquet(pd.DataFrame({"s": road.s, "x": road.xy[:, 0], "y": road.xy[:, 1],
                            "heading": road.heading, "half_width": road.half_width}),
              out / "road.parquet")
-    pit_cols = ["kind", "x", "y", "yaw", "half_length", "half_width", "depth", "s", "d", "wall"]
-    _parquet(pd.DataFrame([{c: getattr(p, c) for c in pit_cols} for p in world.pits],
-                          columns=pit_cols), out / "pits.parquet")
     geom = grid_geometry(traj.position[:, :2], cfg.truth.margin, cfg.truth.resolution)
     t = np.asarray(geom["T_world_grid"])
     x0, y1 = t[0, 2], t[1, 2]
     x1 = x0 + geom["width"] * geom["resolution"]
     y0 = y1 - geom["height"] * geom["resolution"]
+    # Pits and obstacles of the road ahead beyond the grid are not part of this drive's truth.
+    pits = [p for p in world.pits
+            if x0 - p.radius <= p.x <= x1 + p.radius and y0 - p.radius <= p.y <= y1 + p.radius]
+    pit_cols = ["kind", "x", "y", "yaw", "half_length", "half_width", "depth", "s", "d", "wall"]
+    _parquet(pd.DataFrame([{c: getattr(p, c) for c in pit_cols} for p in pits],
+                          columns=pit_cols), out / "pits.parquet")
     ob_cols = ["kind", "x", "y", "z", "radius", "height", "crown_radius"]
     obstacles = world.obstacles_in_box(x0, y0, x1, y1, TILE)
     _parquet(pd.DataFrame([{c: getattr(o, c) for c in ob_cols} for o in obstacles],
@@ -160,7 +163,7 @@ def write_truth(out: Path, *, world: World, traj: Trajectory, gnss: GnssFixes,
             "duration_s": float(traj.t[-1]),
             "distance_m": float(dist[-1]),
             "scans": len(scans),
-            "pits": len(world.pits),
+            "pits": len(pits),
             "obstacles": len(obstacles),
         },
         **meta,
