@@ -81,7 +81,10 @@ def lidar_max_height(bag: Path, info: dict, poses: pd.DataFrame, shape: tuple[in
 
 
 def render_drive(bag: str | Path, png: str | Path) -> Path:
-    """Two panels: true terrain with road, pits, obstacles and path; LiDAR max-height map."""
+    """Two panels: true terrain with road, pits, obstacles and path; LiDAR max-height map.
+
+    The driven path is orange, its start a green circle; north is up.
+    """
     bag = Path(bag)
     info, grids, poses = load_truth(bag)
     T = np.asarray(info["grid"]["T_world_grid"])
@@ -106,6 +109,7 @@ def render_drive(bag: str | Path, png: str | Path) -> Path:
                        (lidar_img, "LiDAR max height, true poses")):
         img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
         cv2.polylines(img, [path_px.reshape(-1, 1, 2)], False, (0, 140, 255), 2)
+        cv2.circle(img, tuple(int(v) for v in path_px[0]), 6, (80, 220, 80), 2)  # start
         _scale_bar(img, info["grid"]["resolution"] / scale)
         cv2.putText(img, title, (10, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1,
                     cv2.LINE_AA)

@@ -1,0 +1,87 @@
+"""The dirt road: a gently curving centreline with a varying width, and lookups against it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from offroad_data.sim.config import SimConfig
+from offroad_data.sim.noise import noise_1d
+
+ROAD_DS = 0.5  # spacing of the road centreline samples, metres
+ROAD_BEHIND = 80.0  # road length kept behind the start, metres
+FAR = 40.0  # beyond this distance from the centreline the road has no influence, metres
+
+
+@dataclass(frozen=True)
+class Road:
+    """Centreline samples every ROAD_DS metres of arc length ``s`` (s = 0 at the world origin)."""
+
+    s: np.ndarray  # (N,) metres
+    xy: np.ndarray  # (N, 2) metres
+    heading: np.ndarray  # (N,) radians, counter-clockwise from east
+    half_width: np.ndarray  # (N,) metres
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_tree", cKDTree(self.xy))
+
+    def locate(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Arc length s, signed lateral offset d (left positive) and half width at (x, y).
+
+        Points farther than FAR metres from the centreline get d = +inf (and the s of an
+        arbitrary sample): nothing of the road reaches them.
+        """
+        pts = np.stack([np.ravel(x), np.ravel(y)], axis=1)
+        _, idx = self._tree.query(pts, distance_upper_bound=FAR)
+        far = idx >= len(self.s)
+        idx = np.where(far, 0, idx)
+        rel = pts - self.xy[idx]
+        c, sn = np.cos(self.heading[idx]), np.sin(self.heading[idx])
+        along = rel[:, 0] * c + rel[:, 1] * sn
+        d = np.where(far, np.inf, -rel[:, 0] * sn + rel[:, 1] * c)
+        shape = np.shape(x)
+        return (
+            (self.s[idx] + along).reshape(shape),
+            d.reshape(shape),
+            self.half_width[idx].reshape(shape),
+        )
+
+    def at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Centreline point (x, y) and heading at arc length s, linearly interpolated."""
+        x = np.interp(s, self.s, self.xy[:, 0])
+        y = np.interp(s, self.s, self.xy[:, 1])
+        h = np.interp(s, self.s, np.unwrap(self.heading))
+        return x, y, h
+
+    def half_width_at(self, s: np.ndarray) -> np.ndarray:
+        return np.interp(s, self.s, self.half_width)
+
+
+def make_road(config: SimConfig, length: float) -> Road:
+    """A gently curving road through the origin; curvature bounded by min_curve_radius."""
+    rng = np.random.default_rng([config.seed, 101])
+    s = np.arange(-ROAD_BEHIND, length + ROAD_DS / 2, ROAD_DS)
+    wavelengths = rng.uniform(60.0, 260.0, size=3)
+    weights = rng.dirichlet(np.ones(3))
+    kappa_max = 0.8 / config.road.min_curve_radius
+    amps = weights * kappa_max * wavelengths / (2 * np.pi)
+    phases = rng.uniform(0, 2 * np.pi, size=3)
+    theta0 = rng.uniform(-np.pi, np.pi)
+    heading = theta0 + sum(
+        a * (np.sin(2 * np.pi * s / w + p) - np.sin(p))
+        for a, w, p in zip(amps, wavelengths, phases, strict=True)
+    )
+    # Integrate the heading along s from s = 0 in both directions (midpoint rule).
+    mid = 0.5 * (heading[1:] + heading[:-1])
+    steps = np.stack([np.cos(mid), np.sin(mid)], axis=1) * ROAD_DS
+    xy = np.concatenate([[[0.0, 0.0]], np.cumsum(steps, axis=0)])
+    i0 = int(np.argmin(np.abs(s)))
+    xy = xy - xy[i0]
+    r = config.road
+    frac = 0.5 + 0.5 * noise_1d(s, wavelength=90.0, seed=config.seed * 7 + 5)
+    half_width = 0.5 * (r.width_min + (r.width_max - r.width_min) * frac)
+    return Road(s=s, xy=xy, heading=heading, half_width=half_width)
+
+
