@@ -69,6 +69,59 @@ def simulate(out: Path, seed: int | None, scenario: str | None, duration: float 
     click.echo(f"ground truth in {summary.truth}")
 
 
+def _datum(value: str | None) -> tuple[float, float, float] | None:
+    if value is None:
+        return None
+    try:
+        lat, lon, alt = (float(v) for v in value.split(","))
+    except ValueError as err:
+        raise click.BadParameter(f"expected LAT,LON,ALT in degrees and metres, got {value!r}",
+                                 param_hint="--datum") from err
+    return lat, lon, alt
+
+
+@main.command("map")
+@click.option("--bag", "bags", required=True, multiple=True, type=click.Path(path_type=Path),
+              help="A ROS1 .bag (repeat for the parts of a split bag) or a ROS2 bag folder.")
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="Output folder.")
+@click.option("--lidar-topic", default=None, help="PointCloud2 topic (default: the only one).")
+@click.option("--gnss-topic", default=None, help="NavSatFix topic.")
+@click.option("--imu-topic", default=None, help="Imu topic (orientation).")
+@click.option("--odom-topic", default=None, help="nav_msgs/Odometry topic (another pose source).")
+@click.option("--calib", type=click.Path(path_type=Path), default=None,
+              help="TOML file of extrinsics; overrides /tf_static.")
+@click.option("--datum", default=None, help="LAT,LON,ALT of the world origin (default: first fix).")
+@click.option("--no-register", is_flag=True, help="Keep the GNSS/IMU poses (no ICP).")
+@click.option("--no-deskew", is_flag=True, help="Use the clouds as they are (no motion correction).")
+@click.option("--overwrite", is_flag=True, help="Replace an existing output folder.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def map_command(bags: tuple[Path, ...], out: Path, lidar_topic: str | None,
+                gnss_topic: str | None, imu_topic: str | None, odom_topic: str | None,
+                calib: Path | None, datum: str | None, no_register: bool, no_deskew: bool,
+                overwrite: bool, quiet: bool) -> None:
+    """Registered poses (TUM) and a height map from a bag."""
+    from offroad_data.mapping import MapConfig, build_map, write_map
+    from offroad_data.register import RegisterConfig
+
+    config = MapConfig(lidar_topic=lidar_topic, gnss_topic=gnss_topic, imu_topic=imu_topic,
+                       odom_topic=odom_topic, calib=str(calib) if calib else None,
+                       datum=_datum(datum), deskew=not no_deskew,
+                       register=RegisterConfig(enabled=not no_register))
+    try:
+        if out.exists() and not overwrite:
+            raise OffroadDataError(f"{out} already exists; pass --overwrite to replace it")
+        result = build_map(list(bags), config, progress=not quiet)
+        write_map(result, out, config, sources=[str(b) for b in bags], overwrite=overwrite)
+    except OffroadDataError as err:
+        _fail(err)
+    recs = result.records
+    used = sum(r.used_icp for r in recs)
+    click.echo(f"mapped {len(recs)} scans ({used} refined by ICP) of {result.bag_seconds:.1f} s "
+               f"of bag into {out}: {result.heightmap.chunks} map chunks")
+    for line in result.report.lines():
+        click.echo(f"  skipped or fixed: {line}")
+
+
 @main.command()
 @click.argument("path", type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")

@@ -84,3 +84,16 @@ def drive_ros2(tmp_path_factory) -> Drive:
 @pytest.fixture(scope="session", params=["ros1", "ros2"])
 def drive(request, drive_ros1, drive_ros2) -> Drive:
     return drive_ros1 if request.param == "ros1" else drive_ros2
+
+
+# A full-rate drive for the mapping accuracy tests (16 s, 10 Hz sweeps, about 50 m).
+MAP_DRIVE = {"seed": 3, "scenario": "mixed", "duration": 16.0, "scan_rate": 10.0,
+             "compression": "none"}
+
+
+@pytest.fixture(scope="session")
+def map_drive(tmp_path_factory) -> Drive:
+    cfg = SimConfig.from_dict(MAP_DRIVE)
+    out = tmp_path_factory.mktemp("mapdrive") / "drive.bag"
+    summary = simulate(cfg, out, progress=False)
+    return Drive(bag=summary.bag, truth=summary.truth, config=cfg)

@@ -1,0 +1,235 @@
+"""Ingest: open ROS1/ROS2 bags, find the sensor topics, read poses sources, stream the scans.
+
+Topics are found by message type (PointCloud2, NavSatFix, Imu, nav_msgs/Odometry, /tf_static)
+and can be named; when several topics fit and none is named, the error lists them. Scans are
+decoded from point_step and the field offsets without a per-point loop, one scan in memory
+at a time; NaN and infinite points are dropped and counted.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.highlevel import AnyReader, AnyReaderError
+
+from offroad_data.errors import OffroadDataError
+from offroad_data.pointcloud import cloud_to_array
+from offroad_data.rostypes import typestore
+
+POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
+NAVSATFIX = "sensor_msgs/msg/NavSatFix"
+IMU = "sensor_msgs/msg/Imu"
+ODOMETRY = "nav_msgs/msg/Odometry"
+TFMESSAGE = "tf2_msgs/msg/TFMessage"
+
+
+@dataclass(frozen=True)
+class Topics:
+    """The topics a mapping run reads; None where the bag has none of that kind."""
+
+    lidar: str
+    gnss: str | None
+    imu: str | None
+    odom: str | None
+    tf_static: str | None
+
+
+@dataclass(frozen=True)
+class Scan:
+    """One LiDAR sweep in the sensor frame. Times in seconds after ``stamp_ns``."""
+
+    index: int  # position among the lidar topic's messages
+    stamp_ns: int  # header stamp
+    xyz: np.ndarray  # (N, 3) float64 metres
+    intensity: np.ndarray | None  # (N,) float32
+    ring: np.ndarray | None  # (N,) uint16
+    time: np.ndarray | None  # (N,) float64 seconds after the stamp; None: not in the cloud
+    dropped: int  # NaN or infinite points left out
+
+
+@dataclass
+class IngestReport:
+    """What was skipped and why, for the printed summary."""
+
+    counts: dict[str, int] = field(default_factory=dict)
+
+    def add(self, what: str, n: int = 1) -> None:
+        self.counts[what] = self.counts.get(what, 0) + n
+
+    def lines(self) -> list[str]:
+        return [f"{what}: {n}" for what, n in sorted(self.counts.items()) if n]
+
+
+def bag_paths(paths: Sequence[str | Path]) -> tuple[list[Path], str]:
+    """Check the inputs: ROS1 .bag files (several: a split bag) or one ROS2 bag folder."""
+    out = [Path(p) for p in paths]
+    if not out:
+        raise OffroadDataError("no bag given")
+    for p in out:
+        if not p.exists():
+            raise OffroadDataError(f"bag {p} does not exist")
+    dirs = [p for p in out if p.is_dir()]
+    if dirs:
+        if len(out) > 1:
+            raise OffroadDataError("give one ROS2 bag folder at a time, or ROS1 .bag files")
+        if not (dirs[0] / "metadata.yaml").exists():
+            raise OffroadDataError(f"{dirs[0]} is a folder without metadata.yaml: not a ROS2 bag")
+        return out, "ros2"
+    return out, "ros1"
+
+
+@contextmanager
+def open_bag(paths: Sequence[str | Path]) -> Iterator[AnyReader]:
+    """AnyReader over the bag(s), with errors that name the bag."""
+    files, fmt = bag_paths(paths)
+    names = ", ".join(str(p) for p in files)
+    try:
+        reader = AnyReader(files, default_typestore=typestore(fmt))
+        reader.open()
+    except AnyReaderError as err:
+        raise OffroadDataError(
+            f"cannot open bag {names}: {err} (a truncated ROS1 bag can be repaired with "
+            "'rosbag reindex')"
+        ) from err
+    except Exception as err:  # rosbags raises plain errors on some corrupt files
+        raise OffroadDataError(f"cannot open bag {names}: {type(err).__name__}: {err}") from err
+    try:
+        yield reader
+    finally:
+        reader.close()
+
+
+def _pick(reader: AnyReader, kind: str, msgtypes: tuple[str, ...], named: str | None,
+          option: str, required: bool, bag: str) -> str | None:
+    by_topic = {c.topic: c.msgtype for c in reader.connections}
+    if named is not None:
+        if named not in by_topic:
+            raise OffroadDataError(f"{bag}: no topic {named!r} (given by {option}); topics: "
+                                   f"{', '.join(sorted(by_topic))}")
+        if by_topic[named] not in msgtypes:
+            raise OffroadDataError(f"{bag}: topic {named!r} is {by_topic[named]}, not "
+                                   f"{' or '.join(msgtypes)}")
+        return named
+    fits = sorted(t for t, m in by_topic.items() if m in msgtypes)
+    if len(fits) > 1:
+        raise OffroadDataError(f"{bag}: several {kind} topics ({', '.join(fits)}); choose one "
+                               f"with {option}")
+    if not fits:
+        if required:
+            raise OffroadDataError(f"{bag}: no {kind} topic ({' or '.join(msgtypes)}) in the bag")
+        return None
+    return fits[0]
+
+
+def find_topics(reader: AnyReader, *, lidar: str | None = None, gnss: str | None = None,
+                imu: str | None = None, odom: str | None = None) -> Topics:
+    """Choose the topics by type (or by the names given) and check a pose source exists."""
+    bag = ", ".join(str(p) for p in reader.paths)
+    t = Topics(
+        lidar=_pick(reader, "point cloud", (POINTCLOUD2,), lidar, "--lidar-topic", True, bag),
+        gnss=_pick(reader, "GNSS", (NAVSATFIX,), gnss, "--gnss-topic", False, bag),
+        imu=_pick(reader, "IMU", (IMU,), imu, "--imu-topic", False, bag),
+        odom=_pick(reader, "odometry", (ODOMETRY,), odom, "--odom-topic", False, bag),
+        tf_static=next((c.topic for c in reader.connections
+                        if c.topic == "/tf_static" and c.msgtype == TFMESSAGE), None),
+    )
+    if t.gnss is None and t.odom is None:
+        raise OffroadDataError(f"{bag}: no position source: neither NavSatFix nor Odometry")
+    if t.imu is None and t.odom is None:
+        raise OffroadDataError(f"{bag}: no orientation source: neither Imu nor Odometry")
+    count = {c.topic: c.msgcount for c in reader.connections}
+    if count.get(t.lidar, 0) == 0:
+        raise OffroadDataError(f"{bag}: topic {t.lidar} has no messages")
+    return t
+
+
+def messages(reader: AnyReader, topic: str) -> Iterator[tuple[int, int, Any]]:
+    """(message index, bag time ns, message) of one topic, errors naming topic and index."""
+    for _, index, t, msg in messages_of(reader, [topic]):
+        yield index, t, msg
+
+
+def messages_of(reader: AnyReader, topics: Sequence[str]
+                ) -> Iterator[tuple[str, int, int, Any]]:
+    """(topic, index within the topic, bag time ns, message) of several topics in one pass."""
+    conns = [c for c in reader.connections if c.topic in topics]
+    index = dict.fromkeys(topics, -1)
+    topic = topics[0] if topics else ""
+    try:
+        for conn, t, raw in reader.messages(connections=conns):
+            topic = conn.topic
+            index[topic] += 1
+            try:
+                msg = reader.deserialize(raw, conn.msgtype)
+            except Exception as err:
+                raise OffroadDataError(
+                    f"{topic} message {index[topic]}: cannot be decoded as {conn.msgtype} ({err})"
+                ) from err
+            yield topic, index[topic], t, msg
+    except OffroadDataError:
+        raise
+    except Exception as err:
+        raise OffroadDataError(
+            f"{topic}: the bag breaks off after message {index.get(topic)} "
+            f"({type(err).__name__}: {err}); it is truncated or corrupt"
+        ) from err
+
+
+def stamp_ns(msg: Any) -> int:
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
+def read_tf_static(msgs: Iterable[Any]) -> dict[str, tuple[str, np.ndarray, np.ndarray]]:
+    """child frame -> (parent, translation xyz, quaternion xyzw) from TFMessages."""
+    out: dict[str, tuple[str, np.ndarray, np.ndarray]] = {}
+    for msg in msgs:
+        for tr in msg.transforms:
+            tt, q = tr.transform.translation, tr.transform.rotation
+            out[tr.child_frame_id] = (tr.header.frame_id, np.array([tt.x, tt.y, tt.z]),
+                                      np.array([q.x, q.y, q.z, q.w]))
+    return out
+
+
+# Per-point time fields seen in common drivers: name -> (scale to seconds).
+_TIME_FIELDS = (("time", 1.0), ("t", 1e-9), ("timestamp", 1.0), ("time_stamp", 1.0),
+                ("offset_time", 1e-9))
+
+
+def decode_scan(msg: Any, index: int, topic: str) -> Scan:
+    """A PointCloud2 message as a Scan; per-point times made relative to the stamp."""
+    try:
+        pts = cloud_to_array(msg)
+    except OffroadDataError as err:
+        raise OffroadDataError(f"{topic} message {index}: {err}") from err
+    names = pts.dtype.names or ()
+    for axis in ("x", "y", "z"):
+        if axis not in names:
+            raise OffroadDataError(f"{topic} message {index}: the cloud has no {axis!r} field "
+                                   f"(fields: {', '.join(names)})")
+    xyz = np.empty((len(pts), 3))
+    xyz[:, 0], xyz[:, 1], xyz[:, 2] = pts["x"], pts["y"], pts["z"]
+    ok = np.isfinite(xyz).all(axis=1)
+    stamp = stamp_ns(msg)
+    time = None
+    for name, scale in _TIME_FIELDS:
+        if name in names:
+            time = pts[name].astype(np.float64) * scale
+            if time.size and np.nanmedian(time) > 1e6:  # absolute seconds: make relative
+                time = time - stamp * 1e-9
+            break
+    dropped = int((~ok).sum())
+    if dropped:
+        xyz = xyz[ok]
+    sel = (lambda a: a[ok]) if dropped else (lambda a: a)
+    return Scan(
+        index=index, stamp_ns=stamp, xyz=xyz,
+        intensity=sel(pts["intensity"].astype(np.float32)) if "intensity" in names else None,
+        ring=sel(pts["ring"].astype(np.uint16)) if "ring" in names else None,
+        time=sel(time) if time is not None else None,
+        dropped=dropped,
+    )

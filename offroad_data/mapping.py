@@ -1,0 +1,250 @@
+"""From a bag to registered poses and a height map: the first half of ``offroad-data build``.
+
+    ingest -> poses (GNSS/IMU) -> deskew each sweep -> register (ICP, GNSS-anchored)
+           -> accumulate the height map
+
+One scan is in memory at a time. ``build_map`` calls ``on_scan(record, heightmap)`` after each
+scan, so a caller can read the map as it was at that moment (windows "as seen on entering").
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from scipy.spatial.transform import Rotation
+from tqdm import tqdm
+
+from offroad_data import __version__
+from offroad_data.deskew import azimuth_times, deskew
+from offroad_data.errors import OffroadDataError
+from offroad_data.extrinsics import resolve_extrinsic
+from offroad_data.heightmap import HeightMap, HeightMapConfig
+from offroad_data.ingest import (
+    IngestReport,
+    decode_scan,
+    find_topics,
+    messages,
+    messages_of,
+    open_bag,
+    read_tf_static,
+)
+from offroad_data.poses import Datum, Extrinsic, PoseStream, read_gnss, read_imu, read_odometry
+from offroad_data.register import RegisterConfig, Registrar
+
+MAP_FORMAT = "offroad-map"
+MAP_VERSION = 1
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    lidar_topic: str | None = None
+    gnss_topic: str | None = None
+    imu_topic: str | None = None
+    odom_topic: str | None = None
+    calib: str | None = None  # TOML file of extrinsics, overriding /tf_static
+    datum: tuple[float, float, float] | None = None  # lat, lon, alt; default: first fix
+    deskew: bool = True
+    sweep_s: float = 0.1  # sweep period assumed for clouds without a time field
+    register: RegisterConfig = field(default_factory=RegisterConfig)
+    heightmap: HeightMapConfig = field(default_factory=HeightMapConfig)
+
+
+@dataclass(frozen=True)
+class ScanRecord:
+    index: int
+    stamp_ns: int
+    points: int
+    dropped: int
+    fitness: float
+    rmse: float
+    used_icp: bool
+    pose: np.ndarray  # (4, 4) world <- base_link, refined
+    prior: np.ndarray  # (4, 4) world <- base_link, GNSS/IMU
+
+
+@dataclass
+class MapResult:
+    records: list[ScanRecord]
+    heightmap: HeightMap
+    datum: Datum | None
+    topics: dict[str, Any]
+    report: IngestReport
+    timings: dict[str, float]
+    bag_seconds: float
+
+
+def build_map(bags: Sequence[str | Path], config: MapConfig | None = None, *,
+              progress: bool = False,
+              on_scan: Callable[[ScanRecord, HeightMap], None] | None = None) -> MapResult:
+    """Run ingest, poses, deskew, registration and accumulation over the bag(s)."""
+    cfg = config or MapConfig()
+    report = IngestReport()
+    timings = dict.fromkeys(("decode", "poses", "deskew", "registration", "accumulation"), 0.0)
+    t0 = time.perf_counter()
+    with open_bag(bags) as reader:
+        topics = find_topics(reader, lidar=cfg.lidar_topic, gnss=cfg.gnss_topic,
+                             imu=cfg.imu_topic, odom=cfg.odom_topic)
+        side = read_side_topics(reader, topics)
+        tf = read_tf_static(side[topics.tf_static]) if topics.tf_static else {}
+        frames = {"lidar": _first_frame(reader, topics.lidar),
+                  "gnss": side[topics.gnss][0][2].header.frame_id if topics.gnss else None,
+                  "imu": side[topics.imu][0][2].header.frame_id if topics.imu else None}
+        datum = Datum(*cfg.datum) if cfg.datum else None
+        if topics.gnss is not None:
+            positions = read_gnss(side[topics.gnss], topics.gnss, report, datum)
+            position_frame = resolve_extrinsic(frames["gnss"], tf, cfg.calib, topics.gnss)
+        else:
+            positions, _ = read_odometry(side[topics.odom], topics.odom, report)
+            position_frame = Extrinsic.identity()
+        if topics.imu is not None:
+            orientations = read_imu(side[topics.imu], topics.imu, report)
+            orientation_frame = resolve_extrinsic(frames["imu"], tf, cfg.calib, topics.imu)
+        else:
+            _, orientations = read_odometry(side[topics.odom], topics.odom, report)
+            orientation_frame = Extrinsic.identity()
+        stream = PoseStream(positions, orientations, position_frame=position_frame,
+                            orientation_frame=orientation_frame)
+        lidar = resolve_extrinsic(frames["lidar"], tf, cfg.calib, topics.lidar)
+        base_lidar = lidar.matrix()
+        lidar_base = np.linalg.inv(base_lidar)
+        timings["poses"] += time.perf_counter() - t0
+        registrar = Registrar(cfg.register)
+        heightmap = HeightMap(cfg.heightmap)
+        records: list[ScanRecord] = []
+        total = next(c.msgcount for c in reader.connections if c.topic == topics.lidar)
+        bar = tqdm(total=total, desc="map", unit="scan", disable=not progress, leave=False)
+        last_stamp = None
+        for index, _, msg in messages(reader, topics.lidar):
+            bar.update(1)
+            t = time.perf_counter()
+            scan = decode_scan(msg, index, topics.lidar)
+            timings["decode"] += time.perf_counter() - t
+            if scan.dropped:
+                report.add(f"{topics.lidar}: NaN or infinite points, dropped", scan.dropped)
+            if len(scan.xyz) == 0:
+                report.add(f"{topics.lidar}: empty clouds, skipped")
+                continue
+            if last_stamp is not None and scan.stamp_ns <= last_stamp:
+                report.add(f"{topics.lidar}: clouds whose stamp goes back in time, skipped")
+                continue
+            if not stream.covers(scan.stamp_ns):
+                report.add(f"{topics.lidar}: clouds outside the GNSS/IMU time span, skipped")
+                continue
+            last_stamp = scan.stamp_ns
+            t = time.perf_counter()
+            xyz = scan.xyz
+            if cfg.deskew:
+                times = scan.time if scan.time is not None else azimuth_times(xyz, cfg.sweep_s)
+                xyz = deskew(xyz, times, stream, scan.stamp_ns, lidar)
+            timings["deskew"] += time.perf_counter() - t
+            t = time.perf_counter()
+            prior = stream.matrix(scan.stamp_ns) @ base_lidar
+            reg = registrar.register(xyz, prior, scan.stamp_ns)
+            timings["registration"] += time.perf_counter() - t
+            t = time.perf_counter()
+            world = xyz @ reg.pose[:3, :3].T + reg.pose[:3, 3]
+            heightmap.add(world, reg.pose[:3, 3], scan.stamp_ns)
+            timings["accumulation"] += time.perf_counter() - t
+            rec = ScanRecord(index, scan.stamp_ns, len(xyz), scan.dropped, reg.fitness, reg.rmse,
+                             reg.used_icp, reg.pose @ lidar_base, prior @ lidar_base)
+            records.append(rec)
+            if on_scan is not None:
+                on_scan(rec, heightmap)
+        bar.close()
+        bag_seconds = (reader.end_time - reader.start_time) * 1e-9
+    if not records:
+        raise OffroadDataError(f"{topics.lidar}: no cloud could be placed (see the summary: "
+                               f"{'; '.join(report.lines()) or 'none'})")
+    topics_info = {**asdict(topics), "frames": frames}
+    return MapResult(records, heightmap, stream.datum, topics_info, report, timings, bag_seconds)
+
+
+def read_side_topics(reader: Any, topics: Any) -> dict[str, list]:
+    """All GNSS, IMU, odometry and /tf_static messages, read in one pass over the bag."""
+    names = [t for t in (topics.gnss, topics.imu, topics.odom, topics.tf_static) if t]
+    out: dict[str, list] = {t: [] for t in names}
+    for topic, index, t, msg in messages_of(reader, names):
+        out[topic].append((index, t, msg) if topic != topics.tf_static else msg)
+    for topic in names:
+        if not out[topic] and topic != topics.tf_static:
+            raise OffroadDataError(f"topic {topic} has no messages")
+    return out
+
+
+def _first_frame(reader: Any, topic: str) -> str:
+    for _, _, msg in messages(reader, topic):
+        return msg.header.frame_id
+    raise OffroadDataError(f"topic {topic} has no messages")
+
+
+def _tum_lines(records: list[ScanRecord], attr: str) -> str:
+    lines = []
+    for r in records:
+        m = getattr(r, attr)
+        q = Rotation.from_matrix(m[:3, :3]).as_quat()
+        p = m[:3, 3]
+        lines.append(f"{r.stamp_ns // 1_000_000_000}.{r.stamp_ns % 1_000_000_000:09d} "
+                     f"{p[0]:.6f} {p[1]:.6f} {p[2]:.6f} {q[0]:.9f} {q[1]:.9f} {q[2]:.9f} "
+                     f"{q[3]:.9f}")
+    return "\n".join(lines) + "\n"
+
+
+def write_map(result: MapResult, out: Path, config: MapConfig, *, sources: list[str],
+              overwrite: bool = False) -> Path:
+    """Write poses (TUM), per-scan figures, the height map and map.json atomically."""
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise OffroadDataError(f"{out} already exists; pass --overwrite to replace it")
+    if not out.parent.exists():
+        raise OffroadDataError(f"output folder {out.parent} does not exist")
+    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        recs = result.records
+        (staging / "poses.tum").write_text(_tum_lines(recs, "pose"))
+        (staging / "poses_gnss_imu.tum").write_text(_tum_lines(recs, "prior"))
+        pd.DataFrame({
+            "index": [r.index for r in recs], "stamp_ns": [r.stamp_ns for r in recs],
+            "points": [r.points for r in recs], "dropped": [r.dropped for r in recs],
+            "fitness": [r.fitness for r in recs], "rmse": [r.rmse for r in recs],
+            "used_icp": [r.used_icp for r in recs],
+        }).to_parquet(staging / "scans.parquet", index=False)
+        grids, T = result.heightmap.to_grid()
+        with open(staging / "heightmap.npz", "wb") as f:
+            np.savez_compressed(f, **grids)
+        fit = np.array([r.fitness for r in recs], dtype=float)
+        info = {
+            "format": MAP_FORMAT, "version": MAP_VERSION, "tool": f"offroad-data {__version__}",
+            "world_frame": "ENU at the datum (x east, y north, z up, metres)",
+            "datum": asdict(result.datum) if result.datum else None,
+            "grid": {"resolution": result.heightmap.res, "height": int(grids["max"].shape[0]),
+                     "width": int(grids["max"].shape[1]), "T_world_grid": T.tolist(),
+                     "channels": list(grids)},
+            "topics": result.topics,
+            "summary": {
+                "scans": len(recs), "bag_seconds": result.bag_seconds,
+                "icp_used": int(sum(r.used_icp for r in recs)),
+                "fitness_median": float(np.nanmedian(fit)) if np.isfinite(fit).any() else None,
+                "skipped": result.report.counts,
+                "timings_s": result.timings,
+            },
+            "config": json.loads(json.dumps(asdict(config))),
+            "sources": sources,
+        }
+        (staging / "map.json").write_text(json.dumps(info, indent=2) + "\n")
+        if out.exists():
+            shutil.rmtree(out)
+        staging.rename(out)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return out
+

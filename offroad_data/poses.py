@@ -1,0 +1,241 @@
+"""Poses from GNSS/IMU (or odometry): base_link in the local ENU world at any time.
+
+World frame: local ENU with its origin at the first valid GNSS fix, or at a datum the user
+gives. Positions come from the GNSS antenna moved to base_link with the extrinsics; the
+orientation from the IMU (REP-145: relative to ENU) or from odometry. Between samples,
+positions are interpolated linearly and rotations by SLERP. For deskewing, the motion within
+a sweep uses the gyro's integral (smooth at 100 Hz, where the attitude filter's output jitters)
+and the velocity of the GNSS track smoothed over a second.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from offroad_data.errors import OffroadDataError
+from offroad_data.geodesy import geodetic_to_enu
+from offroad_data.ingest import IngestReport, stamp_ns
+
+MAX_SPEED = 40.0  # m/s; a fix implying more than this since the last good one is a jump
+GAP_S = 0.25  # an IMU or GNSS gap longer than this is reported
+
+
+@dataclass(frozen=True)
+class Datum:
+    lat: float
+    lon: float
+    alt: float
+
+
+@dataclass(frozen=True)
+class Extrinsic:
+    """Pose of a sensor frame in base_link: x_base = R x_sensor + t."""
+
+    t: np.ndarray  # (3,)
+    r: Rotation
+
+    @classmethod
+    def identity(cls) -> Extrinsic:
+        return cls(np.zeros(3), Rotation.identity())
+
+    def matrix(self) -> np.ndarray:
+        m = np.eye(4)
+        m[:3, :3] = self.r.as_matrix()
+        m[:3, 3] = self.t
+        return m
+
+
+@dataclass(frozen=True)
+class PositionTrack:
+    t_ns: np.ndarray  # (K,) int64
+    xyz: np.ndarray  # (K, 3) metres, of the antenna (GNSS) or base_link (odometry)
+    datum: Datum | None
+
+
+@dataclass(frozen=True)
+class OrientationTrack:
+    t_ns: np.ndarray  # (K,)
+    rot: Rotation  # world <- sensor
+    gyro: np.ndarray | None  # (K, 3) rad/s in the sensor frame
+
+
+def read_gnss(msgs: Iterable[tuple[int, int, Any]], topic: str, report: IngestReport,
+              datum: Datum | None = None) -> PositionTrack:
+    """Valid fixes in ENU; fixes without a fix, NaN, out of order or jumping are skipped."""
+    t, lat, lon, alt = [], [], [], []
+    for _, _, msg in msgs:
+        if msg.status.status < 0:
+            report.add(f"{topic}: fixes without a fix (status < 0), skipped")
+            continue
+        if not np.isfinite([msg.latitude, msg.longitude, msg.altitude]).all():
+            report.add(f"{topic}: fixes with NaN, skipped")
+            continue
+        s = stamp_ns(msg)
+        if t and s <= t[-1]:
+            report.add(f"{topic}: fixes out of time order, skipped")
+            continue
+        t.append(s)
+        lat.append(msg.latitude)
+        lon.append(msg.longitude)
+        alt.append(msg.altitude)
+    if len(t) < 2:
+        raise OffroadDataError(f"{topic}: {len(t)} usable GNSS fix(es); at least 2 are needed")
+    if datum is None:
+        datum = Datum(lat[0], lon[0], alt[0])
+    enu = geodetic_to_enu(np.array(lat), np.array(lon), np.array(alt), datum.lat, datum.lon,
+                          datum.alt)
+    t_arr = np.array(t, dtype=np.int64)
+    keep = _drop_jumps(t_arr, enu)
+    if (~keep).any():
+        report.add(f"{topic}: fixes jumping faster than {MAX_SPEED:g} m/s, skipped",
+                   int((~keep).sum()))
+    gaps = np.diff(t_arr[keep]) > GAP_S * 1e9
+    if gaps.any():
+        report.add(f"{topic}: gaps longer than {GAP_S} s (bridged by interpolation)",
+                   int(gaps.sum()))
+    return PositionTrack(t_arr[keep], enu[keep], datum)
+
+
+def _drop_jumps(t_ns: np.ndarray, xyz: np.ndarray) -> np.ndarray:
+    keep = np.ones(len(t_ns), bool)
+    last = 0
+    for k in range(1, len(t_ns)):
+        dt = (t_ns[k] - t_ns[last]) * 1e-9
+        if np.linalg.norm(xyz[k, :2] - xyz[last, :2]) > MAX_SPEED * dt + 2.0:
+            keep[k] = False
+        else:
+            last = k
+    return keep
+
+
+def read_imu(msgs: Iterable[tuple[int, int, Any]], topic: str, report: IngestReport
+             ) -> OrientationTrack:
+    """IMU orientations (must be filled) and angular velocities."""
+    t, q, w = [], [], []
+    for index, _, msg in msgs:
+        o = msg.orientation
+        quat = np.array([o.x, o.y, o.z, o.w])
+        if msg.orientation_covariance[0] == -1 or not 0.5 < np.linalg.norm(quat) < 1.5:
+            raise OffroadDataError(
+                f"{topic} message {index}: the IMU carries no orientation; give an odometry "
+                "topic (--odom-topic) for the orientation"
+            )
+        s = stamp_ns(msg)
+        if t and s <= t[-1]:
+            report.add(f"{topic}: samples out of time order, skipped")
+            continue
+        t.append(s)
+        q.append(quat)
+        av = msg.angular_velocity
+        w.append([av.x, av.y, av.z])
+    if len(t) < 2:
+        raise OffroadDataError(f"{topic}: {len(t)} IMU sample(s); at least 2 are needed")
+    t_arr = np.array(t, dtype=np.int64)
+    gaps = np.diff(t_arr) > GAP_S * 1e9
+    if gaps.any():
+        report.add(f"{topic}: gaps longer than {GAP_S} s (bridged by SLERP)", int(gaps.sum()))
+    return OrientationTrack(t_arr, Rotation.from_quat(np.array(q)), np.array(w))
+
+
+def read_odometry(msgs: Iterable[tuple[int, int, Any]], topic: str, report: IngestReport
+                  ) -> tuple[PositionTrack, OrientationTrack]:
+    """Positions and orientations of nav_msgs/Odometry (its frame taken as the local world)."""
+    t, p, q = [], [], []
+    for _, _, msg in msgs:
+        s = stamp_ns(msg)
+        if t and s <= t[-1]:
+            report.add(f"{topic}: samples out of time order, skipped")
+            continue
+        pp, oo = msg.pose.pose.position, msg.pose.pose.orientation
+        t.append(s)
+        p.append([pp.x, pp.y, pp.z])
+        q.append([oo.x, oo.y, oo.z, oo.w])
+    if len(t) < 2:
+        raise OffroadDataError(f"{topic}: {len(t)} odometry message(s); at least 2 are needed")
+    t_arr = np.array(t, dtype=np.int64)
+    return (PositionTrack(t_arr, np.array(p), None),
+            OrientationTrack(t_arr, Rotation.from_quat(np.array(q)), None))
+
+
+class PoseStream:
+    """base_link in the world at any time, from a position and an orientation track."""
+
+    def __init__(self, positions: PositionTrack, orientations: OrientationTrack, *,
+                 position_frame: Extrinsic, orientation_frame: Extrinsic) -> None:
+        self.datum = positions.datum
+        self._ot = orientations.t_ns
+        self._t0 = int(orientations.t_ns[0])
+        base_rot = orientations.rot * orientation_frame.r.inv()  # world <- base
+        self._slerp = Slerp((orientations.t_ns - self._t0) * 1e-9, base_rot)
+        # Antenna (or odometry frame origin) -> base_link, with the orientation at each fix.
+        r_at = self.rotation(positions.t_ns)
+        self._pt = positions.t_ns
+        self._p = positions.xyz - r_at.apply(position_frame.t)
+        self._v = _smoothed_velocity(self._pt, self._p, window_s=1.0)
+        if orientations.gyro is not None:
+            gyro_base = orientation_frame.r.apply(orientations.gyro)
+            dt = np.diff(orientations.t_ns) * 1e-9
+            inc = 0.5 * (gyro_base[1:] + gyro_base[:-1]) * dt[:, None]
+            self._gyro_int = np.concatenate([np.zeros((1, 3)), np.cumsum(inc, axis=0)])
+        else:
+            self._gyro_int = None
+        self.start_ns = max(int(positions.t_ns[0]), int(orientations.t_ns[0]))
+        self.end_ns = min(int(positions.t_ns[-1]), int(orientations.t_ns[-1]))
+
+    def covers(self, t_ns: int) -> bool:
+        return self.start_ns <= t_ns <= self.end_ns
+
+    def rotation(self, t_ns: np.ndarray) -> Rotation:
+        s = (np.clip(np.asarray(t_ns), self._ot[0], self._ot[-1]) - self._t0) * 1e-9
+        return self._slerp(s)
+
+    def position(self, t_ns: np.ndarray) -> np.ndarray:
+        t = np.asarray(t_ns, dtype=np.float64)
+        return np.stack([np.interp(t, self._pt, self._p[:, k]) for k in range(3)], axis=-1)
+
+    def velocity(self, t_ns: np.ndarray) -> np.ndarray:
+        t = np.asarray(t_ns, dtype=np.float64)
+        return np.stack([np.interp(t, self._pt, self._v[:, k]) for k in range(3)], axis=-1)
+
+    def matrix(self, t_ns: int) -> np.ndarray:
+        """4x4 world <- base_link at one time."""
+        m = np.eye(4)
+        m[:3, :3] = self.rotation(np.array([t_ns])).as_matrix()[0]
+        m[:3, 3] = self.position(np.array([t_ns]))[0]
+        return m
+
+    def relative_motion(self, t0_ns: int, dt_s: np.ndarray) -> tuple[Rotation, np.ndarray]:
+        """base_link at t0 + dt expressed in base_link at t0: rotation and translation."""
+        t = t0_ns + np.asarray(dt_s) * 1e9
+        r0 = self.rotation(np.array([t0_ns]))[0]
+        if self._gyro_int is not None:
+            g = np.stack([np.interp(t, self._ot, self._gyro_int[:, k]) for k in range(3)], 1)
+            g0 = np.array([np.interp(t0_ns, self._ot, self._gyro_int[:, k]) for k in range(3)])
+            rel = Rotation.from_rotvec(g - g0)
+        else:
+            rel = r0.inv() * self.rotation(t)
+        v = self.velocity(np.array([t0_ns]))[0]
+        trans = r0.inv().apply(v)[None, :] * np.asarray(dt_s)[:, None]
+        return rel, trans
+
+
+def _smoothed_velocity(t_ns: np.ndarray, p: np.ndarray, window_s: float) -> np.ndarray:
+    """Velocity by a local least-squares line over +-window_s/2 (robust to white noise)."""
+    t = (t_ns - t_ns[0]) * 1e-9
+    v = np.zeros_like(p)
+    lo = np.searchsorted(t, t - window_s / 2)
+    hi = np.searchsorted(t, t + window_s / 2, side="right")
+    for k in range(len(t)):
+        a, b = lo[k], max(hi[k], lo[k] + 2)
+        b = min(b, len(t))
+        a = max(0, min(a, b - 2))
+        tt = t[a:b] - t[a:b].mean()
+        den = (tt * tt).sum()
+        if den > 0:
+            v[k] = (tt[:, None] * (p[a:b] - p[a:b].mean(0))).sum(0) / den
+    return v

@@ -1,0 +1,119 @@
+"""Registration: refine GNSS/IMU poses by scan-to-local-map ICP, anchored to GNSS.
+
+Each deskewed scan is voxel-downsampled and aligned point-to-plane (open3d) to a local map
+made of the last few registered scans, starting from the previous refined pose moved by the
+GNSS/IMU increment. ICP alone drifts slowly and GNSS alone jitters and wanders; the refined
+pose keeps ICP's shape and is pulled towards the GNSS/IMU pose with a time constant of
+``anchor_time`` seconds (translation and heading), so the map neither drifts nor jumps.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+from scipy.spatial.transform import Rotation
+
+
+@dataclass(frozen=True)
+class RegisterConfig:
+    enabled: bool = True
+    scan_voxel: float = 1.2  # metres, the source cloud for ICP and the local map
+    map_voxel: float = 0.4  # metres, the local map
+    map_scans: int = 12  # scans kept in the local map
+    target_every: int = 4  # the local map is rebuilt after this many scans
+    map_range: float = 35.0  # metres around the sensor kept in the local map and the source
+    max_correspondence: float = 0.5  # metres; a second stage, if any, uses a third of it
+    max_iterations: int = 20
+    normal_radius: float = 1.0  # metres, for the local map's normals
+    normal_neighbours: int = 10
+    stages: int = 1  # ICP passes; a second one at a third of the correspondence distance
+    anchor_time: float = 20.0  # seconds: time constant of the pull towards GNSS/IMU
+    min_fitness: float = 0.3  # below this the ICP result is discarded (GNSS/IMU increment kept)
+
+
+@dataclass(frozen=True)
+class Registration:
+    pose: np.ndarray  # (4, 4) world <- lidar, refined
+    fitness: float  # share of source points with a correspondence (0..1); nan: not run
+    rmse: float  # inlier RMS residual, metres; nan: not run
+    used_icp: bool
+
+
+def _yaw(m: np.ndarray) -> float:
+    return float(np.arctan2(m[1, 0], m[0, 0]))
+
+
+class Registrar:
+    """Keeps the local map and the anchor state between scans."""
+
+    def __init__(self, config: RegisterConfig | None = None) -> None:
+        self.config = config or RegisterConfig()
+        # Each entry: the downsampled points of one registered scan in the world frame.
+        self._map: deque[np.ndarray] = deque(maxlen=self.config.map_scans)
+        self._target: o3d.geometry.PointCloud | None = None
+        self._since_target = 0
+        self._prev_refined: np.ndarray | None = None
+        self._prev_prior: np.ndarray | None = None
+        self._prev_t: int | None = None
+
+    def register(self, points: np.ndarray, prior: np.ndarray, t_ns: int) -> Registration:
+        """Refine ``prior`` (4x4 world <- lidar from GNSS/IMU) for deskewed lidar points."""
+        cfg = self.config
+        r2 = points[:, 0] ** 2 + points[:, 1] ** 2
+        pts = points[(r2 < cfg.map_range**2) & (r2 > 9.0)]  # not the vehicle's own body
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+        source = cloud.voxel_down_sample(cfg.scan_voxel)
+        if self._prev_refined is None or not cfg.enabled:
+            refined, fitness, rmse, used = prior, np.nan, np.nan, False
+        else:
+            guess = self._prev_refined @ np.linalg.inv(self._prev_prior) @ prior
+            refined, fitness, rmse, used = self._icp(source, guess)
+            dt = (t_ns - self._prev_t) * 1e-9
+            refined = self._anchor(refined, prior, dt)
+        self._prev_refined, self._prev_prior, self._prev_t = refined, prior, t_ns
+        world = np.asarray(source.points) @ refined[:3, :3].T + refined[:3, 3]
+        self._map.append(world)
+        self._since_target += 1
+        if self._target is None or self._since_target >= cfg.target_every:
+            self._target = self._build_target()
+            self._since_target = 0
+        return Registration(refined, fitness, rmse, used)
+
+    def _build_target(self) -> o3d.geometry.PointCloud:
+        """The local map: the last scans merged on a fine voxel grid, with normals."""
+        cfg = self.config
+        target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.concatenate(self._map)))
+        target = target.voxel_down_sample(cfg.map_voxel)
+        target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(
+            radius=cfg.normal_radius, max_nn=cfg.normal_neighbours))
+        return target
+
+    def _icp(self, source: o3d.geometry.PointCloud, guess: np.ndarray
+             ) -> tuple[np.ndarray, float, float, bool]:
+        cfg = self.config
+        target = self._target
+        est = o3d.pipelines.registration.TransformationEstimationPointToPlane()
+        crit = o3d.pipelines.registration.ICPConvergenceCriteria(
+            relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.max_iterations)
+        pose = guess
+        result = None
+        for dist in (cfg.max_correspondence, cfg.max_correspondence / 3)[: cfg.stages]:
+            result = o3d.pipelines.registration.registration_icp(source, target, dist, pose,
+                                                                 est, crit)
+            pose = np.asarray(result.transformation)
+        if result is None or result.fitness < cfg.min_fitness:
+            return guess, float(result.fitness if result else np.nan), np.nan, False
+        return pose.copy(), float(result.fitness), float(result.inlier_rmse), True
+
+    def _anchor(self, refined: np.ndarray, prior: np.ndarray, dt: float) -> np.ndarray:
+        """Pull translation and heading a little towards the GNSS/IMU prior."""
+        gain = min(1.0, max(dt, 0.0) / self.config.anchor_time)
+        out = refined.copy()
+        out[:3, 3] += gain * (prior[:3, 3] - refined[:3, 3])
+        dyaw = (_yaw(prior) - _yaw(refined) + np.pi) % (2 * np.pi) - np.pi
+        rot = Rotation.from_euler("z", gain * dyaw).as_matrix()
+        out[:3, :3] = rot @ refined[:3, :3]
+        return out
