@@ -213,16 +213,19 @@ def decode_scan(msg: Any, index: int, topic: str) -> Scan:
                                    f"(fields: {', '.join(names)})")
     xyz = np.empty((len(pts), 3))
     xyz[:, 0], xyz[:, 1], xyz[:, 2] = pts["x"], pts["y"], pts["z"]
-    ok = np.isfinite(xyz).all(axis=1)
+    # One pass finds NaN and inf in any coordinate (inf - inf is NaN too).
+    ok = np.isfinite(pts["x"] + pts["y"] + pts["z"])
+    dropped = len(ok) - int(np.count_nonzero(ok))
     stamp = stamp_ns(msg)
     time = None
     for name, scale in _TIME_FIELDS:
         if name in names:
-            time = pts[name].astype(np.float64) * scale
-            if time.size and np.nanmedian(time) > 1e6:  # absolute seconds: make relative
-                time = time - stamp * 1e-9
+            time = pts[name].astype(np.float64)
+            if scale != 1.0:
+                time *= scale
+            if time.size and abs(time[time.size // 2]) > 1e6:  # absolute seconds: relative
+                time -= stamp * 1e-9
             break
-    dropped = int((~ok).sum())
     if dropped:
         xyz = xyz[ok]
     sel = (lambda a: a[ok]) if dropped else (lambda a: a)

@@ -12,3 +12,7 @@ echo "== offroad-data simulate (a fresh 3 s drive through pits, ROS2)"
 offroad-data simulate --out out/pits_ros2 --scenario negative-obstacles --duration 3 \
   --scan-rate 2 --format ros2 --seed 1 --overwrite --quiet
 offroad-data inspect out/pits_ros2
+echo
+echo "== offroad-data map --bag sample_data/sample.bag"
+offroad-data map --bag sample_data/sample.bag --out out/sample_map --overwrite --quiet
+head -3 out/sample_map/poses.tum

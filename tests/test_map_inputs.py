@@ -329,3 +329,44 @@ def test_real_hdl64_scans_decode_and_map_a_flat_road(tmp_path):
     resid = patch[ok] - A @ coef
     assert np.sqrt(np.mean(resid**2)) < 0.04
     assert abs(np.median(patch[ok])) < 0.3  # the road lies at the ground below base_link
+
+
+def test_odometry_can_replace_gnss_and_imu(tmp_path):
+    """nav_msgs/Odometry as the only pose source: positions and orientations from it."""
+    path = tmp_path / "odom.bag"
+    sink = BagSink(path, "ros1", "none")
+    sink.add_topic("/odom", "nav_msgs/msg/Odometry")
+    sink.add_topic("/velodyne_points", "sensor_msgs/msg/PointCloud2")
+    t = sink.types
+    for k in range(21):
+        stamp = T0 + k * 100_000_000
+        pose = t["geometry_msgs/msg/PoseWithCovariance"](
+            pose=t["geometry_msgs/msg/Pose"](
+                position=t["geometry_msgs/msg/Point"](x=0.2 * k, y=0.0, z=0.0),
+                orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)),
+            covariance=np.zeros(36))
+        twist = t["geometry_msgs/msg/TwistWithCovariance"](
+            twist=t["geometry_msgs/msg/Twist"](
+                linear=t["geometry_msgs/msg/Vector3"](x=2.0, y=0.0, z=0.0),
+                angular=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)),
+            covariance=np.zeros(36))
+        sink.write("/odom", stamp, t["nav_msgs/msg/Odometry"](
+            header=sink.header(stamp, "odom", "/odom"), child_frame_id="base_link",
+            pose=pose, twist=twist))
+        if k % 5 == 0:
+            sink.write("/velodyne_points", stamp, sink.pointcloud2(
+                stamp, "base_link", "/velodyne_points", _cloud(rng=np.random.default_rng(k))))
+    sink.close()
+    result = build_map([path], MapConfig())
+    assert len(result.records) == 5
+    xs = [r.prior[0, 3] for r in result.records]
+    assert np.allclose(xs, [0.0, 1.0, 2.0, 3.0, 4.0], atol=1e-9)
+
+
+def test_ros2_mcap_bags_map(tmp_path):
+    out = tmp_path / "m2"
+    r = CliRunner().invoke(main, ["simulate", "--out", str(out), "--format", "ros2", "--storage",
+                                  "mcap", "--duration", "0.6", "--scan-rate", "5", "--quiet"])
+    assert r.exit_code == 0, r.output
+    result = build_map([out], MapConfig(datum=DATUM))
+    assert len(result.records) == 3 and result.heightmap.chunks > 0
