@@ -62,11 +62,13 @@ class Registrar:
     def register(self, points: np.ndarray, prior: np.ndarray, t_ns: int) -> Registration:
         """Refine ``prior`` (4x4 world <- lidar from GNSS/IMU) for deskewed lidar points."""
         cfg = self.config
+        if not cfg.enabled:
+            return Registration(prior, np.nan, np.nan, False)
         r2 = points[:, 0] ** 2 + points[:, 1] ** 2
         pts = points[(r2 < cfg.map_range**2) & (r2 > 9.0)]  # not the vehicle's own body
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
         source = cloud.voxel_down_sample(cfg.scan_voxel)
-        if self._prev_refined is None or not cfg.enabled:
+        if self._prev_refined is None:
             refined, fitness, rmse, used = prior, np.nan, np.nan, False
         else:
             guess = self._prev_refined @ np.linalg.inv(self._prev_prior) @ prior
