@@ -1,0 +1,105 @@
+"""Demonstrations on the lattice: the lattice path nearest to a continuous trajectory.
+
+The projection is a shortest path over lattice states (row, col, orientation) from the start
+state (the cell and nearest orientation where the trajectory enters the grid) to the goal
+cell (where it leaves, any orientation). Each step costs its length in cells plus
+``weight`` times the squared distance (in cells) of the cell it enters from the trajectory,
+and backward steps cost ``backward_penalty`` more, so the path follows the trajectory as
+closely as the lattice allows and is always kinematically feasible. Solved by dynamic
+programming (Bellman-Ford sweeps over shifted arrays, stopped when nothing changes).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from offroad_data.errors import OffroadDataError
+from offroad_data.lattice import Lattice
+
+BIG = 1e18
+
+
+def distance_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Euclidean distance from each of (P, 2) points to the polyline (K, 2)."""
+    if len(line) == 1:
+        return np.linalg.norm(points - line[0], axis=1)
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    den = np.maximum((ab * ab).sum(1), 1e-12)
+    out = np.full(len(points), np.inf)
+    for k0 in range(0, len(points), 4096):
+        p = points[k0:k0 + 4096]
+        t = np.clip(((p[:, None, :] - a[None]) * ab[None]).sum(-1) / den[None], 0.0, 1.0)
+        proj = a[None] + t[..., None] * ab[None]
+        out[k0:k0 + 4096] = np.sqrt(((p[:, None, :] - proj) ** 2).sum(-1)).min(1)
+    return out
+
+
+def project_to_lattice(trajectory: np.ndarray, shape: tuple[int, int], lattice: Lattice, *,
+                       weight: float = 4.0, backward_penalty: float = 20.0,
+                       margin: int = 6) -> np.ndarray:
+    """Lattice path (L, 3) of [row, col, orientation] nearest to the trajectory.
+
+    ``trajectory`` is (K, 2) continuous grid coordinates (col, row), cell [r, c] covering
+    col in [c, c+1), row in [r, r+1); its first and last points must lie inside the grid.
+    """
+    traj = np.asarray(trajectory, dtype=np.float64)
+    h, w = shape
+    if len(traj) < 2:
+        raise OffroadDataError("a trajectory needs at least 2 points to be projected")
+    start_cell = np.floor(traj[0, ::-1]).astype(int)
+    goal_cell = np.floor(traj[-1, ::-1]).astype(int)
+    for name, cell in (("start", start_cell), ("goal", goal_cell)):
+        if not (0 <= cell[0] < h and 0 <= cell[1] < w):
+            raise OffroadDataError(f"the trajectory's {name} {cell.tolist()} is outside the "
+                                   f"{h} x {w} grid")
+    # Work on the trajectory's bounding box plus a margin (the path never strays far).
+    r0 = max(0, int(np.floor(traj[:, 1].min())) - margin)
+    r1 = min(h, int(np.ceil(traj[:, 1].max())) + margin + 1)
+    c0 = max(0, int(np.floor(traj[:, 0].min())) - margin)
+    c1 = min(w, int(np.ceil(traj[:, 0].max())) + margin + 1)
+    hh, ww = r1 - r0, c1 - c0
+    rr, cc = np.meshgrid(np.arange(r0, r1) + 0.5, np.arange(c0, c1) + 0.5, indexing="ij")
+    d = distance_to_polyline(np.stack([cc.ravel(), rr.ravel()], 1), traj).reshape(hh, ww)
+    cell_cost = weight * d * d
+    m, n = lattice.n_orientations, lattice.n_actions
+    step_len = np.hypot(lattice.offsets[..., 0], lattice.offsets[..., 1])
+    step_cost = step_len + np.where(lattice.backward[None, :], backward_penalty, 0.0)
+    # cost-to-go J[j, r, c], indexed as J[orientation, row, col] in the box.
+    J = np.full((m, hh, ww), BIG)
+    gr, gc = goal_cell[0] - r0, goal_cell[1] - c0
+    J[:, gr, gc] = 0.0
+    for _ in range(4 * (hh + ww) + 50):
+        new = J.copy()
+        for j in range(m):
+            for i in range(n):
+                dr, dc = lattice.offsets[j, i]
+                g = lattice.next_orientation[j, i]
+                # From (r, c) to (r + dr, c + dc): valid where both are in the box.
+                src = (slice(max(0, -dr), hh - max(0, dr)), slice(max(0, -dc), ww - max(0, dc)))
+                dst = (slice(max(0, dr), hh - max(0, -dr)), slice(max(0, dc), ww - max(0, -dc)))
+                cand = J[g][dst] + cell_cost[dst] + step_cost[j, i]
+                np.minimum(new[j][src], cand, out=new[j][src])
+        new[:, gr, gc] = 0.0
+        if np.array_equal(new, J):
+            break
+        J = new
+    drow, dcol = traj[min(len(traj) - 1, 3), 1] - traj[0, 1], traj[min(len(traj) - 1, 3), 0] - traj[0, 0]
+    state = (int(start_cell[0]), int(start_cell[1]), lattice.heading_orientation(drow, dcol))
+    if J[state[2], state[0] - r0, state[1] - c0] >= BIG / 2:
+        raise OffroadDataError("no lattice path joins the trajectory's start and goal")
+    path = [state]
+    for _ in range(4 * hh * ww):
+        r, c, j = path[-1]
+        if (r, c) == (goal_cell[0], goal_cell[1]):
+            break
+        best, best_val = None, np.inf
+        for i in range(n):
+            nr, nc, g = lattice.step((r, c, j), i)
+            if not (r0 <= nr < r1 and c0 <= nc < c1):
+                continue
+            val = J[g, nr - r0, nc - c0] + cell_cost[nr - r0, nc - c0] + step_cost[j, i]
+            if val < best_val - 1e-12:
+                best, best_val = (nr, nc, g), val
+        path.append(best)
+    return np.array(path, dtype=np.int64)
