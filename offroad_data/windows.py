@@ -1,0 +1,101 @@
+"""Scene windows: heading-up 100 x 100 grids at 0.25 m cut along the driven trajectory.
+
+Every ``spacing`` metres of travel a window is anchored where the vehicle is: it faces the
+vehicle's heading (up on the picture), the vehicle enters it ``entry_margin`` metres above the
+middle of its bottom edge, and it reaches ``size * resolution`` metres ahead. The trajectory
+piece is the run of the path inside the grid that holds the anchor: from where it enters
+(through the bottom edge, just behind the anchor) to where it first leaves; the start is its
+first point (with the heading), the goal its last. ``T_world_grid`` maps continuous grid
+coordinates (col, row, 1) to world (x, y, 1); cell [r, c] covers col in [c, c + 1) and row in
+[r, r + 1), row 0 at the top (ahead).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class WindowConfig:
+    size: int = 100  # cells a side
+    resolution: float = 0.25  # metres a cell
+    spacing: float = 5.0  # metres of travel between window anchors
+    entry_margin: float = 1.0  # metres between the entry point and the bottom edge
+    heading_ahead: float = 3.0  # metres of path over which the entry heading is measured
+    min_length: float = 5.0  # metres of path a window needs inside it
+
+
+@dataclass(frozen=True)
+class WindowGeometry:
+    index: int
+    t_enter_ns: int
+    T_world_grid: np.ndarray  # (3, 3)
+    trajectory: np.ndarray  # (K, 2) continuous grid coordinates (col, row)
+    t_ns: np.ndarray  # (K,) times of the trajectory points
+    heading: float  # world heading at entry, radians counter-clockwise from east
+
+
+def window_transform(entry_xy: np.ndarray, heading: float, cfg: WindowConfig) -> np.ndarray:
+    """T_world_grid of a heading-up window entered at ``entry_xy`` with ``heading``."""
+    res, n = cfg.resolution, cfg.size
+    fwd = np.array([np.cos(heading), np.sin(heading)])
+    right = np.array([fwd[1], -fwd[0]])
+    # (col, row) = (n / 2, n - margin / res) is the entry point; row grows backwards.
+    origin = entry_xy - (n / 2) * res * right + (n * res - cfg.entry_margin) * fwd
+    return np.array([[res * right[0], -res * fwd[0], origin[0]],
+                     [res * right[1], -res * fwd[1], origin[1]],
+                     [0.0, 0.0, 1.0]])
+
+
+def world_to_grid(T: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """World (N, 2) -> continuous grid (N, 2) as (col, row)."""
+    inv = np.linalg.inv(T)
+    xy = np.asarray(xy, dtype=np.float64)
+    return xy @ inv[:2, :2].T + inv[:2, 2]
+
+
+def grid_to_world(T: np.ndarray, colrow: np.ndarray) -> np.ndarray:
+    colrow = np.asarray(colrow, dtype=np.float64)
+    return colrow @ T[:2, :2].T + T[:2, 2]
+
+
+def cell_centers_world(T: np.ndarray, size: int) -> np.ndarray:
+    """World (size * size, 2) of every cell centre, row-major."""
+    rr, cc = np.meshgrid(np.arange(size) + 0.5, np.arange(size) + 0.5, indexing="ij")
+    return grid_to_world(T, np.stack([cc.ravel(), rr.ravel()], 1))
+
+
+def cut_windows(t_ns: np.ndarray, xy: np.ndarray, cfg: WindowConfig | None = None
+                ) -> list[WindowGeometry]:
+    """Windows along a densely sampled path (t_ns (K,), xy (K, 2) in the world)."""
+    cfg = cfg or WindowConfig()
+    step = np.hypot(*np.diff(xy, axis=0).T)
+    dist = np.concatenate([[0.0], np.cumsum(step)])
+    out: list[WindowGeometry] = []
+    anchor = cfg.entry_margin  # so that the first window, too, is entered through its edge
+    while anchor + cfg.min_length <= dist[-1]:
+        k = int(np.searchsorted(dist, anchor))
+        ahead = int(np.searchsorted(dist, dist[k] + cfg.heading_ahead))
+        ahead = min(ahead, len(xy) - 1)
+        dv = xy[ahead] - xy[k]
+        if np.hypot(*dv) > 1e-6:
+            heading = float(np.arctan2(dv[1], dv[0]))
+            T = window_transform(xy[k], heading, cfg)
+            g = world_to_grid(T, xy)
+            n = cfg.size
+            inside = (g[:, 0] >= 0) & (g[:, 0] < n) & (g[:, 1] >= 0) & (g[:, 1] < n)
+            # The contiguous run of path inside the grid that holds the anchor: from where the
+            # path enters (through the bottom edge, just behind the anchor) to where it leaves.
+            first = k
+            while first > 0 and inside[first - 1]:
+                first -= 1
+            last = k
+            while last + 1 < len(inside) and inside[last + 1]:
+                last += 1
+            if inside[k] and dist[last] - dist[k] >= cfg.min_length:
+                out.append(WindowGeometry(len(out), int(t_ns[first]), T, g[first:last + 1],
+                                          np.asarray(t_ns[first:last + 1]), heading))
+        anchor += cfg.spacing
+    return out
