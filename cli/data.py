@@ -123,14 +123,90 @@ def map_command(bags: tuple[Path, ...], out: Path, lidar_topic: str | None,
 
 
 @main.command()
+@click.option("--bag", "bags", required=True, multiple=True, type=click.Path(path_type=Path),
+              help="A ROS1 .bag or a ROS2 bag folder; repeat for several drives.")
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="Dataset folder.")
+@click.option("--map", "map_mode", type=click.Choice(["online", "full"]), default="online",
+              help="Window content as seen on entering (online) or from the whole drive.")
+@click.option("--spacing", type=click.FloatRange(min=0.5), default=5.0,
+              help="Metres of travel between windows.")
+@click.option("--no-register", is_flag=True, help="Keep the GNSS/IMU poses (no ICP).")
+@click.option("--overwrite", is_flag=True, help="Replace an existing dataset.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def build(bags: tuple[Path, ...], out: Path, map_mode: str, spacing: float, no_register: bool,
+          overwrite: bool, quiet: bool) -> None:
+    """Scene windows with the expert's demonstrations, as Parquet shards."""
+    from offroad_data.build import BuildConfig, build_dataset
+    from offroad_data.mapping import MapConfig
+    from offroad_data.register import RegisterConfig
+    from offroad_data.scenes import SceneConfig
+    from offroad_data.windows import WindowConfig
+
+    cfg = BuildConfig(map=MapConfig(register=RegisterConfig(enabled=not no_register)),
+                      scenes=SceneConfig(windows=WindowConfig(spacing=spacing),
+                                         map_mode=map_mode))
+    try:
+        summary = build_dataset(list(bags), out, cfg, overwrite=overwrite, progress=not quiet)
+    except OffroadDataError as err:
+        _fail(err)
+    tags = ", ".join(f"{k} {v}" for k, v in sorted(summary.by_tag.items())) or "none"
+    click.echo(f"wrote {summary.scenes} scenes from {len(summary.bags)} bag(s) to {out} "
+               f"(tags: {tags})")
+    for why, n in sorted(summary.skipped.items()):
+        click.echo(f"  windows skipped, {why}: {n}")
+
+
+@main.command()
+@click.argument("folder", type=click.Path(path_type=Path))
+def validate(folder: Path) -> None:
+    """Check a dataset whole: info.json, every shard's schema, lattice and checksums."""
+    from offroad_data.datasetinfo import validate_dataset
+
+    try:
+        report = validate_dataset(folder)
+    except OffroadDataError as err:
+        _fail(err)
+    click.echo(report)
+
+
+@main.command()
+@click.argument("folder", type=click.Path(path_type=Path))
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="PNG to write.")
+@click.option("--scene", "scene_id", default=None, help="One scene by id.")
+@click.option("--grid", default="4x4", help="Contact sheet of ROWSxCOLS scenes.")
+def render(folder: Path, out: Path, scene_id: str | None, grid: str) -> None:
+    """Draw a scene (or a contact sheet): height map, trajectory, lattice path, obstacles."""
+    from offroad_data.render import render_dataset
+
+    try:
+        rows, cols = (int(v) for v in grid.lower().split("x"))
+    except ValueError:
+        _fail(OffroadDataError(f"--grid must look like 4x4, got {grid!r}"))
+    try:
+        render_dataset(folder, out, scene_id=scene_id, grid=(rows, cols))
+    except OffroadDataError as err:
+        _fail(err)
+    click.echo(f"picture: {out}")
+
+
+@main.command()
 @click.argument("path", type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
 @click.option("--png", type=click.Path(path_type=Path), default=None,
               help="Also draw the drive (ground truth and LiDAR points) to this PNG.")
 def inspect(path: Path, as_json: bool, png: Path | None) -> None:
-    """Summarise a bag: topics, rates, point-cloud layout and its ground truth."""
+    """Summarise a dataset folder, or a bag: topics, rates, point-cloud layout, ground truth."""
     from offroad_data.baginfo import bag_info, format_bag_info
 
+    if (path / "info.json").exists() or (path.is_dir() and (path / "data").is_dir()):
+        from offroad_data.datasetinfo import dataset_summary, format_dataset_summary
+
+        try:
+            summary = dataset_summary(path)
+        except OffroadDataError as err:
+            _fail(err)
+        click.echo(json.dumps(summary, indent=2) if as_json else format_dataset_summary(summary))
+        return
     try:
         info = bag_info(path)
         if png is not None:

@@ -80,6 +80,22 @@ class MapResult:
     report: IngestReport
     timings: dict[str, float]
     bag_seconds: float
+    stream: PoseStream | None = None
+
+    def dense_trajectory(self, step_s: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
+        """base_link positions every ``step_s`` from the first scan to the end of the pose
+        stream: the GNSS/IMU stream corrected by the registration (refined minus prior,
+        interpolated between scans, held after the last one).
+        """
+        t_scan = np.array([r.stamp_ns for r in self.records], dtype=np.int64)
+        fix = np.array([r.pose[:3, 3] - r.prior[:3, 3] for r in self.records])
+        end = self.stream.end_ns if self.stream is not None else int(t_scan[-1])
+        t = np.arange(t_scan[0], end + 1, int(step_s * 1e9), dtype=np.int64)
+        if len(t) < 2 or self.stream is None:
+            return t_scan, np.array([r.pose[:3, 3] for r in self.records])
+        p = self.stream.position(t)
+        corr = np.stack([np.interp(t, t_scan, fix[:, k]) for k in range(3)], 1)
+        return t, p + corr
 
 
 def build_map(bags: Sequence[str | Path], config: MapConfig | None = None, *,
@@ -165,7 +181,8 @@ def build_map(bags: Sequence[str | Path], config: MapConfig | None = None, *,
         raise OffroadDataError(f"{topics.lidar}: no cloud could be placed (see the summary: "
                                f"{'; '.join(report.lines()) or 'none'})")
     topics_info = {**asdict(topics), "frames": frames}
-    return MapResult(records, heightmap, stream.datum, topics_info, report, timings, bag_seconds)
+    return MapResult(records, heightmap, stream.datum, topics_info, report, timings, bag_seconds,
+                     stream)
 
 
 def read_side_topics(reader: Any, topics: Any) -> dict[str, list]:

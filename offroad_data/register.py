@@ -1,10 +1,12 @@
 """Registration: refine GNSS/IMU poses by scan-to-local-map ICP, anchored to GNSS.
 
-Each deskewed scan is voxel-downsampled and aligned point-to-plane (open3d) to a local map
-made of the last few registered scans, starting from the previous refined pose moved by the
-GNSS/IMU increment. ICP alone drifts slowly and GNSS alone jitters and wanders; the refined
-pose keeps ICP's shape and is pulled towards the GNSS/IMU pose with a time constant of
-``anchor_time`` seconds (translation and heading), so the map neither drifts nor jumps.
+Each deskewed scan is voxel-downsampled (open3d) and aligned point-to-plane to a local map of
+the last few registered scans (normals by open3d, correspondences by a KD-tree, Gauss-Newton
+steps in numpy: one thread, so the same bag always gives the same poses), starting from the
+previous refined pose moved by the GNSS/IMU increment. ICP alone drifts slowly and GNSS alone
+jitters and wanders; the refined pose keeps ICP's shape and is pulled towards the GNSS/IMU
+pose with a time constant of ``anchor_time`` seconds (translation and heading), so the map
+neither drifts nor jumps.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import open3d as o3d
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 
@@ -25,11 +28,10 @@ class RegisterConfig:
     map_scans: int = 12  # scans kept in the local map
     target_every: int = 4  # the local map is rebuilt after this many scans
     map_range: float = 35.0  # metres around the sensor kept in the local map and the source
-    max_correspondence: float = 0.5  # metres; a second stage, if any, uses a third of it
-    max_iterations: int = 20
+    max_correspondence: float = 0.5  # metres
+    max_iterations: int = 10
     normal_radius: float = 1.0  # metres, for the local map's normals
     normal_neighbours: int = 10
-    stages: int = 1  # ICP passes; a second one at a third of the correspondence distance
     anchor_time: float = 20.0  # seconds: time constant of the pull towards GNSS/IMU
     min_fitness: float = 0.3  # below this the ICP result is discarded (GNSS/IMU increment kept)
 
@@ -53,7 +55,7 @@ class Registrar:
         self.config = config or RegisterConfig()
         # Each entry: the downsampled points of one registered scan in the world frame.
         self._map: deque[np.ndarray] = deque(maxlen=self.config.map_scans)
-        self._target: o3d.geometry.PointCloud | None = None
+        self._target: tuple[cKDTree, np.ndarray, np.ndarray] | None = None
         self._since_target = 0
         self._prev_refined: np.ndarray | None = None
         self._prev_prior: np.ndarray | None = None
@@ -84,31 +86,47 @@ class Registrar:
             self._since_target = 0
         return Registration(refined, fitness, rmse, used)
 
-    def _build_target(self) -> o3d.geometry.PointCloud:
+    def _build_target(self) -> tuple[cKDTree, np.ndarray, np.ndarray]:
         """The local map: the last scans merged on a fine voxel grid, with normals."""
         cfg = self.config
-        target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.concatenate(self._map)))
-        target = target.voxel_down_sample(cfg.map_voxel)
-        target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.concatenate(self._map)))
+        cloud = cloud.voxel_down_sample(cfg.map_voxel)
+        cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(
             radius=cfg.normal_radius, max_nn=cfg.normal_neighbours))
-        return target
+        points = np.asarray(cloud.points).copy()
+        return cKDTree(points), points, np.asarray(cloud.normals).copy()
 
     def _icp(self, source: o3d.geometry.PointCloud, guess: np.ndarray
              ) -> tuple[np.ndarray, float, float, bool]:
+        """Point-to-plane ICP by Gauss-Newton with Cauchy weights (deterministic: one thread)."""
         cfg = self.config
-        target = self._target
-        est = o3d.pipelines.registration.TransformationEstimationPointToPlane()
-        crit = o3d.pipelines.registration.ICPConvergenceCriteria(
-            relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.max_iterations)
-        pose = guess
-        result = None
-        for dist in (cfg.max_correspondence, cfg.max_correspondence / 3)[: cfg.stages]:
-            result = o3d.pipelines.registration.registration_icp(source, target, dist, pose,
-                                                                 est, crit)
-            pose = np.asarray(result.transformation)
-        if result is None or result.fitness < cfg.min_fitness:
-            return guess, float(result.fitness if result else np.nan), np.nan, False
-        return pose.copy(), float(result.fitness), float(result.inlier_rmse), True
+        tree, tgt, normals = self._target
+        src = np.asarray(source.points)
+        pose = guess.copy()
+        scale = cfg.max_correspondence / 3
+        fitness, rmse = np.nan, np.nan
+        for _ in range(cfg.max_iterations):
+            p = src @ pose[:3, :3].T + pose[:3, 3]
+            dist, idx = tree.query(p, distance_upper_bound=cfg.max_correspondence)
+            ok = np.isfinite(dist)
+            fitness = float(ok.mean()) if len(ok) else 0.0
+            if ok.sum() < 30:
+                break
+            p, q, n = p[ok], tgt[idx[ok]], normals[idx[ok]]
+            rmse = float(np.sqrt(np.mean(dist[ok] ** 2)))
+            r = ((p - q) * n).sum(1)
+            c = pose[:3, 3]
+            jac = np.hstack([np.cross(p - c, n), n])  # d r / d (rotation about c, translation)
+            w = 1.0 / (1.0 + (r / scale) ** 2)
+            step = -np.linalg.solve(jac.T @ (w[:, None] * jac) + 1e-9 * np.eye(6), jac.T @ (w * r))
+            rot = Rotation.from_rotvec(step[:3]).as_matrix()
+            pose[:3, :3] = rot @ pose[:3, :3]
+            pose[:3, 3] = rot @ (pose[:3, 3] - c) + c + step[3:]
+            if np.linalg.norm(step) < 1e-6:
+                break
+        if not fitness >= cfg.min_fitness:
+            return guess, fitness, np.nan, False
+        return pose, fitness, rmse, True
 
     def _anchor(self, refined: np.ndarray, prior: np.ndarray, dt: float) -> np.ndarray:
         """Pull translation and heading a little towards the GNSS/IMU prior."""

@@ -1,0 +1,183 @@
+"""``offroad-data build``: bags -> mapped drives -> scene windows with demonstrations -> shards.
+
+    for each bag: map it (ingest, poses, deskew, registration, height map), cutting windows
+    as the vehicle enters them -> trajectory pieces and their lattice paths -> labels (the
+    simulator's ground truth where the bag has it) and tags -> one dataset of Parquet shards
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from offroad_data.errors import OffroadDataError
+from offroad_data.lattice import Lattice
+from offroad_data.mapping import MapConfig, build_map
+from offroad_data.scenes import CHANNELS, Scene, SceneConfig, WindowCutter, assemble_scenes
+from offroad_data.shards import SceneRow, write_dataset
+from offroad_data.sim.truth import read_truth_info, truth_dir_for
+from offroad_data.windows import cell_centers_world
+
+TRUTH_LABELS = ("negative_obstacle_truth", "positive_obstacle_truth", "road_truth")
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    map: MapConfig = field(default_factory=MapConfig)
+    scenes: SceneConfig = field(default_factory=SceneConfig)
+    shard_size: int = 64
+
+
+@dataclass
+class BuildSummary:
+    scenes: int = 0
+    by_tag: dict[str, int] = field(default_factory=dict)
+    skipped: dict[str, int] = field(default_factory=dict)
+    bags: list[str] = field(default_factory=list)
+
+
+def sha256_of(path: Path) -> str:
+    """sha256 of a file, or of a bag folder's files in name order."""
+    h = hashlib.sha256()
+    files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
+    for f in files:
+        with open(f, "rb") as fh:
+            for block in iter(lambda fh=fh: fh.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()
+
+
+def _truth_offset(bag: Path, result: Any):
+    """t_ns -> (dx, dy): true minus estimated base_link position, interpolated in time.
+
+    The estimated map sits where GNSS put it, a slowly drifting bias away from the truth;
+    truth labels are moved by this offset so that they land on the mapped features.
+    """
+    import pandas as pd
+
+    poses = pd.read_parquet(truth_dir_for(bag) / "poses.parquet")
+    t = np.array([r.stamp_ns for r in result.records], dtype=np.float64)
+    est = np.array([r.pose[:2, 3] for r in result.records])
+    tt = poses["t_ns"].to_numpy(dtype=np.float64)
+    true = np.stack([np.interp(t, tt, poses["x"]), np.interp(t, tt, poses["y"])], 1)
+    diff = true - est
+
+    def at(t_ns: float) -> np.ndarray:
+        return np.array([np.interp(t_ns, t, diff[:, 0]), np.interp(t_ns, t, diff[:, 1])])
+
+    return at
+
+
+def _truth_labels(bag: Path, T: np.ndarray, size: int,
+                  offset: np.ndarray | None = None) -> np.ndarray | None:
+    folder = truth_dir_for(bag)
+    if not (folder / "truth.json").exists():
+        return None
+    info = read_truth_info(folder)
+    tt = np.asarray(info["grid"]["T_world_grid"])
+    with np.load(folder / "grid.npz") as z:
+        grids = [z["negative_obstacles"], z["positive_obstacles"], z["road"]]
+    xy = cell_centers_world(T, size)
+    if offset is not None:
+        xy = xy + offset
+    col = np.floor((xy[:, 0] - tt[0, 2]) / tt[0, 0]).astype(int)
+    row = np.floor((xy[:, 1] - tt[1, 2]) / tt[1, 1]).astype(int)
+    h, w = grids[0].shape
+    ok = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    out = np.zeros((len(grids), size * size), np.uint8)
+    for k, g in enumerate(grids):
+        out[k, ok] = g[row[ok], col[ok]]
+    return out.reshape(len(grids), size, size)
+
+
+def _truth_datum(bag: Path) -> tuple[float, float, float] | None:
+    folder = truth_dir_for(bag)
+    if not (folder / "truth.json").exists():
+        return None
+    d = json.loads((folder / "truth.json").read_text())["datum"]
+    return d["lat"], d["lon"], d["alt"]
+
+
+def build_dataset(bags: Sequence[str | Path], out: str | Path, config: BuildConfig | None = None,
+                  *, overwrite: bool = False, progress: bool = False) -> BuildSummary:
+    """Build one dataset from the bags (each a ROS1 .bag file or a ROS2 folder)."""
+    cfg = config or BuildConfig()
+    out = Path(out)
+    lattice = Lattice.kinematic()
+    summary = BuildSummary()
+    rows: list[SceneRow] = []
+    sources = []
+    has_truth = [truth_dir_for(Path(b)).joinpath("truth.json").exists() for b in bags]
+    if any(has_truth) and not all(has_truth):
+        raise OffroadDataError("some bags have simulator ground truth and some do not; build "
+                               "them into separate datasets")
+    labels = list(TRUTH_LABELS) if has_truth and all(has_truth) else []
+    for bag in map(Path, bags):
+        digest = sha256_of(bag)
+        sources.append({"bag": str(bag), "sha256": digest})
+        summary.bags.append(str(bag))
+        map_cfg = cfg.map
+        datum = _truth_datum(bag)
+        if datum is not None and map_cfg.datum is None:
+            map_cfg = replace(map_cfg, datum=datum)
+        cutter = WindowCutter(cfg.scenes)
+        result = build_map([bag], map_cfg, progress=progress, on_scan=cutter)
+
+        def skip(why: str, bag: Path = bag) -> None:
+            summary.skipped[why] = summary.skipped.get(why, 0) + 1
+
+        scenes = assemble_scenes(result, cutter, lattice, skip)
+        rmse = np.array([r.rmse for r in result.records], dtype=float)
+        stem = bag.name.removesuffix(".bag")
+        offset = _truth_offset(bag, result) if labels else None
+        for sc in scenes:
+            rows.append(_row(sc, bag, stem, digest, labels, rmse, offset))
+    for r in rows:
+        for t in r.tags:
+            summary.by_tag[t] = summary.by_tag.get(t, 0) + 1
+    summary.scenes = len(rows)
+    if not rows:
+        raise OffroadDataError(f"no scene could be cut from {', '.join(summary.bags)} "
+                               f"(skipped: {summary.skipped or 'none'})")
+    write_dataset(out, rows, channels=list(CHANNELS), labels=labels, lattice=lattice,
+                  resolution=cfg.scenes.windows.resolution, shard_size=cfg.shard_size,
+                  overwrite=overwrite,
+                  provenance={"sources": sources, "config": _jsonable(asdict(cfg)),
+                              "skipped": summary.skipped,
+                              "label_source": "truth" if labels else None})
+    return summary
+
+
+def _row(sc: Scene, bag: Path, stem: str, digest: str, labels: list[str],
+         rmse: np.ndarray, offset: Any) -> SceneRow:
+    size = sc.features.shape[-1]
+    if labels:
+        lab = _truth_labels(bag, sc.T_world_grid, size, offset(sc.t_enter_ns))
+    else:
+        lab = np.zeros((0, size, size), np.uint8)
+    tags = []
+    if labels:
+        path_cells = np.zeros((size, size), bool)
+        path_cells[sc.lattice_path[:, 0], sc.lattice_path[:, 1]] = True
+        road = lab[2].astype(bool)
+        tags.append("negative-obstacles" if (lab[0].astype(bool) & road).any() else "flat-road")
+    finite = rmse[np.isfinite(rmse)]
+    quality = {**sc.quality,
+               "registration_rmse_m": float(np.median(finite)) if finite.size else float("nan")}
+    return SceneRow(
+        scene_id=f"{stem}-{digest[:8]}-{sc.index:04d}", source=str(bag.name), behavior="expert",
+        derived_from=None, tags=tags, split="train", t_start_ns=sc.t_enter_ns,
+        t_end_ns=sc.t_leave_ns, features=sc.features, labels=lab, T_world_grid=sc.T_world_grid,
+        z_ref=sc.z_ref, trajectory=sc.trajectory, lattice_path=sc.lattice_path, start=sc.start,
+        goal=sc.goal, quality=quality)
+
+
+def _jsonable(obj: Any) -> Any:
+    return json.loads(json.dumps(obj, default=lambda o: o.tolist() if hasattr(o, "tolist")
+                                 else str(o)))

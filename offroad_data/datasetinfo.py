@@ -1,0 +1,89 @@
+"""Inspect and validate a scene dataset."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from offroad_data.errors import OffroadDataError
+from offroad_data.lattice import Lattice
+from offroad_data.shards import read_info, read_scenes
+
+
+def dataset_summary(folder: Path) -> dict[str, Any]:
+    """Counts by behaviour, tag and split; channel ranges; quality figures; path lengths."""
+    info = read_info(folder)
+    table = read_scenes(folder)
+    feats = table.column("features").combine_chunks().to_numpy_ndarray()
+    channels = {}
+    for i, c in enumerate(info["channels"]):
+        v = feats[:, i]
+        channels[c] = {"min": float(v.min()), "max": float(v.max()), "mean": float(v.mean())}
+    quality = table.column("quality").to_pylist()
+    qsum = {k: float(np.nanmedian([q[k] for q in quality])) for k in quality[0]} if quality else {}
+    lengths = [q["trajectory_length_m"] for q in quality]
+    return {"folder": str(folder), "scenes": table.num_rows, "counts": info["counts"],
+            "grid": info["grid"], "labels": info["labels"], "lattice": info["lattice"]["name"],
+            "channels": channels, "quality_median": qsum,
+            "trajectory_length_m": {"min": min(lengths), "max": max(lengths)} if lengths else {}}
+
+
+def format_dataset_summary(s: dict[str, Any]) -> str:
+    c = s["counts"]
+    lines = [f"dataset   {s['folder']}: {s['scenes']} scenes of {s['grid']['height']} x "
+             f"{s['grid']['width']} cells at {s['grid']['resolution']} m, lattice {s['lattice']}",
+             f"behaviour {c['by_behavior']}", f"tags      {c['by_tag']}",
+             f"split     {c['by_split']}", f"labels    {', '.join(s['labels']) or 'none'}", "",
+             f"{'channel':<14}{'min':>10}{'max':>10}{'mean':>10}"]
+    for name, r in s["channels"].items():
+        lines.append(f"{name:<14}{r['min']:>10.3f}{r['max']:>10.3f}{r['mean']:>10.3f}")
+    lines.append("")
+    lines.append("quality (median): " + ", ".join(f"{k} {v:.3f}"
+                                                  for k, v in s["quality_median"].items()))
+    if s["trajectory_length_m"]:
+        t = s["trajectory_length_m"]
+        lines.append(f"trajectory length: {t['min']:.1f} to {t['max']:.1f} m")
+    return "\n".join(lines)
+
+
+def validate_dataset(folder: Path) -> str:
+    """Every check a reader relies on; raises OffroadDataError at the first failure."""
+    folder = Path(folder)
+    info = read_info(folder)
+    for shard in info["shards"]:
+        path = folder / shard["file"]
+        if not path.exists():
+            raise OffroadDataError(f"{path} is missing (listed in info.json)")
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        if digest != shard["sha256"]:
+            raise OffroadDataError(f"{path}: sha256 differs from info.json: the shard changed")
+    table = read_scenes(folder)
+    lattice = Lattice.from_dict(info["lattice"])
+    if table.num_rows != info["counts"]["scenes"]:
+        raise OffroadDataError(f"{folder}: {table.num_rows} rows, info.json says "
+                               f"{info['counts']['scenes']}")
+    ids = table.column("scene_id").to_pylist()
+    if len(set(ids)) != len(ids):
+        raise OffroadDataError(f"{folder}: scene ids repeat")
+    size = info["grid"]["height"]
+    for rec in table.select(["scene_id", "lattice_path", "start", "goal"]).to_pylist():
+        path = np.array([[s["row"], s["col"], s["orientation"]] for s in rec["lattice_path"]])
+        where = f"{folder} scene {rec['scene_id']}"
+        if len(path) == 0 or not lattice.is_feasible(path):
+            raise OffroadDataError(f"{where}: its lattice path is not feasible on the lattice")
+        if (path[:, :2] < 0).any() or (path[:, :2] >= size).any():
+            raise OffroadDataError(f"{where}: its lattice path leaves the grid")
+        if tuple(path[0]) != (rec["start"]["row"], rec["start"]["col"],
+                              rec["start"]["orientation"]):
+            raise OffroadDataError(f"{where}: start is not the first lattice state")
+        if tuple(path[-1, :2]) != (rec["goal"]["row"], rec["goal"]["col"]):
+            raise OffroadDataError(f"{where}: goal is not the last lattice cell")
+    feats = table.column("features").combine_chunks().to_numpy_ndarray()
+    if not np.isfinite(feats).all():
+        raise OffroadDataError(f"{folder}: features hold NaN or inf")
+    return (f"{folder}: valid: {table.num_rows} scenes in {len(info['shards'])} shard(s), "
+            f"{len(info['channels'])} channels, {len(info['labels'])} labels, lattice "
+            f"{lattice.name}")

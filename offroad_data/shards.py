@@ -1,0 +1,203 @@
+"""The dataset on disk: Parquet shards of scenes, info.json and stats.json.
+
+Layout (names fixed here once):
+
+    info.json            format, version, grid, channels, labels, lattice, counts, provenance
+    stats.json           per-channel mean and std over the training split
+    data/shard-00000.parquet ...
+
+One row is one scene. Tensors use Arrow's fixed-shape tensor extension type, so pandas,
+DuckDB, Polars and Hugging Face datasets read the files as they are. Every shard is written
+under a temporary name and renamed; info.json is written last, so a folder without it is not
+a dataset (and never looks like a whole one).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+import schemas
+from offroad_data import __version__
+from offroad_data.errors import OffroadDataError
+from offroad_data.lattice import Lattice
+
+INFO = "info.json"
+STATS = "stats.json"
+DATA = "data"
+SHARD = "shard-{:05d}.parquet"
+FORMAT = "offroad-scenes"
+VERSION = 1
+
+
+@dataclass(frozen=True)
+class SceneRow:
+    """A scene as stored: the arrays and the metadata of one row."""
+
+    scene_id: str
+    source: str
+    behavior: str
+    derived_from: str | None
+    tags: list[str]
+    split: str
+    t_start_ns: int
+    t_end_ns: int
+    features: np.ndarray  # (C, H, W) float32
+    labels: np.ndarray  # (L, H, W) uint8
+    T_world_grid: np.ndarray  # (3, 3)
+    z_ref: float
+    trajectory: np.ndarray  # (K, 3) col, row, t
+    lattice_path: np.ndarray  # (P, 3) row, col, orientation
+    start: tuple[int, int, int]
+    goal: tuple[int, int]
+    quality: dict[str, float]
+
+
+QUALITY_FIELDS = ("registration_rmse_m", "observed_fraction", "lattice_fit_mean_cells",
+                  "lattice_fit_max_cells", "trajectory_length_m")
+
+
+def arrow_schema(channels: int, labels: int, size: int) -> pa.Schema:
+    """The Arrow schema of a shard; checked against schemas/dataset.json on write and read."""
+    point = pa.struct([("col", pa.float32()), ("row", pa.float32()), ("t", pa.float32())])
+    state = pa.struct([("row", pa.int16()), ("col", pa.int16()), ("orientation", pa.int8())])
+    return pa.schema([
+        ("scene_id", pa.string()), ("source", pa.string()), ("behavior", pa.string()),
+        ("derived_from", pa.string()), ("tags", pa.list_(pa.string())), ("split", pa.string()),
+        ("t_start_ns", pa.int64()), ("t_end_ns", pa.int64()),
+        ("features", pa.fixed_shape_tensor(pa.float32(), [channels, size, size])),
+        ("labels", pa.fixed_shape_tensor(pa.uint8(), [labels, size, size])),
+        ("T_world_grid", pa.list_(pa.float64(), 9)), ("z_ref", pa.float64()),
+        ("trajectory", pa.list_(point)), ("lattice_path", pa.list_(state)),
+        ("start", state), ("goal", pa.struct([("row", pa.int16()), ("col", pa.int16())])),
+        ("quality", pa.struct([(q, pa.float64()) for q in QUALITY_FIELDS])),
+    ])
+
+
+def _table(rows: list[SceneRow], schema: pa.Schema) -> pa.Table:
+    feats = np.stack([r.features for r in rows]).astype(np.float32)
+    labs = np.stack([r.labels for r in rows]).astype(np.uint8)
+    cols: dict[str, Any] = {
+        "scene_id": [r.scene_id for r in rows], "source": [r.source for r in rows],
+        "behavior": [r.behavior for r in rows], "derived_from": [r.derived_from for r in rows],
+        "tags": [r.tags for r in rows], "split": [r.split for r in rows],
+        "t_start_ns": [r.t_start_ns for r in rows], "t_end_ns": [r.t_end_ns for r in rows],
+        "T_world_grid": [np.asarray(r.T_world_grid, float).ravel().tolist() for r in rows],
+        "z_ref": [r.z_ref for r in rows],
+        "trajectory": [[{"col": float(p[0]), "row": float(p[1]), "t": float(p[2])}
+                        for p in r.trajectory] for r in rows],
+        "lattice_path": [[{"row": int(s[0]), "col": int(s[1]), "orientation": int(s[2])}
+                          for s in r.lattice_path] for r in rows],
+        "start": [dict(zip(("row", "col", "orientation"), r.start, strict=True)) for r in rows],
+        "goal": [dict(zip(("row", "col"), r.goal, strict=True)) for r in rows],
+        "quality": [{q: float(r.quality.get(q, np.nan)) for q in QUALITY_FIELDS} for r in rows],
+    }
+    arrays = []
+    for f in schema:
+        if f.name == "features":
+            arrays.append(pa.FixedShapeTensorArray.from_numpy_ndarray(feats))
+        elif f.name == "labels":
+            arrays.append(pa.FixedShapeTensorArray.from_numpy_ndarray(labs))
+        else:
+            arrays.append(pa.array(cols[f.name], type=f.type))
+    return pa.Table.from_arrays(arrays, schema=schema)
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_bytes(data)
+    tmp.replace(path)
+
+
+def write_dataset(out: Path, rows: list[SceneRow], *, channels: list[str], labels: list[str],
+                  lattice: Lattice, resolution: float, provenance: dict[str, Any],
+                  shard_size: int = 64, overwrite: bool = False) -> dict[str, Any]:
+    """Write rows as shards, stats.json and (last) info.json; returns the info."""
+    out = Path(out)
+    if (out / INFO).exists() and not overwrite:
+        raise OffroadDataError(f"{out} already holds a dataset; pass --overwrite to replace it")
+    if out.exists() and any(out.iterdir()) and not (out / INFO).exists() and not overwrite \
+            and not (out / DATA).exists():
+        raise OffroadDataError(f"{out} is not empty and is not a dataset; choose another folder")
+    if not rows:
+        raise OffroadDataError("no scenes to write")
+    size = rows[0].features.shape[-1]
+    schema = arrow_schema(len(channels), len(labels), size)
+    (out / DATA).mkdir(parents=True, exist_ok=True)
+    if (out / INFO).exists():
+        (out / INFO).unlink()  # an overwrite: the folder stops being a dataset until the end
+    for old in (out / DATA).glob("*.parquet"):
+        old.unlink()
+    shards = []
+    for k in range(0, len(rows), shard_size):
+        table = _table(rows[k:k + shard_size], schema)
+        path = out / DATA / SHARD.format(k // shard_size)
+        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+        pq.write_table(table, tmp, compression="zstd")
+        tmp.replace(path)
+        shards.append({"file": f"{DATA}/{path.name}", "rows": table.num_rows,
+                       "sha256": hashlib.sha256(path.read_bytes()).hexdigest()})
+    train = [r for r in rows if r.split == "train"] or rows
+    feats = np.stack([r.features for r in train]).astype(np.float64)
+    stats = {"split": "train" if any(r.split == "train" for r in rows) else "all",
+             "scenes": len(train),
+             "channels": {c: {"mean": float(feats[:, i].mean()), "std": float(feats[:, i].std())}
+                          for i, c in enumerate(channels)}}
+    _atomic_write_bytes(out / STATS, (json.dumps(stats, indent=2) + "\n").encode())
+    counts: dict[str, Any] = {"scenes": len(rows), "by_behavior": {}, "by_tag": {},
+                              "by_split": {}}
+    for r in rows:
+        counts["by_behavior"][r.behavior] = counts["by_behavior"].get(r.behavior, 0) + 1
+        counts["by_split"][r.split] = counts["by_split"].get(r.split, 0) + 1
+        for t in r.tags:
+            counts["by_tag"][t] = counts["by_tag"].get(t, 0) + 1
+    info = {
+        "format": FORMAT, "version": VERSION, "tool": f"offroad-data {__version__}",
+        "grid": {"height": size, "width": size, "resolution": resolution},
+        "channels": channels, "labels": labels, "lattice": lattice.to_dict(),
+        "counts": counts, "shards": shards, "provenance": provenance,
+    }
+    schemas.check("dataset", info, str(out / INFO))
+    _atomic_write_bytes(out / INFO, (json.dumps(info, indent=2) + "\n").encode())
+    return info
+
+
+def read_info(folder: Path) -> dict[str, Any]:
+    """info.json of a dataset folder, checked; a clear error when the folder is not one."""
+    folder = Path(folder)
+    path = folder / INFO
+    if not path.exists():
+        raise OffroadDataError(f"{folder} is not a dataset (no {INFO}; an unfinished build "
+                               "leaves none)")
+    try:
+        info = json.loads(path.read_text())
+        schemas.check("dataset", info, str(path))
+    except (ValueError, json.JSONDecodeError) as err:
+        raise OffroadDataError(f"bad dataset {path}: {err}") from err
+    return info
+
+
+def read_scenes(folder: Path) -> pa.Table:
+    """All shards of a dataset as one Arrow table, each shard's schema checked."""
+    info = read_info(folder)
+    expected = arrow_schema(len(info["channels"]), len(info["labels"]), info["grid"]["height"])
+    tables = []
+    for shard in info["shards"]:
+        path = Path(folder) / shard["file"]
+        if not path.exists():
+            raise OffroadDataError(f"{path} is missing (listed in {INFO})")
+        table = pq.read_table(path)
+        if not table.schema.equals(expected, check_metadata=False):
+            raise OffroadDataError(f"{path}: its schema differs from the dataset's "
+                                   f"({len(info['channels'])} channels, {len(info['labels'])} "
+                                   "labels); the shard was written by another build")
+        tables.append(table)
+    return pa.concat_tables(tables)

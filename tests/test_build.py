@@ -1,0 +1,147 @@
+"""offroad-data build: scenes with demonstrations as Parquet shards, checked against truth."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+from click.testing import CliRunner
+from trajectory_metrics import read_tum, truth_at, umeyama
+
+from cli.data import main
+from offroad_data.lattice import Lattice
+from offroad_data.shards import read_scenes
+from offroad_data.windows import grid_to_world, world_to_grid
+
+
+@pytest.fixture(scope="session")
+def dataset(map_drive, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ds") / "scenes"
+    r = CliRunner().invoke(main, ["build", "--bag", str(map_drive.bag), "--out", str(out),
+                                  "--quiet"])
+    assert r.exit_code == 0, r.output
+    return out
+
+
+def _rows(folder):
+    return read_scenes(folder).to_pylist()
+
+
+def _alignment(map_drive, dataset, tmp_path_factory):
+    """Rigid map -> truth alignment from the poses (the map sits where GNSS put it)."""
+    folder = tmp_path_factory.mktemp("m") / "map"
+    info = json.loads((dataset / "info.json").read_text())
+    del info
+    r = CliRunner().invoke(main, ["map", "--bag", str(map_drive.bag), "--out", str(folder),
+                                  "--quiet", "--datum", "39.9925,116.3055,50.0"])
+    assert r.exit_code == 0
+    t, p, _ = read_tum(folder / "poses.tum")
+    tp, _ = truth_at(map_drive.truth, t)
+    return umeyama(p, tp)
+
+
+def test_dataset_validates_and_reads_back(dataset):
+    r = CliRunner().invoke(main, ["validate", str(dataset)])
+    assert r.exit_code == 0 and "valid: " in r.output, r.output
+    info = json.loads((dataset / "info.json").read_text())
+    assert info["channels"][0] == "max_height" and info["grid"]["height"] == 100
+    assert Lattice.from_dict(info["lattice"]).same_as(Lattice.kinematic())
+    assert info["counts"]["scenes"] >= 3
+    shard = dataset / info["shards"][0]["file"]
+    df = pd.read_parquet(shard)
+    assert {"scene_id", "features", "labels", "T_world_grid", "lattice_path"} <= set(df.columns)
+    table = pq.read_table(shard)
+    feats = table.column("features").combine_chunks().to_numpy_ndarray()
+    assert feats.shape[1:] == (len(info["channels"]), 100, 100) and np.isfinite(feats).all()
+
+
+def test_start_goal_and_lattice_path_follow_the_true_crossing(dataset, map_drive,
+                                                             tmp_path_factory):
+    R, t = _alignment(map_drive, dataset, tmp_path_factory)
+    truth = pd.read_parquet(map_drive.truth / "poses.parquet")
+    true_xy = truth[["x", "y"]].to_numpy()
+    # The true path in the map's frame: invert the map -> truth alignment.
+    true_in_map = (np.column_stack([true_xy, truth["z"]]) - t) @ R
+    lat = Lattice.kinematic()
+    rows = _rows(dataset)
+    assert len(rows) >= 3
+    for rec in rows:
+        T = np.array(rec["T_world_grid"]).reshape(3, 3)
+        g = world_to_grid(T, true_in_map[:, :2])
+        inside = (g[:, 0] >= 0) & (g[:, 0] < 100) & (g[:, 1] >= 0) & (g[:, 1] < 100)
+        flips = np.flatnonzero(np.diff(inside.astype(int)))
+        enter = g[[f + 1 for f in flips if inside[f + 1]]]
+        leave = g[[f for f in flips if inside[f]]]
+        start = np.array([rec["start"]["col"] + 0.5, rec["start"]["row"] + 0.5])
+        goal = np.array([rec["goal"]["col"] + 0.5, rec["goal"]["row"] + 0.5])
+        assert np.hypot(*(enter - start).T).min() <= 1.5  # one cell, measured centre to point
+        assert np.hypot(*(leave - goal).T).min() <= 1.5
+        path = np.array([[s["row"], s["col"], s["orientation"]] for s in rec["lattice_path"]])
+        assert lat.is_feasible(path)
+        assert rec["quality"]["lattice_fit_mean_cells"] <= 1.0
+
+
+def test_grid_cells_map_to_the_right_world_points(dataset, map_drive, tmp_path_factory):
+    """max_height + z_ref at road cells, taken to the truth frame, lies on the true terrain."""
+    R, t = _alignment(map_drive, dataset, tmp_path_factory)
+    info = json.loads((dataset / "info.json").read_text())
+    grids = map_drive.grids()
+    TT = np.array(map_drive.truth_info()["grid"]["T_world_grid"])
+    table = read_scenes(dataset)
+    feats = table.column("features").combine_chunks().to_numpy_ndarray()
+    errs = []
+    for k, rec in enumerate(table.select(["T_world_grid", "z_ref"]).to_pylist()):
+        T = np.array(rec["T_world_grid"]).reshape(3, 3)
+        obs = feats[k, info["channels"].index("observed")] > 0
+        rr, cc = np.nonzero(obs)
+        xy = grid_to_world(T, np.stack([cc + 0.5, rr + 0.5], 1))
+        z = feats[k, 0][rr, cc] + rec["z_ref"]
+        w = np.column_stack([xy, z]) @ R.T + t
+        col = np.floor((w[:, 0] - TT[0, 2]) / TT[0, 0]).astype(int)
+        row = np.floor((w[:, 1] - TT[1, 2]) / TT[1, 1]).astype(int)
+        h, w_ = grids["road"].shape
+        ok = (row >= 0) & (row < h) & (col >= 0) & (col < w_)
+        road = grids["road"][row[ok], col[ok]] == 1
+        ok[ok] &= road & (grids["negative_obstacles"][row[ok], col[ok]] == 0)
+        errs.append(w[ok, 2] - grids["terrain"][row[ok], col[ok]])
+    e = np.concatenate(errs)
+    assert len(e) > 2000
+    assert np.sqrt(np.mean((e - np.median(e)) ** 2)) < 0.05
+
+
+def test_same_input_gives_the_same_dataset(dataset, map_drive, tmp_path):
+    out = tmp_path / "again"
+    r = CliRunner().invoke(main, ["build", "--bag", str(map_drive.bag), "--out", str(out),
+                                  "--quiet"])
+    assert r.exit_code == 0
+    a = json.loads((dataset / "info.json").read_text())
+    b = json.loads((out / "info.json").read_text())
+    assert [s["sha256"] for s in a["shards"]] == [s["sha256"] for s in b["shards"]]
+    assert read_scenes(dataset).column("scene_id").to_pylist() == \
+        read_scenes(out).column("scene_id").to_pylist()
+
+
+def test_existing_dataset_and_non_datasets_are_refused(dataset, tmp_path):
+    r = CliRunner().invoke(main, ["build", "--bag", "sample_data/sample.bag", "--out",
+                                  str(dataset), "--quiet"])
+    assert r.exit_code == 1 and "already holds a dataset; pass --overwrite" in r.output
+    (tmp_path / "data").mkdir()
+    r = CliRunner().invoke(main, ["validate", str(tmp_path)])
+    assert r.exit_code == 1 and "is not a dataset (no info.json" in r.output
+    r = CliRunner().invoke(main, ["inspect", str(tmp_path)])
+    assert r.exit_code == 1 and "is not a dataset" in r.output
+
+
+def test_inspect_and_render(dataset, tmp_path):
+    r = CliRunner().invoke(main, ["inspect", str(dataset), "--json"])
+    s = json.loads(r.output)
+    assert s["counts"]["by_behavior"] == {"expert": s["scenes"]}
+    assert set(s["channels"]) >= {"max_height", "observed"}
+    png = tmp_path / "sheet.png"
+    r = CliRunner().invoke(main, ["render", str(dataset), "--out", str(png), "--grid", "2x2"])
+    assert r.exit_code == 0 and png.stat().st_size > 10_000
+    r = CliRunner().invoke(main, ["render", str(dataset), "--out", str(png), "--scene", "nope"])
+    assert r.exit_code == 1 and "no scene 'nope'" in r.output
