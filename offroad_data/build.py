@@ -3,12 +3,17 @@
     for each bag: map it (ingest, poses, deskew, registration, height map), cutting windows
     as the vehicle enters them -> trajectory pieces and their lattice paths -> labels (the
     simulator's ground truth where the bag has it) and tags -> one dataset of Parquet shards
+
+A build that is interrupted leaves no info.json (the folder is not a dataset) and a cache of
+the bags it finished; run the same command again and it resumes from there.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import pickle
+import shutil
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -20,11 +25,14 @@ from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
 from offroad_data.mapping import MapConfig, build_map
 from offroad_data.scenes import CHANNELS, Scene, SceneConfig, WindowCutter, assemble_scenes
-from offroad_data.shards import SceneRow, write_dataset
+from offroad_data.shards import SceneRow, check_output, write_dataset
 from offroad_data.sim.truth import read_truth_info, truth_dir_for
 from offroad_data.windows import cell_centers_world
 
 TRUTH_LABELS = ("negative_obstacle_truth", "positive_obstacle_truth", "road_truth")
+# Scenes of each finished bag are kept here (by the bag's sha256) until the dataset is
+# written, so an interrupted build resumes where it stopped; the folder is removed at the end.
+CACHE = ".build-cache"
 
 
 @dataclass(frozen=True)
@@ -118,10 +126,25 @@ def build_dataset(bags: Sequence[str | Path], out: str | Path, config: BuildConf
         raise OffroadDataError("some bags have simulator ground truth and some do not; build "
                                "them into separate datasets")
     labels = list(TRUTH_LABELS) if has_truth and all(has_truth) else []
+    check_output(out, overwrite)
+    cache = out / CACHE
+    seen: dict[str, str] = {}
     for bag in map(Path, bags):
         digest = sha256_of(bag)
+        if digest in seen:
+            raise OffroadDataError(f"{bag} and {seen[digest]} are the same bag; give it once")
+        seen[digest] = str(bag)
         sources.append({"bag": str(bag), "sha256": digest})
         summary.bags.append(str(bag))
+        done = cache / f"{digest}.pkl"
+        if done.exists():  # an interrupted build already finished this bag: resume
+            bag_rows, bag_skipped = pickle.loads(done.read_bytes())
+            rows.extend(bag_rows)
+            for why, n in bag_skipped.items():
+                summary.skipped[why] = summary.skipped.get(why, 0) + n
+            continue
+        before = dict(summary.skipped)
+        n_rows = len(rows)
         map_cfg = cfg.map
         datum = _truth_datum(bag)
         if datum is not None and map_cfg.datum is None:
@@ -138,6 +161,12 @@ def build_dataset(bags: Sequence[str | Path], out: str | Path, config: BuildConf
         offset = _truth_offset(bag, result) if labels else None
         for sc in scenes:
             rows.append(_row(sc, bag, stem, digest, labels, rmse, offset))
+        skipped_here = {k: v - before.get(k, 0) for k, v in summary.skipped.items()
+                        if v - before.get(k, 0)}
+        cache.mkdir(parents=True, exist_ok=True)
+        tmp = done.with_name(f".{done.name}.tmp")
+        tmp.write_bytes(pickle.dumps((rows[n_rows:], skipped_here)))
+        tmp.replace(done)
     for r in rows:
         for t in r.tags:
             summary.by_tag[t] = summary.by_tag.get(t, 0) + 1
@@ -147,10 +176,11 @@ def build_dataset(bags: Sequence[str | Path], out: str | Path, config: BuildConf
                                f"(skipped: {summary.skipped or 'none'})")
     write_dataset(out, rows, channels=list(CHANNELS), labels=labels, lattice=lattice,
                   resolution=cfg.scenes.windows.resolution, shard_size=cfg.shard_size,
-                  overwrite=overwrite,
+                  overwrite=True,
                   provenance={"sources": sources, "config": _jsonable(asdict(cfg)),
                               "skipped": summary.skipped,
                               "label_source": "truth" if labels else None})
+    shutil.rmtree(cache, ignore_errors=True)
     return summary
 
 

@@ -117,16 +117,22 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
     tmp.replace(path)
 
 
+def check_output(out: Path, overwrite: bool) -> None:
+    """Refuse an output folder that holds another dataset (without overwrite) or other files."""
+    out = Path(out)
+    if (out / INFO).exists() and not overwrite:
+        raise OffroadDataError(f"{out} already holds a dataset; pass --overwrite to replace it")
+    if out.exists() and not (out / INFO).exists() and any(
+            p.name not in (DATA, ".build-cache") for p in out.iterdir()):
+        raise OffroadDataError(f"{out} is not empty and is not a dataset; choose another folder")
+
+
 def write_dataset(out: Path, rows: list[SceneRow], *, channels: list[str], labels: list[str],
                   lattice: Lattice, resolution: float, provenance: dict[str, Any],
                   shard_size: int = 64, overwrite: bool = False) -> dict[str, Any]:
     """Write rows as shards, stats.json and (last) info.json; returns the info."""
     out = Path(out)
-    if (out / INFO).exists() and not overwrite:
-        raise OffroadDataError(f"{out} already holds a dataset; pass --overwrite to replace it")
-    if out.exists() and any(out.iterdir()) and not (out / INFO).exists() and not overwrite \
-            and not (out / DATA).exists():
-        raise OffroadDataError(f"{out} is not empty and is not a dataset; choose another folder")
+    check_output(out, overwrite)
     if not rows:
         raise OffroadDataError("no scenes to write")
     size = rows[0].features.shape[-1]

@@ -16,3 +16,9 @@ echo
 echo "== offroad-data map --bag sample_data/sample.bag"
 offroad-data map --bag sample_data/sample.bag --out out/sample_map --overwrite --quiet
 head -3 out/sample_map/poses.tum
+echo
+echo "== offroad-data build --bag sample_data/sample.bag (scene windows as Parquet shards)"
+offroad-data build --bag sample_data/sample.bag --out out/sample_shards --overwrite --quiet
+offroad-data validate out/sample_shards
+offroad-data inspect out/sample_shards
+offroad-data render out/sample_shards --out out/sample_scenes.png --grid 1x3

@@ -145,3 +145,88 @@ def test_inspect_and_render(dataset, tmp_path):
     assert r.exit_code == 0 and png.stat().st_size > 10_000
     r = CliRunner().invoke(main, ["render", str(dataset), "--out", str(png), "--scene", "nope"])
     assert r.exit_code == 1 and "no scene 'nope'" in r.output
+
+
+@pytest.fixture(scope="session")
+def second_drive(tmp_path_factory):
+    out = tmp_path_factory.mktemp("second") / "second.bag"
+    r = CliRunner().invoke(main, ["simulate", "--out", str(out), "--seed", "21", "--duration",
+                                  "18", "--scan-rate", "1", "--scenario", "flat-road",
+                                  "--quiet"])
+    assert r.exit_code == 0, r.output
+    return out
+
+
+def test_a_killed_build_resumes_to_the_same_dataset(second_drive, tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    bags = ["--bag", "sample_data/sample.bag", "--bag", str(second_drive)]
+    whole = tmp_path / "whole"
+    r = CliRunner().invoke(main, ["build", *bags, "--out", str(whole), "--quiet"])
+    assert r.exit_code == 0, r.output
+    killed = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "cli.data", "build", *bags, "--out", str(killed), "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while not list((killed / ".build-cache").glob("*.pkl")) and time.time() < deadline:
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait()
+    assert list((killed / ".build-cache").glob("*.pkl")), "the build never finished a bag"
+    assert not (killed / "info.json").exists()  # never a partial dataset that looks whole
+    r = CliRunner().invoke(main, ["validate", str(killed)])
+    assert r.exit_code == 1 and "is not a dataset" in r.output
+    r = CliRunner().invoke(main, ["build", *bags, "--out", str(killed), "--quiet"])
+    assert r.exit_code == 0, r.output
+    a = json.loads((whole / "info.json").read_text())
+    b = json.loads((killed / "info.json").read_text())
+    assert [s["sha256"] for s in a["shards"]] == [s["sha256"] for s in b["shards"]]
+    assert a["counts"] == b["counts"] and not (killed / ".build-cache").exists()
+    assert a["counts"]["by_tag"].get("flat-road", 0) >= 1
+
+
+def test_the_same_bag_twice_is_refused(tmp_path):
+    r = CliRunner().invoke(main, ["build", "--bag", "sample_data/sample.bag", "--bag",
+                                  "sample_data/sample.bag", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 1 and "are the same bag; give it once" in r.output
+
+
+def test_golden_dataset_still_reads():
+    """A dataset written by an earlier build (tests/golden/make_golden.py) still loads."""
+    from pathlib import Path
+
+    golden = Path(__file__).parent / "golden" / "scenes-v1"
+    r = CliRunner().invoke(main, ["validate", str(golden)])
+    assert r.exit_code == 0, r.output
+    table = read_scenes(golden)
+    assert table.column("scene_id").to_pylist() == ["golden-0000", "golden-0001"]
+    feats = table.column("features").combine_chunks().to_numpy_ndarray()
+    labels = table.column("labels").combine_chunks().to_numpy_ndarray()
+    # The pit of scene 0: 0.5 m deep, radius 4 cells around (row 50, col 45), labelled.
+    assert feats[0, 0, 50, 45] == pytest.approx(0.01 * 50 - 0.5)
+    assert labels[0, 0, 50, 45] == 1 and labels[0, 0].sum() == labels[0, 0][46:55, 41:50].sum()
+    assert feats[1, 0].max() == 0.0 and labels[1, 0].sum() == 0
+    info = json.loads((golden / "info.json").read_text())
+    assert info["version"] == 1 and info["counts"]["by_tag"] == {"negative-obstacles": 1,
+                                                                "flat-road": 1}
+
+
+def test_a_shard_with_other_channels_is_refused(tmp_path):
+    import shutil
+    from pathlib import Path
+
+    golden = Path(__file__).parent / "golden" / "scenes-v1"
+    copy = tmp_path / "copy"
+    shutil.copytree(golden, copy)
+    info = json.loads((copy / "info.json").read_text())
+    info["channels"] = info["channels"][:-1]
+    (copy / "info.json").write_text(json.dumps(info))
+    r = CliRunner().invoke(main, ["validate", str(copy)])
+    assert r.exit_code == 1 and "schema differs from the dataset's (6 channels" in r.output
+    info["channels"] = json.loads((golden / "info.json").read_text())["channels"]
+    info["version"] = 7
+    (copy / "info.json").write_text(json.dumps(info))
+    r = CliRunner().invoke(main, ["validate", str(copy)])
+    assert r.exit_code == 1 and "offroad-scenes version 7; this toolkit reads version 1" in r.output
