@@ -30,6 +30,7 @@ class RegisterConfig:
     map_range: float = 35.0  # metres around the sensor kept in the local map and the source
     max_correspondence: float = 0.5  # metres
     max_iterations: int = 10
+    converged: float = 1e-4  # stop when a step moves less than this (metres and radians)
     normal_radius: float = 1.0  # metres, for the local map's normals
     normal_neighbours: int = 10
     anchor_time: float = 20.0  # seconds: time constant of the pull towards GNSS/IMU
@@ -122,7 +123,7 @@ class Registrar:
             rot = Rotation.from_rotvec(step[:3]).as_matrix()
             pose[:3, :3] = rot @ pose[:3, :3]
             pose[:3, 3] = rot @ (pose[:3, 3] - c) + c + step[3:]
-            if np.linalg.norm(step) < 1e-6:
+            if np.linalg.norm(step) < cfg.converged:
                 break
         if not fitness >= cfg.min_fitness:
             return guess, fitness, np.nan, False
