@@ -131,22 +131,37 @@ def map_command(bags: tuple[Path, ...], out: Path, lidar_topic: str | None,
 @click.option("--spacing", type=click.FloatRange(min=0.5), default=5.0,
               help="Metres of travel between windows.")
 @click.option("--no-register", is_flag=True, help="Keep the GNSS/IMU poses (no ICP).")
+@click.option("--jobs", type=click.IntRange(min=1), default=1,
+              help="Bags mapped at once, in separate processes.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing dataset.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def build(bags: tuple[Path, ...], out: Path, map_mode: str, spacing: float, no_register: bool,
-          overwrite: bool, quiet: bool) -> None:
+          jobs: int, overwrite: bool, quiet: bool) -> None:
     """Scene windows with the expert's demonstrations, as Parquet shards."""
+    import glob
+
     from offroad_data.build import BuildConfig, build_dataset
     from offroad_data.mapping import MapConfig
     from offroad_data.register import RegisterConfig
     from offroad_data.scenes import SceneConfig
     from offroad_data.windows import WindowConfig
 
+    expanded: list[Path] = []
+    for b in bags:  # a quoted glob ('runs/*.bag') as well as plain paths
+        if any(ch in str(b) for ch in "*?[") and not b.exists():
+            hits = sorted(glob.glob(str(b)))
+            if not hits:
+                _fail(OffroadDataError(f"--bag {b}: no bag matches"))
+            expanded += [Path(h) for h in hits]
+        else:
+            expanded.append(b)
+    bags = tuple(expanded)
     cfg = BuildConfig(map=MapConfig(register=RegisterConfig(enabled=not no_register)),
                       scenes=SceneConfig(windows=WindowConfig(spacing=spacing),
                                          map_mode=map_mode))
     try:
-        summary = build_dataset(list(bags), out, cfg, overwrite=overwrite, progress=not quiet)
+        summary = build_dataset(list(bags), out, cfg, overwrite=overwrite, progress=not quiet,
+                                jobs=jobs)
     except OffroadDataError as err:
         _fail(err)
     tags = ", ".join(f"{k} {v}" for k, v in sorted(summary.by_tag.items())) or "none"

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import pickle
 import shutil
 from collections.abc import Sequence
@@ -82,18 +83,20 @@ def _truth_offset(bag: Path, result: Any):
     return at
 
 
-def _truth_labels(bag: Path, T: np.ndarray, size: int,
-                  offset: np.ndarray | None = None) -> np.ndarray | None:
+def _load_truth_grid(bag: Path) -> tuple[np.ndarray, list[np.ndarray]]:
+    """T_world_grid and the mask grids (negative, positive, road) of a bag's truth, once."""
     folder = truth_dir_for(bag)
-    if not (folder / "truth.json").exists():
-        return None
     info = read_truth_info(folder)
-    tt = np.asarray(info["grid"]["T_world_grid"])
     with np.load(folder / "grid.npz") as z:
         grids = [z["negative_obstacles"], z["positive_obstacles"], z["road"]]
-    xy = cell_centers_world(T, size)
-    if offset is not None:
-        xy = xy + offset
+    return np.asarray(info["grid"]["T_world_grid"]), grids
+
+
+def _truth_labels(truth: tuple[np.ndarray, list[np.ndarray]], T: np.ndarray, size: int,
+                  offset: np.ndarray) -> np.ndarray:
+    """The truth masks sampled at the window's cell centres (moved by ``offset``)."""
+    tt, grids = truth
+    xy = cell_centers_world(T, size) + offset
     col = np.floor((xy[:, 0] - tt[0, 2]) / tt[0, 0]).astype(int)
     row = np.floor((xy[:, 1] - tt[1, 2]) / tt[1, 1]).astype(int)
     h, w = grids[0].shape
@@ -113,14 +116,16 @@ def _truth_datum(bag: Path) -> tuple[float, float, float] | None:
 
 
 def build_dataset(bags: Sequence[str | Path], out: str | Path, config: BuildConfig | None = None,
-                  *, overwrite: bool = False, progress: bool = False) -> BuildSummary:
-    """Build one dataset from the bags (each a ROS1 .bag file or a ROS2 folder)."""
+                  *, overwrite: bool = False, progress: bool = False,
+                  jobs: int = 1) -> BuildSummary:
+    """Build one dataset from the bags (each a ROS1 .bag file or a ROS2 folder).
+
+    ``jobs`` > 1 maps that many bags at once in separate processes; the dataset is the same.
+    """
     cfg = config or BuildConfig()
     out = Path(out)
     lattice = Lattice.kinematic()
     summary = BuildSummary()
-    rows: list[SceneRow] = []
-    sources = []
     has_truth = [truth_dir_for(Path(b)).joinpath("truth.json").exists() for b in bags]
     if any(has_truth) and not all(has_truth):
         raise OffroadDataError("some bags have simulator ground truth and some do not; build "
@@ -129,6 +134,7 @@ def build_dataset(bags: Sequence[str | Path], out: str | Path, config: BuildConf
     check_output(out, overwrite)
     cache = out / CACHE
     seen: dict[str, str] = {}
+    sources, todo = [], []
     for bag in map(Path, bags):
         digest = sha256_of(bag)
         if digest in seen:
@@ -136,37 +142,26 @@ def build_dataset(bags: Sequence[str | Path], out: str | Path, config: BuildConf
         seen[digest] = str(bag)
         sources.append({"bag": str(bag), "sha256": digest})
         summary.bags.append(str(bag))
-        done = cache / f"{digest}.pkl"
-        if done.exists():  # an interrupted build already finished this bag: resume
-            bag_rows, bag_skipped = pickle.loads(done.read_bytes())
-            rows.extend(bag_rows)
-            for why, n in bag_skipped.items():
-                summary.skipped[why] = summary.skipped.get(why, 0) + n
-            continue
-        before = dict(summary.skipped)
-        n_rows = len(rows)
-        map_cfg = cfg.map
-        datum = _truth_datum(bag)
-        if datum is not None and map_cfg.datum is None:
-            map_cfg = replace(map_cfg, datum=datum)
-        cutter = WindowCutter(cfg.scenes)
-        result = build_map([bag], map_cfg, progress=progress, on_scan=cutter)
+        if not (cache / f"{digest}.pkl").exists():  # else: finished by an interrupted build
+            todo.append((bag, digest))
+    cache.mkdir(parents=True, exist_ok=True)
+    if jobs > 1 and len(todo) > 1:
+        from concurrent.futures import ProcessPoolExecutor
 
-        def skip(why: str, bag: Path = bag) -> None:
-            summary.skipped[why] = summary.skipped.get(why, 0) + 1
-
-        scenes = assemble_scenes(result, cutter, lattice, skip)
-        rmse = np.array([r.rmse for r in result.records], dtype=float)
-        stem = bag.name.removesuffix(".bag")
-        offset = _truth_offset(bag, result) if labels else None
-        for sc in scenes:
-            rows.append(_row(sc, bag, stem, digest, labels, rmse, offset))
-        skipped_here = {k: v - before.get(k, 0) for k, v in summary.skipped.items()
-                        if v - before.get(k, 0)}
-        cache.mkdir(parents=True, exist_ok=True)
-        tmp = done.with_name(f".{done.name}.tmp")
-        tmp.write_bytes(pickle.dumps((rows[n_rows:], skipped_here)))
-        tmp.replace(done)
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures = [pool.submit(build_bag, bag, digest, cfg, labels, cache, False)
+                       for bag, digest in todo]
+            for f in futures:
+                f.result()
+    else:
+        for bag, digest in todo:
+            build_bag(bag, digest, cfg, labels, cache, progress)
+    rows: list[SceneRow] = []
+    for src in sources:  # in the order the bags were given, however they were computed
+        bag_rows, bag_skipped = pickle.loads((cache / f"{src['sha256']}.pkl").read_bytes())
+        rows.extend(bag_rows)
+        for why, n in bag_skipped.items():
+            summary.skipped[why] = summary.skipped.get(why, 0) + n
     for r in rows:
         for t in r.tags:
             summary.by_tag[t] = summary.by_tag.get(t, 0) + 1
@@ -184,11 +179,38 @@ def build_dataset(bags: Sequence[str | Path], out: str | Path, config: BuildConf
     return summary
 
 
+def build_bag(bag: Path, digest: str, cfg: BuildConfig, labels: list[str], cache: Path,
+              progress: bool) -> None:
+    """Map one bag, cut and assemble its scenes, and keep them in the build cache."""
+    lattice = Lattice.kinematic()
+    map_cfg = cfg.map
+    datum = _truth_datum(bag)
+    if datum is not None and map_cfg.datum is None:
+        map_cfg = replace(map_cfg, datum=datum)
+    cutter = WindowCutter(cfg.scenes)
+    result = build_map([bag], map_cfg, progress=progress, on_scan=cutter)
+    skipped: dict[str, int] = {}
+
+    def skip(why: str) -> None:
+        skipped[why] = skipped.get(why, 0) + 1
+
+    scenes = assemble_scenes(result, cutter, lattice, skip)
+    rmse = np.array([r.rmse for r in result.records], dtype=float)
+    stem = bag.name.removesuffix(".bag")
+    truth = (_load_truth_grid(bag), _truth_offset(bag, result)) if labels else None
+    rows = [_row(sc, bag, stem, digest, labels, rmse, truth) for sc in scenes]
+    done = cache / f"{digest}.pkl"
+    tmp = done.with_name(f".{done.name}.tmp-{os.getpid()}")
+    tmp.write_bytes(pickle.dumps((rows, skipped)))
+    tmp.replace(done)
+
+
 def _row(sc: Scene, bag: Path, stem: str, digest: str, labels: list[str],
-         rmse: np.ndarray, offset: Any) -> SceneRow:
+         rmse: np.ndarray, truth: Any) -> SceneRow:
     size = sc.features.shape[-1]
-    if labels:
-        lab = _truth_labels(bag, sc.T_world_grid, size, offset(sc.t_enter_ns))
+    if truth is not None:
+        grid, offset = truth
+        lab = _truth_labels(grid, sc.T_world_grid, size, offset(sc.t_enter_ns))
     else:
         lab = np.zeros((0, size, size), np.uint8)
     tags = []

@@ -19,6 +19,19 @@ from offroad_data.lattice import Lattice
 BIG = 1e18
 
 
+def decimate(line: np.ndarray, step: float = 0.25) -> np.ndarray:
+    """The polyline's vertices at least ``step`` apart (first and last kept)."""
+    line = np.asarray(line, dtype=np.float64)
+    if len(line) <= 2:
+        return line
+    keep = [0]
+    for k in range(1, len(line) - 1):
+        if np.hypot(*(line[k] - line[keep[-1]])) >= step:
+            keep.append(k)
+    keep.append(len(line) - 1)
+    return line[keep]
+
+
 def distance_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
     """Euclidean distance from each of (P, 2) points to the polyline (K, 2)."""
     if len(line) == 1:
@@ -60,7 +73,9 @@ def project_to_lattice(trajectory: np.ndarray, shape: tuple[int, int], lattice: 
     c1 = min(w, int(np.ceil(traj[:, 0].max())) + margin + 1)
     hh, ww = r1 - r0, c1 - c0
     rr, cc = np.meshgrid(np.arange(r0, r1) + 0.5, np.arange(c0, c1) + 0.5, indexing="ij")
-    d = distance_to_polyline(np.stack([cc.ravel(), rr.ravel()], 1), traj).reshape(hh, ww)
+    # Vertices a quarter cell apart describe the line to well within the cells' resolution.
+    d = distance_to_polyline(np.stack([cc.ravel(), rr.ravel()], 1), decimate(traj, 0.25))
+    d = d.reshape(hh, ww)
     cell_cost = weight * d * d
     m, n = lattice.n_orientations, lattice.n_actions
     step_len = np.hypot(lattice.offsets[..., 0], lattice.offsets[..., 1])

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from offroad_data.demos import distance_to_polyline, project_to_lattice
+from offroad_data.demos import decimate, distance_to_polyline, project_to_lattice
 from offroad_data.errors import OffroadDataError
 from offroad_data.heightmap import HeightMap
 from offroad_data.lattice import Lattice
@@ -132,7 +132,7 @@ def assemble_scenes(result: MapResult, cutter: WindowCutter, lattice: Lattice,
         except OffroadDataError as err:
             _skip(on_skip, f"no lattice projection ({err})")
             continue
-        fit = distance_to_polyline(path[:, [1, 0]] + 0.5, piece)
+        fit = distance_to_polyline(path[:, [1, 0]] + 0.5, decimate(piece[:, :2], 0.05))
         if cutter.config.map_mode == "online":
             feats = cutter.features[k]
         else:

@@ -163,8 +163,8 @@ def test_a_killed_build_resumes_to_the_same_dataset(second_drive, tmp_path):
     import time
 
     bags = ["--bag", "sample_data/sample.bag", "--bag", str(second_drive)]
-    whole = tmp_path / "whole"
-    r = CliRunner().invoke(main, ["build", *bags, "--out", str(whole), "--quiet"])
+    whole = tmp_path / "whole"  # uninterrupted, and two bags mapped at once
+    r = CliRunner().invoke(main, ["build", *bags, "--out", str(whole), "--quiet", "--jobs", "2"])
     assert r.exit_code == 0, r.output
     killed = tmp_path / "killed"
     cmd = [sys.executable, "-m", "cli.data", "build", *bags, "--out", str(killed), "--quiet"]
@@ -185,6 +185,15 @@ def test_a_killed_build_resumes_to_the_same_dataset(second_drive, tmp_path):
     assert [s["sha256"] for s in a["shards"]] == [s["sha256"] for s in b["shards"]]
     assert a["counts"] == b["counts"] and not (killed / ".build-cache").exists()
     assert a["counts"]["by_tag"].get("flat-road", 0) >= 1
+
+
+def test_bags_by_glob(tmp_path):
+    r = CliRunner().invoke(main, ["build", "--bag", "sample_data/sam*.bag", "--out",
+                                  str(tmp_path / "g"), "--quiet"])
+    assert r.exit_code == 0 and "from 1 bag(s)" in r.output, r.output
+    r = CliRunner().invoke(main, ["build", "--bag", "sample_data/none*.bag", "--out",
+                                  str(tmp_path / "h")])
+    assert r.exit_code == 1 and "no bag matches" in r.output
 
 
 def test_the_same_bag_twice_is_refused(tmp_path):
