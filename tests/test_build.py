@@ -30,11 +30,9 @@ def _rows(folder):
     return read_scenes(folder).to_pylist()
 
 
-def _alignment(map_drive, dataset, tmp_path_factory):
+def _alignment(map_drive, dataset, tmp_path_factory):  # noqa: ARG001 - dataset built first
     """Rigid map -> truth alignment from the poses (the map sits where GNSS put it)."""
     folder = tmp_path_factory.mktemp("m") / "map"
-    info = json.loads((dataset / "info.json").read_text())
-    del info
     r = CliRunner().invoke(main, ["map", "--bag", str(map_drive.bag), "--out", str(folder),
                                   "--quiet", "--datum", "39.9925,116.3055,50.0"])
     assert r.exit_code == 0
