@@ -237,3 +237,23 @@ def test_a_shard_with_other_channels_is_refused(tmp_path):
     (copy / "info.json").write_text(json.dumps(info))
     r = CliRunner().invoke(main, ["validate", str(copy)])
     assert r.exit_code == 1 and "offroad-scenes version 7; this toolkit reads version 1" in r.output
+
+
+@pytest.mark.parametrize("reader", ["duckdb", "polars"])
+def test_other_readers_load_the_shards_as_they_are(reader):
+    """Whatever of DuckDB and Polars is installed reads a shard, tensors included."""
+    from pathlib import Path
+
+    mod = pytest.importorskip(reader)
+    shard = Path(__file__).parent / "golden" / "scenes-v1" / "data" / "shard-00000.parquet"
+    if reader == "duckdb":
+        rows = mod.sql(f"SELECT scene_id, features, tags FROM '{shard}' ORDER BY scene_id").fetchall()
+        ids = [r[0] for r in rows]
+        first = np.asarray(rows[0][1], dtype=np.float32)
+    else:
+        df = mod.read_parquet(shard)
+        ids = df["scene_id"].to_list()
+        first = np.asarray(df["features"][0], dtype=np.float32)
+    assert ids == ["golden-0000", "golden-0001"]
+    grid = first.reshape(7, 100, 100)
+    assert grid[0, 50, 45] == pytest.approx(0.01 * 50 - 0.5)
