@@ -135,7 +135,10 @@ def test_sample_bag_regenerates_identically(tmp_path):
     r = _run("simulate", "--config", str(SAMPLE / "sample.toml"), "--out",
              str(tmp_path / "sample.bag"), "--quiet")
     assert r.exit_code == 0, r.output
-    assert _sha(tmp_path / "sample.bag") == _sha(SAMPLE / "sample.bag")
+    assert _sha(tmp_path / "sample.bag") == _sha(SAMPLE / "sample.bag"), (
+        "the sample no longer regenerates byte for byte (a numpy or open3d upgrade?); refresh "
+        "it with: offroad-data simulate --config sample_data/sample.toml --out "
+        "sample_data/sample.bag --overwrite")
     cmp = filecmp.dircmp(tmp_path / "sample.truth", SAMPLE / "sample.truth")
     assert cmp.left_only == cmp.right_only == [] and cmp.diff_files == []
 
