@@ -257,3 +257,19 @@ def test_other_readers_load_the_shards_as_they_are(reader):
     assert ids == ["golden-0000", "golden-0001"]
     grid = first.reshape(7, 100, 100)
     assert grid[0, 50, 45] == pytest.approx(0.01 * 50 - 0.5)
+
+
+def test_full_map_mode_sees_at_least_what_the_online_view_saw(tmp_path):
+    """--map full samples the finished map: every cell seen on entering is seen, and more."""
+    out = {}
+    for mode in ("online", "full"):
+        folder = tmp_path / mode
+        r = CliRunner().invoke(main, ["build", "--bag", "sample_data/sample.bag", "--out",
+                                      str(folder), "--map", mode, "--quiet"])
+        assert r.exit_code == 0, r.output
+        t = read_scenes(folder)
+        out[mode] = t.column("features").combine_chunks().to_numpy_ndarray()
+    obs = 5  # the `observed` channel
+    online, full = out["online"][:, obs] > 0, out["full"][:, obs] > 0
+    assert online.shape == full.shape and not (online & ~full).any()
+    assert full.sum() > 1.2 * online.sum()
