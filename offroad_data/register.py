@@ -28,7 +28,11 @@ class RegisterConfig:
     map_scans: int = 12  # scans kept in the local map
     target_every: int = 4  # the local map is rebuilt after this many scans
     map_range: float = 35.0  # metres around the sensor kept in the local map and the source
-    max_correspondence: float = 0.5  # metres
+    max_correspondence: float = 0.5  # metres, between scans close in time
+    # The guess from the GNSS/IMU increment is worse the longer the gap since the last scan
+    # (a bag with sparse sweeps); correspondences reach this much further per second, capped.
+    correspondence_per_s: float = 0.35
+    correspondence_cap: float = 1.2
     max_iterations: int = 10
     converged: float = 1e-4  # stop when a step moves less than this (metres and radians)
     normal_radius: float = 1.0  # metres, for the local map's normals
@@ -75,8 +79,10 @@ class Registrar:
             refined, fitness, rmse, used = prior, np.nan, np.nan, False
         else:
             guess = self._prev_refined @ np.linalg.inv(self._prev_prior) @ prior
-            refined, fitness, rmse, used = self._icp(source, guess)
             dt = (t_ns - self._prev_t) * 1e-9
+            reach = min(cfg.correspondence_cap,
+                        cfg.max_correspondence + cfg.correspondence_per_s * max(dt - 0.1, 0.0))
+            refined, fitness, rmse, used = self._icp(source, guess, reach)
             refined = self._anchor(refined, prior, dt)
         self._prev_refined, self._prev_prior, self._prev_t = refined, prior, t_ns
         world = np.asarray(source.points) @ refined[:3, :3].T + refined[:3, 3]
@@ -97,18 +103,18 @@ class Registrar:
         points = np.asarray(cloud.points).copy()
         return cKDTree(points), points, np.asarray(cloud.normals).copy()
 
-    def _icp(self, source: o3d.geometry.PointCloud, guess: np.ndarray
+    def _icp(self, source: o3d.geometry.PointCloud, guess: np.ndarray, reach: float
              ) -> tuple[np.ndarray, float, float, bool]:
         """Point-to-plane ICP by Gauss-Newton with Cauchy weights (deterministic: one thread)."""
         cfg = self.config
         tree, tgt, normals = self._target
         src = np.asarray(source.points)
         pose = guess.copy()
-        scale = cfg.max_correspondence / 3
+        scale = reach / 3
         fitness, rmse = np.nan, np.nan
         for _ in range(cfg.max_iterations):
             p = src @ pose[:3, :3].T + pose[:3, 3]
-            dist, idx = tree.query(p, distance_upper_bound=cfg.max_correspondence)
+            dist, idx = tree.query(p, distance_upper_bound=reach)
             ok = np.isfinite(dist)
             fitness = float(ok.mean()) if len(ok) else 0.0
             if ok.sum() < 30:
