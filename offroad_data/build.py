@@ -25,11 +25,13 @@ import numpy as np
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
 from offroad_data.mapping import MapConfig, build_map
+from offroad_data.negobs import detect_negative_obstacles
 from offroad_data.scenes import CHANNELS, Scene, SceneConfig, WindowCutter, assemble_scenes
 from offroad_data.shards import SceneRow, check_output, write_dataset
 from offroad_data.sim.truth import read_truth_info, truth_dir_for
 from offroad_data.windows import cell_centers_world
 
+DETECTED_LABEL = "negative_obstacle"  # from the LiDAR (offroad_data.negobs)
 TRUTH_LABELS = ("negative_obstacle_truth", "positive_obstacle_truth", "road_truth")
 # Scenes of each finished bag are kept here (by the bag's sha256) until the dataset is
 # written, so an interrupted build resumes where it stopped; the folder is removed at the end.
@@ -130,7 +132,7 @@ def build_dataset(bags: Sequence[str | Path], out: str | Path, config: BuildConf
     if any(has_truth) and not all(has_truth):
         raise OffroadDataError("some bags have simulator ground truth and some do not; build "
                                "them into separate datasets")
-    labels = list(TRUTH_LABELS) if has_truth and all(has_truth) else []
+    labels = [DETECTED_LABEL] + (list(TRUTH_LABELS) if has_truth and all(has_truth) else [])
     check_output(out, overwrite)
     cache = out / CACHE
     seen: dict[str, str] = {}
@@ -174,7 +176,8 @@ def build_dataset(bags: Sequence[str | Path], out: str | Path, config: BuildConf
                   overwrite=True,
                   provenance={"sources": sources, "config": _jsonable(asdict(cfg)),
                               "skipped": summary.skipped,
-                              "label_source": "truth" if labels else None})
+                              "label_source": {name: "detected" if name == DETECTED_LABEL
+                                               else "truth" for name in labels}})
     shutil.rmtree(cache, ignore_errors=True)
     return summary
 
@@ -197,28 +200,42 @@ def build_bag(bag: Path, digest: str, cfg: BuildConfig, labels: list[str], cache
     scenes = assemble_scenes(result, cutter, lattice, skip)
     rmse = np.array([r.rmse for r in result.records], dtype=float)
     stem = bag.name.removesuffix(".bag")
-    truth = (_load_truth_grid(bag), _truth_offset(bag, result)) if labels else None
-    rows = [_row(sc, bag, stem, digest, labels, rmse, truth) for sc in scenes]
+    grids, t_map = result.heightmap.to_grid()
+    detected = (detect_negative_obstacles(grids, t_map, result.dense_trajectory(0.2)[1][:, :2]),
+                t_map)
+    truth = ((_load_truth_grid(bag), _truth_offset(bag, result))
+             if TRUTH_LABELS[0] in labels else None)
+    rows = [_row(sc, bag, stem, digest, rmse, detected, truth) for sc in scenes]
     done = cache / f"{digest}.pkl"
     tmp = done.with_name(f".{done.name}.tmp-{os.getpid()}")
     tmp.write_bytes(pickle.dumps((rows, skipped)))
     tmp.replace(done)
 
 
-def _row(sc: Scene, bag: Path, stem: str, digest: str, labels: list[str],
-         rmse: np.ndarray, truth: Any) -> SceneRow:
+def _sample_mask(mask: np.ndarray, T_mask: np.ndarray, T: np.ndarray, size: int,
+                 offset: np.ndarray | None = None) -> np.ndarray:
+    """A world-grid mask read at a window's cell centres (nearest cell), (size, size) uint8."""
+    xy = cell_centers_world(T, size)
+    if offset is not None:
+        xy = xy + offset
+    col = np.floor((xy[:, 0] - T_mask[0, 2]) / T_mask[0, 0]).astype(int)
+    row = np.floor((xy[:, 1] - T_mask[1, 2]) / T_mask[1, 1]).astype(int)
+    h, w = mask.shape
+    ok = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    out = np.zeros(size * size, np.uint8)
+    out[ok] = mask[row[ok], col[ok]]
+    return out.reshape(size, size)
+
+
+def _row(sc: Scene, bag: Path, stem: str, digest: str, rmse: np.ndarray, detected: Any,
+         truth: Any) -> SceneRow:
     size = sc.features.shape[-1]
+    layers = [_sample_mask(detected[0], detected[1], sc.T_world_grid, size)]
     if truth is not None:
         grid, offset = truth
-        lab = _truth_labels(grid, sc.T_world_grid, size, offset(sc.t_enter_ns))
-    else:
-        lab = np.zeros((0, size, size), np.uint8)
-    tags = []
-    if labels:
-        path_cells = np.zeros((size, size), bool)
-        path_cells[sc.lattice_path[:, 0], sc.lattice_path[:, 1]] = True
-        road = lab[2].astype(bool)
-        tags.append("negative-obstacles" if (lab[0].astype(bool) & road).any() else "flat-road")
+        layers += list(_truth_labels(grid, sc.T_world_grid, size, offset(sc.t_enter_ns)))
+    lab = np.stack(layers).astype(np.uint8)
+    tags = ["negative-obstacles" if lab[0].any() else "flat-road"]
     finite = rmse[np.isfinite(rmse)]
     quality = {**sc.quality,
                "registration_rmse_m": float(np.median(finite)) if finite.size else float("nan")}

@@ -136,7 +136,8 @@ def scene_image(features: np.ndarray, channels: list[str], *, trajectory=None, l
     """A scene's max height (viridis, unobserved black) with its demonstration drawn on it.
 
     Orange: the continuous trajectory; white dots: the lattice path; green: start; red
-    circle: goal; red outline: negative obstacles (truth or detected), with a 5 m scale bar.
+    circle: goal; magenta outline: detected negative obstacles, thin red: the truth's; with a
+    5 m scale bar.
     """
     hmax = features[channels.index("max_height")]
     obs = features[channels.index("observed")] > 0
@@ -149,7 +150,8 @@ def scene_image(features: np.ndarray, channels: list[str], *, trajectory=None, l
                 mask = cv2.resize(labels[k].astype(np.uint8), (size * scale, size * scale),
                                   interpolation=cv2.INTER_NEAREST)
                 contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-                cv2.drawContours(img, contours, -1, (40, 40, 230), 1)
+                colour = (40, 40, 230) if name.endswith("_truth") else (230, 60, 230)
+                cv2.drawContours(img, contours, -1, colour, 1 if name.endswith("_truth") else 2)
     if trajectory is not None and len(trajectory) > 1:
         pts = (np.asarray(trajectory)[:, :2] * scale).round().astype(np.int32)
         cv2.polylines(img, [pts.reshape(-1, 1, 2)], False, (0, 140, 255), 1, cv2.LINE_AA)

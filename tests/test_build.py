@@ -239,9 +239,9 @@ def test_a_shard_with_other_channels_is_refused(tmp_path):
     assert r.exit_code == 1 and "offroad-scenes version 7; this toolkit reads version 1" in r.output
 
 
-@pytest.mark.parametrize("reader", ["duckdb", "polars"])
+@pytest.mark.parametrize("reader", ["duckdb", "polars", "datasets"])
 def test_other_readers_load_the_shards_as_they_are(reader):
-    """Whatever of DuckDB and Polars is installed reads a shard, tensors included."""
+    """Whichever of DuckDB, Polars and Hugging Face datasets is installed reads a shard."""
     from pathlib import Path
 
     mod = pytest.importorskip(reader)
@@ -250,10 +250,14 @@ def test_other_readers_load_the_shards_as_they_are(reader):
         rows = mod.sql(f"SELECT scene_id, features, tags FROM '{shard}' ORDER BY scene_id").fetchall()
         ids = [r[0] for r in rows]
         first = np.asarray(rows[0][1], dtype=np.float32)
-    else:
+    elif reader == "polars":
         df = mod.read_parquet(shard)
         ids = df["scene_id"].to_list()
         first = np.asarray(df["features"][0], dtype=np.float32)
+    else:
+        ds = mod.Dataset.from_parquet(str(shard))
+        ids = ds["scene_id"]
+        first = np.asarray(ds[0]["features"], dtype=np.float32)
     assert ids == ["golden-0000", "golden-0001"]
     grid = first.reshape(7, 100, 100)
     assert grid[0, 50, 45] == pytest.approx(0.01 * 50 - 0.5)
