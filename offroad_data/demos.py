@@ -5,18 +5,19 @@ state (the cell and nearest orientation where the trajectory enters the grid) to
 cell (where it leaves, any orientation). Each step costs its length in cells plus
 ``weight`` times the squared distance (in cells) of the cell it enters from the trajectory,
 and backward steps cost ``backward_penalty`` more, so the path follows the trajectory as
-closely as the lattice allows and is always kinematically feasible. Solved by dynamic
-programming (Bellman-Ford sweeps over shifted arrays, stopped when nothing changes).
+closely as the lattice allows and is always kinematically feasible. Solved exactly as a
+shortest path (Dijkstra, scipy.sparse.csgraph) over the state graph of the trajectory's
+bounding box plus a margin.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
 
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
-
-BIG = 1e18
 
 
 def decimate(line: np.ndarray, step: float = 0.25) -> np.ndarray:
@@ -73,48 +74,60 @@ def project_to_lattice(trajectory: np.ndarray, shape: tuple[int, int], lattice: 
     c1 = min(w, int(np.ceil(traj[:, 0].max())) + margin + 1)
     hh, ww = r1 - r0, c1 - c0
     rr, cc = np.meshgrid(np.arange(r0, r1) + 0.5, np.arange(c0, c1) + 0.5, indexing="ij")
-    # Vertices a quarter cell apart describe the line to well within the cells' resolution.
-    d = distance_to_polyline(np.stack([cc.ravel(), rr.ravel()], 1), decimate(traj, 0.25))
+    # Vertices half a cell apart describe a driven (smooth) line well within a cell.
+    d = distance_to_polyline(np.stack([cc.ravel(), rr.ravel()], 1), decimate(traj, 0.5))
     d = d.reshape(hh, ww)
     cell_cost = weight * d * d
     m, n = lattice.n_orientations, lattice.n_actions
     step_len = np.hypot(lattice.offsets[..., 0], lattice.offsets[..., 1])
     step_cost = step_len + np.where(lattice.backward[None, :], backward_penalty, 0.0)
-    # cost-to-go J[j, r, c], indexed as J[orientation, row, col] in the box.
-    J = np.full((m, hh, ww), BIG)
-    gr, gc = goal_cell[0] - r0, goal_cell[1] - c0
-    J[:, gr, gc] = 0.0
-    for _ in range(4 * (hh + ww) + 50):
-        new = J.copy()
-        for j in range(m):
-            for i in range(n):
-                dr, dc = lattice.offsets[j, i]
-                g = lattice.next_orientation[j, i]
-                # From (r, c) to (r + dr, c + dc): valid where both are in the box.
-                src = (slice(max(0, -dr), hh - max(0, dr)), slice(max(0, -dc), ww - max(0, dc)))
-                dst = (slice(max(0, dr), hh - max(0, -dr)), slice(max(0, dc), ww - max(0, -dc)))
-                cand = J[g][dst] + cell_cost[dst] + step_cost[j, i]
-                np.minimum(new[j][src], cand, out=new[j][src])
-        new[:, gr, gc] = 0.0
-        if np.array_equal(new, J):
-            break
-        J = new
-    drow, dcol = traj[min(len(traj) - 1, 3), 1] - traj[0, 1], traj[min(len(traj) - 1, 3), 0] - traj[0, 0]
-    state = (int(start_cell[0]), int(start_cell[1]), lattice.heading_orientation(drow, dcol))
-    if J[state[2], state[0] - r0, state[1] - c0] >= BIG / 2:
-        raise OffroadDataError("no lattice path joins the trajectory's start and goal")
-    path = [state]
-    for _ in range(4 * hh * ww):
-        r, c, j = path[-1]
-        if (r, c) == (goal_cell[0], goal_cell[1]):
-            break
-        best, best_val = None, np.inf
+    # The state graph of the box: node (j, r, c) -> j * hh * ww + r * ww + c; one extra node,
+    # the sink, reached at no cost from the goal cell in any orientation.
+    rows, cols = np.meshgrid(np.arange(hh), np.arange(ww), indexing="ij")
+    src, dst, wgt = [], [], []
+    for j in range(m):
         for i in range(n):
-            nr, nc, g = lattice.step((r, c, j), i)
-            if not (r0 <= nr < r1 and c0 <= nc < c1):
-                continue
-            val = J[g, nr - r0, nc - c0] + cell_cost[nr - r0, nc - c0] + step_cost[j, i]
-            if val < best_val - 1e-12:
-                best, best_val = (nr, nc, g), val
-        path.append(best)
-    return np.array(path, dtype=np.int64)
+            dr, dc = lattice.offsets[j, i]
+            g = lattice.next_orientation[j, i]
+            nr, nc = rows + dr, cols + dc
+            ok = (nr >= 0) & (nr < hh) & (nc >= 0) & (nc < ww)
+            src.append(j * hh * ww + rows[ok] * ww + cols[ok])
+            dst.append(g * hh * ww + nr[ok] * ww + nc[ok])
+            wgt.append(cell_cost[nr[ok], nc[ok]] + step_cost[j, i])
+    sink = m * hh * ww
+    gr, gc = goal_cell[0] - r0, goal_cell[1] - c0
+    goal_nodes = np.arange(m) * hh * ww + gr * ww + gc
+    src.append(goal_nodes)
+    dst.append(np.full(m, sink))
+    wgt.append(np.full(m, 1e-9))  # csgraph treats 0 as no edge
+    src_a, dst_a, wgt_a = np.concatenate(src), np.concatenate(dst), np.concatenate(wgt)
+    moves = {(j, int(lattice.next_orientation[j, i]), *map(int, lattice.offsets[j, i]))
+             for j in range(m) for i in range(n)}
+    if len(moves) < m * n:
+        # Two actions join the same pair of states: keep the cheaper (a sparse matrix sums).
+        order = np.lexsort((wgt_a, dst_a, src_a))
+        src_a, dst_a, wgt_a = src_a[order], dst_a[order], wgt_a[order]
+        first = np.ones(len(src_a), bool)
+        first[1:] = (src_a[1:] != src_a[:-1]) | (dst_a[1:] != dst_a[:-1])
+        src_a, dst_a, wgt_a = src_a[first], dst_a[first], wgt_a[first]
+    graph = csr_matrix((wgt_a, (src_a, dst_a)), shape=(sink + 1, sink + 1))
+    drow, dcol = (traj[min(len(traj) - 1, 3), 1] - traj[0, 1],
+                  traj[min(len(traj) - 1, 3), 0] - traj[0, 0])
+    j0 = lattice.heading_orientation(drow, dcol)
+    start_node = j0 * hh * ww + (start_cell[0] - r0) * ww + (start_cell[1] - c0)
+    dist, pred = dijkstra(graph, indices=start_node, return_predecessors=True)
+    if not np.isfinite(dist[sink]):
+        raise OffroadDataError("no lattice path joins the trajectory's start and goal")
+    nodes = []
+    node = int(pred[sink])
+    while node != start_node:
+        nodes.append(node)
+        node = int(pred[node])
+    nodes.append(start_node)
+    nodes = np.array(nodes[::-1])
+    j, rem = np.divmod(nodes, hh * ww)
+    r, c = np.divmod(rem, ww)
+    path = np.stack([r + r0, c + c0, j], axis=1).astype(np.int64)
+    # Reaching the goal cell ends the path (the sink is entered from its first visit).
+    hit = np.flatnonzero((path[:, 0] == goal_cell[0]) & (path[:, 1] == goal_cell[1]))
+    return path[: hit[0] + 1]
