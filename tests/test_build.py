@@ -75,8 +75,8 @@ def test_start_goal_and_lattice_path_follow_the_true_crossing(dataset, map_drive
         leave = g[[f for f in flips if inside[f]]]
         start = np.array([rec["start"]["col"] + 0.5, rec["start"]["row"] + 0.5])
         goal = np.array([rec["goal"]["col"] + 0.5, rec["goal"]["row"] + 0.5])
-        assert np.hypot(*(enter - start).T).min() <= 1.5  # one cell, measured centre to point
-        assert np.hypot(*(leave - goal).T).min() <= 1.5
+        assert np.hypot(*(enter - start).T).min() <= 1.0  # one cell, from the cell centre
+        assert np.hypot(*(leave - goal).T).min() <= 1.0
         path = np.array([[s["row"], s["col"], s["orientation"]] for s in rec["lattice_path"]])
         assert lat.is_feasible(path)
         assert rec["quality"]["lattice_fit_mean_cells"] <= 1.0
