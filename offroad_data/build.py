@@ -98,15 +98,7 @@ def _truth_labels(truth: tuple[np.ndarray, list[np.ndarray]], T: np.ndarray, siz
                   offset: np.ndarray) -> np.ndarray:
     """The truth masks sampled at the window's cell centres (moved by ``offset``)."""
     tt, grids = truth
-    xy = cell_centers_world(T, size) + offset
-    col = np.floor((xy[:, 0] - tt[0, 2]) / tt[0, 0]).astype(int)
-    row = np.floor((xy[:, 1] - tt[1, 2]) / tt[1, 1]).astype(int)
-    h, w = grids[0].shape
-    ok = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    out = np.zeros((len(grids), size * size), np.uint8)
-    for k, g in enumerate(grids):
-        out[k, ok] = g[row[ok], col[ok]]
-    return out.reshape(len(grids), size, size)
+    return np.stack([_sample_mask(g, tt, T, size, offset) for g in grids])
 
 
 def _truth_datum(bag: Path) -> tuple[float, float, float] | None:

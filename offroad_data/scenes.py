@@ -20,7 +20,13 @@ from offroad_data.errors import OffroadDataError
 from offroad_data.heightmap import HeightMap
 from offroad_data.lattice import Lattice
 from offroad_data.mapping import MapResult, ScanRecord
-from offroad_data.windows import WindowConfig, cell_centers_world, window_transform, world_to_grid
+from offroad_data.windows import (
+    WindowConfig,
+    cell_centers_world,
+    inside_run,
+    window_transform,
+    world_to_grid,
+)
 
 # Feature channels of a scene, in order. Heights are relative to the scene's z_ref; cells
 # without returns hold 0 in every channel but `observed`.
@@ -107,18 +113,13 @@ def assemble_scenes(result: MapResult, cutter: WindowCutter, lattice: Lattice,
     scenes: list[Scene] = []
     for k, (t_anchor, T, z_ref, _) in enumerate(cutter.anchors):
         g = world_to_grid(T, p_dense[:, :2])
-        inside = (g[:, 0] >= 0) & (g[:, 0] < n) & (g[:, 1] >= 0) & (g[:, 1] < n)
-        i = int(np.searchsorted(t_dense, t_anchor))
-        i = min(i, len(t_dense) - 1)
-        if not inside[i]:
+        i = min(int(np.searchsorted(t_dense, t_anchor)), len(t_dense) - 1)
+        run = inside_run(g, i, n)
+        if run is None:
             _skip(on_skip, "the anchor lies outside its own window")
             continue
-        first, last = i, i
-        while first > 0 and inside[first - 1]:
-            first -= 1
-        while last + 1 < len(inside) and inside[last + 1]:
-            last += 1
-        if first == 0 or last == len(inside) - 1:
+        first, last = run
+        if first == 0 or last == len(g) - 1:
             # The recorded drive starts or ends inside: no crossing from edge to edge.
             _skip(on_skip, "the drive starts or ends inside the window")
             continue

@@ -67,6 +67,20 @@ def cell_centers_world(T: np.ndarray, size: int) -> np.ndarray:
     return grid_to_world(T, np.stack([cc.ravel(), rr.ravel()], 1))
 
 
+def inside_run(grid_xy: np.ndarray, k: int, size: int) -> tuple[int, int] | None:
+    """First and last index of the run of path points inside the grid that holds point k."""
+    g = grid_xy
+    inside = (g[:, 0] >= 0) & (g[:, 0] < size) & (g[:, 1] >= 0) & (g[:, 1] < size)
+    if not inside[k]:
+        return None
+    outside = np.flatnonzero(~inside)
+    before = outside[outside < k]
+    after = outside[outside > k]
+    first = int(before[-1]) + 1 if len(before) else 0
+    last = int(after[0]) - 1 if len(after) else len(inside) - 1
+    return first, last
+
+
 def cut_windows(t_ns: np.ndarray, xy: np.ndarray, cfg: WindowConfig | None = None
                 ) -> list[WindowGeometry]:
     """Windows along a densely sampled path (t_ns (K,), xy (K, 2) in the world)."""
@@ -84,17 +98,11 @@ def cut_windows(t_ns: np.ndarray, xy: np.ndarray, cfg: WindowConfig | None = Non
             heading = float(np.arctan2(dv[1], dv[0]))
             T = window_transform(xy[k], heading, cfg)
             g = world_to_grid(T, xy)
-            n = cfg.size
-            inside = (g[:, 0] >= 0) & (g[:, 0] < n) & (g[:, 1] >= 0) & (g[:, 1] < n)
-            # The contiguous run of path inside the grid that holds the anchor: from where the
-            # path enters (through the bottom edge, just behind the anchor) to where it leaves.
-            first = k
-            while first > 0 and inside[first - 1]:
-                first -= 1
-            last = k
-            while last + 1 < len(inside) and inside[last + 1]:
-                last += 1
-            if inside[k] and dist[last] - dist[k] >= cfg.min_length:
+            # The run of path inside the grid that holds the anchor: from where the path
+            # enters (through the bottom edge, just behind the anchor) to where it leaves.
+            run = inside_run(g, k, cfg.size)
+            if run is not None and dist[run[1]] - dist[k] >= cfg.min_length:
+                first, last = run
                 out.append(WindowGeometry(len(out), int(t_ns[first]), T, g[first:last + 1],
                                           np.asarray(t_ns[first:last + 1]), heading))
         anchor += cfg.spacing
