@@ -42,13 +42,9 @@ class BagInfo:
 
 def bag_format(path: Path) -> str:
     """'ros1' for a .bag file, 'ros2' for a bag folder with metadata.yaml."""
-    if path.is_dir():
-        if not (path / "metadata.yaml").exists():
-            raise OffroadDataError(f"{path} is a folder without metadata.yaml: not a ROS2 bag")
-        return "ros2"
-    if not path.exists():
-        raise OffroadDataError(f"bag {path} does not exist")
-    return "ros1"
+    from offroad_data.ingest import bag_paths
+
+    return bag_paths([path])[1]
 
 
 def bag_info(path: str | Path, *, scan_points: bool = True) -> BagInfo:
