@@ -1,0 +1,496 @@
+"""Planning on the lattice: soft value iteration (RL ConvNet) and state visitation (Svf ConvNet).
+
+Algorithms 3 and 4 of the paper, batched over scenes, in torch, on whatever device the
+reward lives on. States are (orientation, row, col); every array is indexed as
+``[b, orientation, (action,) row, col]``. The lattice (``offroad_data.lattice.Lattice``)
+gives, for orientation j and action i, the next orientation g(j, i) and the cell offset
+(drow, dcol); a move that leaves the grid is not allowed.
+
+The paper's transition kernels are one-hot (the lattice is deterministic), so each
+convolution is a shift: value iteration reads V[g(j, i)] at s + offset(j, i) (a pull from the
+successor), visitation adds the mass of s into s + offset(j, i) (a push to the successor).
+Many (orientation, action) pairs read the same shifted map: on the default lattice action
+(steer, direction) from j reads V[j + steer] shifted by direction x dir(j + steer), so there
+are 16 distinct shifted maps, not 48, and the soft maximum over the six actions factors into
+a soft maximum over the two directions for each successor orientation, then over the three
+successors. The factoring is exact and is found from the lattice's tables, so it holds for
+any lattice (the holonomic baseline has one orientation and eight shifted maps).
+
+Unreachable values use a large finite sentinel inside the loop (``-inf`` there costs two to
+three times more and risks NaN); the results carry ``-inf`` where the sentinel stands.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from offroad_data.lattice import Lattice
+
+NEG = -1e30  # sentinel for "cannot reach the goal" inside the loops
+_UNREACHED = NEG / 2  # anything below this is the sentinel plus rounding
+
+
+class PlanningError(ValueError):
+    """A start that cannot reach its goal, or states outside the grid; names the scene."""
+
+
+@dataclass(frozen=True)
+class _Tables:
+    """Index tables of one lattice, built once (see module docstring)."""
+
+    pad: int
+    # pull: groups of (orientation, drow, dcol) maps combined by one soft maximum, and for
+    # each orientation j the groups it takes the soft maximum over
+    pull_groups: tuple[tuple[tuple[int, int, int], ...], ...]
+    pull_succ: torch.Tensor  # (M, S) long into pull_groups
+    # push, general form: groups of (j, i) pairs landing in the same (orientation, offset)
+    push_target: tuple[tuple[int, int, int], ...]  # (orientation, drow, dcol) per group
+    push_j: torch.Tensor  # (S2, G) long: source orientation of slot m of group g
+    push_flat: torch.Tensor  # (G, S2) long: j * N + i of each slot, or -1 for none
+    # push, structured form (None when the lattice lacks it): every target orientation k
+    # receives D offsets, and slot s of each comes from the same orientation J[s, k]
+    push_src: torch.Tensor | None  # (S, M) long: J
+    push_action: torch.Tensor | None  # (S, D, M) long: action of slot s, offset d, or -1
+    push_offset: tuple[tuple[tuple[int, int], ...], ...] | None  # [d][k] = (drow, dcol)
+
+
+_CACHE: dict[tuple, _Tables] = {}
+
+
+def _structured_push(members: dict[tuple, list[tuple[int, int]]], m: int):
+    by_k: dict[int, list[tuple]] = {k: [] for k in range(m)}
+    for t in sorted(members):
+        by_k[t[0]].append(t)
+    if len({len(v) for v in by_k.values()}) != 1:
+        return None, None, None
+    d = len(by_k[0])
+    src: list[list[int]] = []
+    for k in range(m):
+        lists = [sorted(members[t]) for t in by_k[k]]
+        js = [[j for j, _ in lst] for lst in lists]
+        if any(x != js[0] for x in js) or len(set(js[0])) != len(js[0]):
+            return None, None, None
+        src.append(js[0])
+    s = max(len(x) for x in src)
+    src_t = np.zeros((s, m), np.int64)
+    act = np.full((s, d, m), -1, np.int64)
+    for k in range(m):
+        for dd, t in enumerate(by_k[k]):
+            for slot, (j, i) in enumerate(sorted(members[t])):
+                src_t[slot, k] = j
+                act[slot, dd, k] = i
+    offs = tuple(tuple((by_k[k][dd][1], by_k[k][dd][2]) for k in range(m)) for dd in range(d))
+    return torch.as_tensor(src_t), torch.as_tensor(act), offs
+
+
+def _tables(lattice: Lattice) -> _Tables:
+    key = (lattice.offsets.tobytes(), lattice.offsets.shape, lattice.next_orientation.tobytes())
+    if key in _CACHE:
+        return _CACHE[key]
+    off, nxt = lattice.offsets, lattice.next_orientation
+    m, n = nxt.shape
+
+    def unit(j: int, i: int) -> tuple[int, int, int]:
+        return int(nxt[j, i]), int(off[j, i, 0]), int(off[j, i, 1])
+
+    units = {unit(j, i) for j in range(m) for i in range(n)}
+    by_g: dict[int, set] = {}
+    for u in units:
+        by_g.setdefault(u[0], set()).add(u)
+    # Factor when every orientation that reaches g uses all of g's maps, each once.
+    factored = True
+    for j in range(m):
+        mine = [unit(j, i) for i in range(n)]
+        if len(set(mine)) != len(mine):
+            factored = False
+        for g in {u[0] for u in mine}:
+            if {u for u in mine if u[0] == g} != by_g[g]:
+                factored = False
+    succ = None
+    if factored:
+        groups = [tuple(sorted(by_g[g])) for g in sorted(by_g)]
+        index = {grp[0][0]: k for k, grp in enumerate(groups)}
+        succ = [sorted({index[int(nxt[j, i])] for i in range(n)}) for j in range(m)]
+        if len({len(x) for x in succ}) != 1:
+            succ = None
+    if succ is None:  # generic: one soft maximum over the N actions of each orientation
+        groups = [(u,) for u in sorted(units)]
+        index = {grp[0]: k for k, grp in enumerate(groups)}
+        succ = [[index[unit(j, i)] for i in range(n)] for j in range(m)]
+    targets = sorted(units)
+    members: dict[tuple, list[tuple[int, int]]] = {t: [] for t in targets}
+    for j in range(m):
+        for i in range(n):
+            members[unit(j, i)].append((j, i))
+    slots = max(len(v) for v in members.values())
+    push_j = np.zeros((slots, len(targets)), np.int64)
+    push_flat = np.full((len(targets), slots), -1, np.int64)
+    for g, t in enumerate(targets):
+        for s, (j, i) in enumerate(members[t]):
+            push_j[s, g] = j
+            push_flat[g, s] = j * n + i
+    src, act, offs = _structured_push(members, m)
+    tables = _Tables(
+        pad=int(np.abs(off).max()) if off.size else 0,
+        pull_groups=tuple(groups), pull_succ=torch.as_tensor(succ, dtype=torch.long),
+        push_target=tuple(targets), push_j=torch.as_tensor(push_j),
+        push_flat=torch.as_tensor(push_flat), push_src=src, push_action=act, push_offset=offs)
+    _CACHE[key] = tables
+    return tables
+
+
+def _check_cells(name: str, cells: torch.Tensor, shape: tuple[int, int], batch: int,
+                 width: int, scene_ids: list[str] | None) -> None:
+    if cells.shape != (batch, width):
+        raise PlanningError(f"{name} must be ({batch}, {width}), got {tuple(cells.shape)}")
+    bad = ((cells[:, 0] < 0) | (cells[:, 0] >= shape[0]) | (cells[:, 1] < 0)
+           | (cells[:, 1] >= shape[1]))
+    if bad.any():
+        b = int(torch.nonzero(bad)[0, 0])
+        raise PlanningError(f"{_scene(b, scene_ids)}: {name} {cells[b].tolist()} lies outside "
+                            f"the {shape[0]} x {shape[1]} grid")
+
+
+def _scene(b: int, scene_ids: list[str] | None) -> str:
+    return f"scene {scene_ids[b]!r}" if scene_ids else f"scene {b} of the batch"
+
+
+def _shifted(vp: torch.Tensor, g: int, dr: int, dc: int, pad: int, h: int, w: int
+             ) -> torch.Tensor:
+    """vp[:, g] read at s + (dr, dc) for every cell s (a view of the padded map)."""
+    return vp[:, g, pad + dr:pad + dr + h, pad + dc:pad + dc + w]
+
+
+def _soft_max(maps: list[torch.Tensor]) -> torch.Tensor:
+    if len(maps) == 1:
+        return maps[0]
+    if len(maps) == 2:
+        return torch.logaddexp(maps[0], maps[1])
+    return torch.logsumexp(torch.stack(maps, 1), dim=1)
+
+
+def soft_value_iteration(reward: torch.Tensor, goal: torch.Tensor, lattice: Lattice, *,
+                         n_iter: int = 150, discount: float = 1.0
+                         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Algorithm 3 (RL ConvNet): soft value iteration with an absorbing goal.
+
+    ``reward`` (B, H, W) is R(s) of the current cell, ``goal`` (B, 2) long (row, col). Each of
+    the ``n_iter`` iterations sets V(goal) = 0 for every orientation, then
+    Q[b, j, i, s] = R[b, s] + discount * V[b, g(j, i), s + offset(j, i)] and
+    V[b, j] = logsumexp_i Q[b, j, i]. Returns V (B, M, H, W), Q and log_policy = Q - V
+    (B, M, N, H, W). Moves leaving the grid or into states that cannot reach the goal within
+    ``n_iter`` steps have Q = -inf (probability 0); states that cannot reach it at all have
+    V = -inf and log_policy = -inf for every action. Differentiable in ``reward`` when it
+    requires grad (a slower path that keeps every iteration); otherwise in place.
+    """
+    if reward.ndim != 3:
+        raise PlanningError(f"reward must be (B, H, W), got {tuple(reward.shape)}")
+    if not 0.0 < discount <= 1.0:
+        raise PlanningError(f"discount must be in (0, 1], got {discount}")
+    if n_iter < 1:
+        raise PlanningError(f"n_iter must be at least 1, got {n_iter}")
+    b, h, w = reward.shape
+    goal = torch.as_tensor(goal, dtype=torch.long, device=reward.device)
+    _check_cells("goal", goal, (h, w), b, 2, None)
+    t = _tables(lattice)
+    if reward.requires_grad and torch.is_grad_enabled():
+        v, vp = _value_iteration_autograd(reward, goal, t, lattice.n_orientations, n_iter,
+                                          discount)
+    else:
+        with torch.no_grad():
+            v, vp = _value_iteration_inplace(reward, goal, t, lattice.n_orientations, n_iter,
+                                             discount)
+    p = t.pad
+    nxt, off = lattice.next_orientation, lattice.offsets
+    # indexed as q[b, j, i, row, col]
+    q = torch.stack([torch.stack([_shifted(vp, int(nxt[j, i]), int(off[j, i, 0]),
+                                           int(off[j, i, 1]), p, h, w)
+                                  for i in range(lattice.n_actions)], 1)
+                     for j in range(lattice.n_orientations)], 1) + reward[:, None, None]
+    q_dead = q < _UNREACHED
+    v_dead = v < _UNREACHED
+    ninf = torch.tensor(float("-inf"), dtype=reward.dtype, device=reward.device)
+    q = torch.where(q_dead, ninf, q)
+    log_policy = torch.where(q_dead | v_dead.unsqueeze(2), ninf, q - v.unsqueeze(2))
+    v = torch.where(v_dead, ninf, v)
+    return v, q, log_policy
+
+
+def _value_iteration_autograd(reward, goal, t: _Tables, m: int, n_iter: int, discount: float):
+    """Out-of-place iterations (autograd keeps them); returns V and the last padded V read."""
+    b, h, w = reward.shape
+    p = t.pad
+    bi = torch.arange(b, device=reward.device)
+    succ = t.pull_succ.to(reward.device)
+    v = torch.full((b, m, h, w), NEG, dtype=reward.dtype, device=reward.device)
+    r = reward.unsqueeze(1)
+    for _ in range(n_iter):
+        vp = F.pad(v, (p, p, p, p), value=NEG)
+        vp[bi, :, goal[:, 0] + p, goal[:, 1] + p] = 0.0
+        if discount != 1.0:
+            vp = vp * discount
+        parts = [_soft_max([_shifted(vp, g, dr, dc, p, h, w) for g, dr, dc in grp])
+                 for grp in t.pull_groups]
+        stacked = torch.stack(parts, 1)  # indexed as [b, group, row, col]
+        if succ.shape[1] == 1:
+            v = r + stacked[:, succ[:, 0]]
+        else:
+            v = r + torch.logsumexp(stacked[:, succ], dim=2)
+        if discount != 1.0:  # discounting lifts the sentinel; put it back
+            v = v.masked_fill(v < _UNREACHED, NEG)
+    return v, vp
+
+
+def _value_iteration_inplace(reward, goal, t: _Tables, m: int, n_iter: int, discount: float):
+    """The same iterations in preallocated buffers (no autograd): a pairwise logaddexp per
+    group of shifted maps, then over each orientation's successor groups."""
+    b, h, w = reward.shape
+    p = t.pad
+    dev, dt = reward.device, reward.dtype
+    bi = torch.arange(b, device=dev)
+    gr, gc = goal[:, 0] + p, goal[:, 1] + p
+    succ = t.pull_succ.to(dev)
+    vp = torch.full((b, m, h + 2 * p, w + 2 * p), NEG, dtype=dt, device=dev)
+    vint = vp[:, :, p:p + h, p:p + w]
+    src = vp if discount == 1.0 else torch.empty_like(vp)
+    parts = torch.empty((b, len(t.pull_groups), h, w), dtype=dt, device=dev)
+    acc = torch.empty((b, m, h, w), dtype=dt, device=dev)
+    r = reward.unsqueeze(1)
+    for it in range(n_iter):
+        vp[bi, :, gr, gc] = 0.0
+        if discount != 1.0:
+            torch.mul(vp, discount, out=src)
+        for k, grp in enumerate(t.pull_groups):
+            maps = [_shifted(src, g, dr, dc, p, h, w) for g, dr, dc in grp]
+            out = parts[:, k]
+            if len(maps) == 1:
+                out.copy_(maps[0])
+            else:
+                torch.logaddexp(maps[0], maps[1], out=out)
+                for extra in maps[2:]:
+                    torch.logaddexp(out, extra, out=out)
+        torch.index_select(parts, 1, succ[:, 0], out=acc)
+        for s in range(1, succ.shape[1]):
+            torch.logaddexp(acc, parts.index_select(1, succ[:, s]), out=acc)
+        if it == n_iter - 1:
+            src = src.clone()  # the maps Q reads, before V is overwritten
+        torch.add(acc, r, out=vint)
+        if discount != 1.0:  # discounting lifts the sentinel; put it back
+            vint.masked_fill_(vint < _UNREACHED, NEG)
+    return vint.clone(), src
+
+
+def check_reachable(v: torch.Tensor, start: torch.Tensor, *,
+                    scene_ids: list[str] | None = None) -> None:
+    """Raise naming the first scene whose start state has no path to its goal."""
+    start = torch.as_tensor(start, dtype=torch.long, device=v.device)
+    b, _, h, w = v.shape
+    _check_cells("start", start, (h, w), b, 3, scene_ids)
+    val = v[torch.arange(b, device=v.device), start[:, 2], start[:, 0], start[:, 1]]
+    dead = ~torch.isfinite(val)
+    if dead.any():
+        k = int(torch.nonzero(dead)[0, 0])
+        raise PlanningError(
+            f"{_scene(k, scene_ids)}: the start state {start[k].tolist()} cannot reach the goal "
+            "within the value iteration's steps (walled off, or a path longer than n_iter; "
+            "raise the iterations)")
+
+
+def state_visitation(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
+                     lattice: Lattice, *, n_steps: int = 120, per_orientation: bool = False,
+                     scene_ids: list[str] | None = None) -> torch.Tensor:
+    """Algorithm 4 (Svf ConvNet): expected visits of each state over T = n_steps transitions.
+
+    Layer 0 is the start state (B, 3) long (row, col, orientation); each layer pushes the
+    previous one through the policy to the successor cells; mass that reaches the goal
+    (B, 2) is counted on arrival and goes no further. Returns the sum of layers 0..T,
+    (B, H, W), or (B, M, H, W) with ``per_orientation``. A start whose every action has
+    probability 0 (it cannot reach the goal) is an error naming the scene.
+    """
+    b, m, n, h, w = log_policy.shape
+    if (m, n) != tuple(lattice.next_orientation.shape):
+        raise PlanningError(f"log_policy has {m} orientations x {n} actions; the lattice "
+                            f"{lattice.name!r} has {lattice.next_orientation.shape}")
+    dev = log_policy.device
+    start = torch.as_tensor(start, dtype=torch.long, device=dev)
+    goal = torch.as_tensor(goal, dtype=torch.long, device=dev)
+    _check_cells("start", start, (h, w), b, 3, scene_ids)
+    _check_cells("goal", goal, (h, w), b, 2, scene_ids)
+    bi = torch.arange(b, device=dev)
+    at_goal = (start[:, 0] == goal[:, 0]) & (start[:, 1] == goal[:, 1])
+    lp0 = log_policy[bi, start[:, 2], :, start[:, 0], start[:, 1]]
+    dead = ~torch.isfinite(lp0).any(1) & ~at_goal
+    if dead.any():
+        k = int(torch.nonzero(dead)[0, 0])
+        raise PlanningError(f"{_scene(k, scene_ids)}: the start state {start[k].tolist()} "
+                            "cannot reach the goal (no action has a path to it)")
+    t = _tables(lattice)
+    with torch.no_grad():
+        if t.push_src is not None:
+            total = _visitation_structured(log_policy, start, goal, t, n_steps)
+        else:
+            total = _visitation_general(log_policy, start, goal, t, n_steps)
+    return total if per_orientation else total.sum(1)
+
+
+def _visitation_structured(log_policy, start, goal, t: _Tables, n_steps: int) -> torch.Tensor:
+    """Each target orientation k takes D shifted maps, slot s of each from orientation J[s, k]:
+    per step one multiply-add per (slot, offset, orientation, cell), then D x M shifted adds."""
+    b, m, n, h, w = log_policy.shape
+    p = t.pad
+    dev = log_policy.device
+    bi = torch.arange(b, device=dev)
+    src = t.push_src.to(dev)  # (S, M)
+    act = t.push_action.to(dev)  # (S, D, M)
+    n_slots, n_off = act.shape[:2]
+    # pol[b, s, d, k] = pi[b, J[s, k], action(s, d, k)], 0 for an empty slot
+    pol = torch.exp(log_policy)
+    pol = torch.cat([pol, pol.new_zeros(b, m, 1, h, w)], 2)
+    jj = src[:, None, :].expand(n_slots, n_off, m)
+    ii = torch.where(act < 0, n, act)
+    pol = pol[:, jj, ii]  # indexed as [b, slot, offset, orientation, row, col]
+    d = log_policy.new_zeros(b, m, h, w)
+    d[bi, start[:, 2], start[:, 0], start[:, 1]] = 1.0
+    total = d.clone()
+    acc = log_policy.new_empty(b, n_off, m, h, w)
+    out = log_policy.new_zeros(b, m, h + 2 * p, w + 2 * p)
+    inner = out[:, :, p:p + h, p:p + w]
+    for _ in range(n_steps):
+        d[bi, :, goal[:, 0], goal[:, 1]] = 0.0  # absorbed: counted on arrival, not pushed on
+        torch.mul(pol[:, 0], d.index_select(1, src[0]).unsqueeze(1), out=acc)
+        for s in range(1, n_slots):
+            acc.addcmul_(pol[:, s], d.index_select(1, src[s]).unsqueeze(1))
+        out.zero_()
+        for dd in range(n_off):
+            for k, (dr, dc) in enumerate(t.push_offset[dd]):
+                out[:, k, p + dr:p + dr + h, p + dc:p + dc + w] += acc[:, dd, k]
+        d.copy_(inner)
+        total += d
+    return total
+
+
+def _visitation_general(log_policy, start, goal, t: _Tables, n_steps: int) -> torch.Tensor:
+    """Any lattice: the policy regrouped by landing (orientation, offset)."""
+    b, m, n, h, w = log_policy.shape
+    p = t.pad
+    dev = log_policy.device
+    bi = torch.arange(b, device=dev)
+    flat = torch.exp(log_policy).reshape(b, m * n, h, w)
+    flat = torch.cat([flat, flat.new_zeros(b, 1, h, w)], 1)
+    idx = t.push_flat.to(dev)
+    idx = torch.where(idx < 0, m * n, idx)
+    pol = flat[:, idx.T]  # indexed as [b, slot, group, row, col]
+    push_j = t.push_j.to(dev)
+    d = log_policy.new_zeros(b, m, h, w)
+    d[bi, start[:, 2], start[:, 0], start[:, 1]] = 1.0
+    total = d.clone()
+    out = log_policy.new_zeros(b, m, h + 2 * p, w + 2 * p)
+    for _ in range(n_steps):
+        d[bi, :, goal[:, 0], goal[:, 1]] = 0.0
+        acc = torch.mul(d[:, push_j[0]], pol[:, 0])  # indexed as [b, group, row, col]
+        for s in range(1, push_j.shape[0]):
+            acc.addcmul_(d[:, push_j[s]], pol[:, s])
+        out.zero_()
+        for g, (k, dr, dc) in enumerate(t.push_target):
+            out[:, k, p + dr:p + dr + h, p + dc:p + dc + w] += acc[:, g]
+        d = out[:, :, p:p + h, p:p + w].clone()
+        total += d
+    return total
+
+
+def sample_paths(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
+                 lattice: Lattice, *, n: int, max_steps: int,
+                 generator: torch.Generator | None = None) -> list[list[np.ndarray]]:
+    """``n`` lattice paths per scene drawn from the policy, each (L, 3) [row, col, orientation].
+
+    A path ends on reaching the goal cell, after ``max_steps`` actions, or in a state with no
+    allowed action. Sampling runs on the CPU with ``generator`` (a CPU generator), so the
+    same seed gives the same paths on every device.
+    """
+    pol = torch.exp(log_policy.detach().to("cpu", torch.float64))
+    b, m, na, h, w = pol.shape
+    start = torch.as_tensor(start, dtype=torch.long).cpu()
+    goal = torch.as_tensor(goal, dtype=torch.long).cpu()
+    off = torch.as_tensor(lattice.offsets)
+    nxt = torch.as_tensor(lattice.next_orientation)
+    state = start[:, None, :].expand(b, n, 3).clone()  # indexed as [b, path, (row, col, o)]
+    bi = torch.arange(b)[:, None].expand(b, n)
+    alive = ~((state[..., 0] == goal[:, None, 0]) & (state[..., 1] == goal[:, None, 1]))
+    steps = [state.clone()]
+    lengths = torch.ones(b, n, dtype=torch.long)
+    for _ in range(max_steps):
+        if not alive.any():
+            break
+        probs = pol[bi, state[..., 2], :, state[..., 0], state[..., 1]]  # (b, n, N)
+        cdf = probs.cumsum(-1)
+        total = cdf[..., -1]
+        alive &= total > 0.5  # a state with no allowed action: the path ends there
+        u = torch.rand(b, n, generator=generator, dtype=torch.float64) * total
+        a = torch.searchsorted(cdf, u.unsqueeze(-1)).squeeze(-1).clamp(max=na - 1)
+        o = state[..., 2]
+        new = torch.stack([state[..., 0] + off[o, a, 0], state[..., 1] + off[o, a, 1],
+                           nxt[o, a]], -1)
+        state = torch.where(alive.unsqueeze(-1), new, state)
+        lengths += alive.long()
+        steps.append(state.clone())
+        alive &= ~((state[..., 0] == goal[:, None, 0]) & (state[..., 1] == goal[:, None, 1]))
+    seq = torch.stack(steps, 2).numpy()  # (b, n, L, 3)
+    return [[seq[k, j, :int(lengths[k, j])].astype(np.int64) for j in range(n)]
+            for k in range(b)]
+
+
+def most_likely_path(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
+                     lattice: Lattice, *, max_steps: int = 300) -> list[np.ndarray]:
+    """The lattice path from start to goal of highest probability under the policy, per scene.
+
+    A max-product dynamic programme over the policy (a shortest path with step cost
+    -log pi). For the soft-optimal policy of a converged value iteration with discount 1 the
+    product telescopes to exp(R(path) - V(start)), so this is also the path of highest reward.
+    A scene whose start cannot reach its goal gets the start state alone.
+    """
+    lp = log_policy.detach()
+    b, m, na, h, w = lp.shape
+    t = _tables(lattice)
+    p = t.pad
+    dev = lp.device
+    start = torch.as_tensor(start, dtype=torch.long, device=dev)
+    goal = torch.as_tensor(goal, dtype=torch.long, device=dev)
+    bi = torch.arange(b, device=dev)
+    lpf = torch.where(torch.isfinite(lp), lp, torch.full_like(lp, NEG))
+    best = torch.full((b, m, h, w), NEG, dtype=lp.dtype, device=dev)
+    nxt, off = lattice.next_orientation, lattice.offsets
+    for _ in range(max_steps):
+        bp = F.pad(best, (p, p, p, p), value=NEG)
+        bp[bi, :, goal[:, 0] + p, goal[:, 1] + p] = 0.0
+        cand = torch.stack([torch.stack([_shifted(bp, int(nxt[j, i]), int(off[j, i, 0]),
+                                                  int(off[j, i, 1]), p, h, w)
+                                         for i in range(na)], 1) for j in range(m)], 1) + lpf
+        new = cand.max(2).values.clamp(min=NEG)
+        if torch.equal(new, best):
+            break
+        best = new
+    bp = F.pad(best, (p, p, p, p), value=NEG)
+    bp[bi, :, goal[:, 0] + p, goal[:, 1] + p] = 0.0
+    bp, lpf = bp.cpu(), lpf.cpu()
+    paths = []
+    for k in range(b):
+        r, c, o = (int(x) for x in start[k].tolist())
+        path = [(r, c, o)]
+        gr, gc = int(goal[k, 0]), int(goal[k, 1])
+        for _ in range(max_steps):
+            if (r, c) == (gr, gc):
+                break
+            scores = [float(lpf[k, o, i, r, c] + bp[k, nxt[o, i], p + r + off[o, i, 0],
+                                                    p + c + off[o, i, 1]])
+                      for i in range(na)]
+            i = int(np.argmax(scores))
+            if scores[i] < _UNREACHED:
+                break
+            r, c, o = r + int(off[o, i, 0]), c + int(off[o, i, 1]), int(nxt[o, i])
+            path.append((r, c, o))
+        paths.append(np.array(path, np.int64))
+    return paths

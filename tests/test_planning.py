@@ -1,0 +1,319 @@
+"""RL ConvNet and Svf ConvNet against a dense brute force over an explicit transition table."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from offroad_data.lattice import Lattice
+from offroad_irl.planning import (
+    PlanningError,
+    check_reachable,
+    most_likely_path,
+    sample_paths,
+    soft_value_iteration,
+    state_visitation,
+)
+
+
+def odd_lattice() -> Lattice:
+    """A lattice with no structure to exploit: 3 orientations, 4 random moves each."""
+    rng = np.random.default_rng(0)
+    offsets = rng.integers(-2, 3, (3, 4, 2))
+    offsets[offsets.sum(-1) == 0] = (1, 1)
+    return Lattice("odd", offsets, rng.integers(0, 3, (3, 4)), tuple("abcd"))
+
+
+LATTICES = {"kinematic": Lattice.kinematic(), "holonomic": Lattice.holonomic(),
+            "odd": odd_lattice()}
+
+
+# ---- the brute force: states (orientation, row, col) numbered, successors in a table ----
+
+def transition_table(lattice: Lattice, h: int, w: int) -> np.ndarray:
+    """succ[state, action] = next state's number, or -1 where the move leaves the grid."""
+    m, n = lattice.next_orientation.shape
+    succ = np.full((m * h * w, n), -1, np.int64)
+    for j in range(m):
+        for r in range(h):
+            for c in range(w):
+                for i in range(n):
+                    r2, c2, j2 = lattice.step((r, c, j), i)
+                    if 0 <= r2 < h and 0 <= c2 < w:
+                        succ[(j * h + r) * w + c, i] = (j2 * h + r2) * w + c2
+    return succ
+
+
+def _lse(x: np.ndarray, axis: int) -> np.ndarray:
+    mx = x.max(axis, keepdims=True)
+    safe = np.where(np.isfinite(mx), mx, 0.0)
+    with np.errstate(divide="ignore"):
+        out = np.log(np.exp(x - safe).sum(axis, keepdims=True)) + safe
+    return np.squeeze(out, axis)
+
+
+def brute_value_iteration(reward, goal, lattice, n_iter, discount):
+    h, w = reward.shape
+    m, n = lattice.next_orientation.shape
+    succ = transition_table(lattice, h, w)
+    r_state = np.tile(reward.ravel(), m)
+    goal_states = [(j * h + goal[0]) * w + goal[1] for j in range(m)]
+    v = np.full(m * h * w, -np.inf)
+    for _ in range(n_iter):
+        v[goal_states] = 0.0
+        v_ext = np.append(v, -np.inf)
+        q = r_state[:, None] + discount * v_ext[succ]
+        v = _lse(q, 1)
+    with np.errstate(invalid="ignore"):
+        lp = np.where(np.isfinite(q) & np.isfinite(v)[:, None], q - v[:, None], -np.inf)
+    shape = (m, h, w)
+    return (v.reshape(shape), q.reshape(m, h, w, n).transpose(0, 3, 1, 2),
+            lp.reshape(m, h, w, n).transpose(0, 3, 1, 2))
+
+
+def brute_visitation(log_policy, start, goal, lattice, n_steps):
+    m, n, h, w = log_policy.shape
+    succ = transition_table(lattice, h, w)
+    pi = np.exp(log_policy.transpose(0, 2, 3, 1).reshape(m * h * w, n))
+    d = np.zeros(m * h * w)
+    d[(start[2] * h + start[0]) * w + start[1]] = 1.0
+    goal_states = [(j * h + goal[0]) * w + goal[1] for j in range(m)]
+    total = d.copy()
+    for _ in range(n_steps):
+        d[goal_states] = 0.0
+        new = np.zeros_like(d)
+        for a in range(n):
+            ok = succ[:, a] >= 0
+            np.add.at(new, succ[ok, a], d[ok] * pi[ok, a])
+        d = new
+        total += d
+    return total.reshape(m, h, w)
+
+
+def random_case(rng, h, w, lattice):
+    reward = rng.uniform(-2.0, -0.2, (h, w))
+    goal = (int(rng.integers(h)), int(rng.integers(w)))
+    while True:
+        start = (int(rng.integers(h)), int(rng.integers(w)), int(rng.integers(lattice.n_orientations)))
+        if start[:2] != goal:
+            return reward, goal, start
+
+
+@pytest.mark.parametrize("name", sorted(LATTICES))
+@pytest.mark.parametrize("n_iter,n_steps,discount", [(3, 2, 1.0), (12, 9, 1.0), (25, 30, 0.9)])
+def test_value_iteration_and_visitation_match_brute_force(name, n_iter, n_steps, discount):
+    lattice = LATTICES[name]
+    rng = np.random.default_rng(n_iter * 7 + len(name))
+    cases = [random_case(rng, 6, 7, lattice) for _ in range(3)]
+    reward = torch.tensor(np.stack([c[0] for c in cases]))
+    goal = torch.tensor([c[1] for c in cases])
+    start = torch.tensor([c[2] for c in cases])
+    v, q, lp = soft_value_iteration(reward, goal, lattice, n_iter=n_iter, discount=discount)
+    assert v.dtype == torch.float64 and not torch.isnan(lp).any()
+    for k, (rew, g, _) in enumerate(cases):
+        bv, bq, blp = brute_value_iteration(rew, g, lattice, n_iter, discount)
+        np.testing.assert_array_equal(np.isfinite(v[k].numpy()), np.isfinite(bv))
+        np.testing.assert_allclose(v[k].numpy(), bv, atol=1e-6, rtol=0)
+        np.testing.assert_allclose(q[k].numpy(), bq, atol=1e-6, rtol=0)
+        np.testing.assert_allclose(lp[k].numpy(), blp, atol=1e-6, rtol=0)
+    reachable = torch.isfinite(v[torch.arange(3), start[:, 2], start[:, 0], start[:, 1]])
+    keep = torch.nonzero(reachable)[:, 0]
+    if len(keep) == 0:
+        return
+    mu = state_visitation(lp[keep], start[keep], goal[keep], lattice, n_steps=n_steps,
+                          per_orientation=True)
+    for row, k in enumerate(keep.tolist()):
+        ref = brute_visitation(lp[k].numpy(), cases[k][2], cases[k][1], lattice, n_steps)
+        np.testing.assert_allclose(mu[row].numpy(), ref, atol=1e-6, rtol=0)
+        assert mu[row].sum() <= n_steps + 1 + 1e-9
+
+
+def test_every_code_path_agrees():
+    """The in-place and autograd value iterations; the structured and general visitation."""
+    from offroad_irl import planning
+
+    assert planning._tables(LATTICES["kinematic"]).push_src is not None
+    assert planning._tables(LATTICES["odd"]).push_src is None
+    lattice = LATTICES["kinematic"]
+    rng = np.random.default_rng(3)
+    reward = torch.tensor(rng.uniform(-2.0, -0.5, (2, 9, 10)))
+    goal = torch.tensor([[1, 8], [7, 0]])
+    start = torch.tensor([[8, 1, 3], [0, 9, 5]])
+    for discount in (1.0, 0.95):
+        v, q, lp = soft_value_iteration(reward, goal, lattice, n_iter=40, discount=discount)
+        va, qa, lpa = soft_value_iteration(reward.clone().requires_grad_(), goal, lattice,
+                                           n_iter=40, discount=discount)
+        torch.testing.assert_close(va.detach(), v, atol=1e-9, rtol=0)
+        torch.testing.assert_close(lpa.detach(), lp, atol=1e-9, rtol=0)
+    tables = planning._tables(lattice)
+    mu = planning._visitation_structured(lp, start, goal, tables, 30)
+    mu_general = planning._visitation_general(lp, start, goal, tables, 30)
+    torch.testing.assert_close(mu, mu_general, atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("name", sorted(LATTICES))
+def test_policy_sums_to_one_wherever_the_goal_is_reachable(name):
+    lattice = LATTICES[name]
+    rng = np.random.default_rng(5)
+    reward = torch.tensor(rng.uniform(-1.5, 0.5, (2, 9, 8)), dtype=torch.float32)
+    goal = torch.tensor([[4, 4], [0, 7]])
+    v, _, lp = soft_value_iteration(reward, goal, lattice, n_iter=30)
+    total = torch.exp(lp).sum(2)
+    ok = torch.isfinite(v)
+    assert ok.float().mean() > 0.5
+    torch.testing.assert_close(total[ok], torch.ones_like(total[ok]), atol=1e-5, rtol=0)
+    assert (total[~ok] == 0).all() and (lp.permute(0, 1, 3, 4, 2)[~ok] == float("-inf")).all()
+    assert not torch.isnan(lp).any() and not torch.isnan(v).any()
+
+
+def test_float32_agrees_with_float64():
+    lattice = LATTICES["kinematic"]
+    rng = np.random.default_rng(2)
+    r64 = torch.tensor(rng.uniform(-1.0, -0.1, (2, 20, 20)))
+    goal = torch.tensor([[3, 15], [18, 2]])
+    start = torch.tensor([[15, 4, 2], [1, 1, 6]])
+    v64, _, lp64 = soft_value_iteration(r64, goal, lattice, n_iter=60)
+    v32, _, lp32 = soft_value_iteration(r64.float(), goal, lattice, n_iter=60)
+    fin = torch.isfinite(v64)
+    torch.testing.assert_close(v32[fin].double(), v64[fin], atol=1e-3, rtol=1e-5)
+    mu64 = state_visitation(lp64, start, goal, lattice, n_steps=50)
+    mu32 = state_visitation(lp32, start, goal, lattice, n_steps=50)
+    torch.testing.assert_close(mu32.double(), mu64, atol=1e-4, rtol=0)
+
+
+@pytest.mark.parametrize("name", sorted(LATTICES))
+def test_visitation_is_the_gradient_of_the_soft_value(name):
+    """MaxEnt identity: with V converged, E[visits of s] = dV(start)/dR(s) for s != goal."""
+    lattice = LATTICES[name]
+    rng = np.random.default_rng(11)
+    h, w = 5, 6
+    reward = torch.tensor(rng.uniform(-4.0, -3.0, (1, h, w)), requires_grad=True)
+    goal = torch.tensor([[1, 4]])
+    start = torch.tensor([[3, 1, 0]])
+    v, _, lp = soft_value_iteration(reward, goal, lattice, n_iter=80)
+    v_more, _, _ = soft_value_iteration(reward.detach(), goal, lattice, n_iter=81)
+    fin = torch.isfinite(v)
+    assert (v_more[fin] - v[fin].detach()).abs().max() < 1e-12  # converged
+    v[0, start[0, 2], start[0, 0], start[0, 1]].backward()
+    mu = state_visitation(lp.detach(), start, goal, lattice, n_steps=120)
+    assert abs(float(mu[0, 1, 4]) - 1.0) < 1e-9  # all mass arrives at the goal
+    grad = reward.grad[0].numpy().copy()
+    visits = mu[0].numpy().copy()
+    grad[1, 4] = visits[1, 4] = 0.0
+    np.testing.assert_allclose(visits, grad, atol=1e-9, rtol=0)
+    assert visits[start[0, 0], start[0, 1]] >= 1.0
+
+
+def test_push_and_pull_offsets_are_not_confused():
+    """A one-row corridor heading east: values pull from the east, visitation pushes there."""
+    lattice = LATTICES["kinematic"]
+    reward = torch.full((1, 1, 8), -6.0, dtype=torch.float64)
+    goal = torch.tensor([[0, 7]])
+    start = torch.tensor([[0, 0, 0]])  # orientation 0 points along +col
+    v, q, lp = soft_value_iteration(reward, goal, lattice, n_iter=40)
+    fwd = lattice.action_names.index("forward_straight")
+    # Q of driving straight from (1, 6) facing east reads V at the goal (1, 7): R + 0.
+    assert float(q[0, 0, fwd, 0, 6]) == pytest.approx(-6.0, abs=1e-12)
+    # one step east of the start is worth more than the start
+    assert float(v[0, 0, 0, 1]) > float(v[0, 0, 0, 0])
+    mu = state_visitation(lp, start, goal, lattice, n_steps=30)[0]
+    np.testing.assert_allclose(mu[0].numpy(), np.ones(8), atol=1e-3)
+    assert float(mu.sum()) == pytest.approx(8.0, abs=1e-2)
+
+
+def test_walled_off_goal_gives_no_nan_and_a_clear_error():
+    lattice = LATTICES["kinematic"]
+    reward = torch.full((2, 10, 10), -1.0)
+    goal = torch.tensor([[2, 2], [2, 2]])
+    # the second scene's start lies in a closed box far from the goal: with n_iter small,
+    # its start cannot reach the goal within the iterations
+    v, q, lp = soft_value_iteration(reward, goal, lattice, n_iter=4)
+    assert not torch.isnan(v).any() and not torch.isnan(lp).any() and not torch.isnan(q).any()
+    start = torch.tensor([[3, 3, 0], [9, 9, 0]])
+    with pytest.raises(PlanningError, match="scene 'far'.*cannot reach the goal"):
+        check_reachable(v, start, scene_ids=["near", "far"])
+    with pytest.raises(PlanningError, match="scene 'far'.*cannot reach the goal"):
+        state_visitation(lp, start, goal, lattice, n_steps=10, scene_ids=["near", "far"])
+    with pytest.raises(PlanningError, match="outside"):
+        soft_value_iteration(reward, torch.tensor([[2, 2], [10, 0]]), lattice)
+
+
+def test_sampled_paths_are_feasible_and_follow_the_policy():
+    lattice = LATTICES["kinematic"]
+    rng = np.random.default_rng(4)
+    # cheaper than log(6) per step and long paths would outweigh short ones (MaxEnt)
+    reward = torch.tensor(rng.uniform(-3.0, -2.0, (2, 12, 12)))
+    goal = torch.tensor([[1, 10], [10, 1]])
+    start = torch.tensor([[10, 1, 2], [1, 10, 4]])
+    _, _, lp = soft_value_iteration(reward, goal, lattice, n_iter=60)
+    gen = torch.Generator().manual_seed(0)
+    paths = sample_paths(lp, start, goal, lattice, n=400, max_steps=200, generator=gen)
+    again = sample_paths(lp, start, goal, lattice, n=400, max_steps=200,
+                         generator=torch.Generator().manual_seed(0))
+    assert all(np.array_equal(a, b) for pa, pb in zip(paths, again, strict=True)
+               for a, b in zip(pa, pb, strict=True))
+    mu = state_visitation(lp, start, goal, lattice, n_steps=200)
+    for k in range(2):
+        assert all(lattice.is_feasible(p) for p in paths[k])
+        assert all(tuple(p[0]) == tuple(start[k].tolist()) for p in paths[k])
+        reached = np.mean([tuple(p[-1, :2]) == tuple(goal[k].tolist()) for p in paths[k]])
+        assert reached > 0.95
+        # Monte Carlo visitation agrees with the expected visitation
+        counts = np.zeros((12, 12))
+        for p in paths[k]:
+            np.add.at(counts, (p[:, 0], p[:, 1]), 1.0)
+        counts /= len(paths[k])
+        assert np.abs(counts - mu[k].numpy()).max() < 0.2
+        assert abs(counts.sum() - float(mu[k].sum())) < 0.1 * float(mu[k].sum())
+
+
+def test_most_likely_path_is_the_best_path():
+    """Converged, discount 1: the most likely path is the one of highest reward (Dijkstra)."""
+    import heapq
+
+    lattice = LATTICES["kinematic"]
+    rng = np.random.default_rng(9)
+    h, w = 9, 9
+    rew = rng.uniform(-5.0, -2.5, (h, w))
+    goal, start = (1, 7), (7, 1, 2)
+    _, _, lp = soft_value_iteration(torch.tensor(rew[None]), torch.tensor([goal]), lattice,
+                                    n_iter=120)
+    path = most_likely_path(lp, torch.tensor([start]), torch.tensor([goal]), lattice)[0]
+    assert lattice.is_feasible(path) and tuple(path[-1, :2]) == goal
+    # Dijkstra on cost -R of the cell left behind
+    dist = {start: 0.0}
+    heap = [(0.0, start)]
+    best = None
+    while heap:
+        d, s = heapq.heappop(heap)
+        if d > dist[s]:
+            continue
+        if s[:2] == goal:
+            best = d
+            break
+        for i in range(lattice.n_actions):
+            r2, c2, o2 = lattice.step(s, i)
+            if 0 <= r2 < h and 0 <= c2 < w:
+                nd = d - rew[s[0], s[1]]
+                if nd < dist.get((r2, c2, o2), np.inf):
+                    dist[(r2, c2, o2)] = nd
+                    heapq.heappush(heap, (nd, (r2, c2, o2)))
+    got = -sum(rew[r, c] for r, c, _ in path[:-1])
+    assert got == pytest.approx(best, abs=1e-9)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_cuda_matches_cpu():
+    lattice = LATTICES["kinematic"]
+    rng = np.random.default_rng(1)
+    reward = torch.tensor(rng.uniform(-1.0, -0.1, (3, 30, 30)), dtype=torch.float32)
+    goal = torch.tensor([[2, 27], [27, 2], [15, 15]])
+    start = torch.tensor([[27, 2, 1], [2, 27, 5], [1, 1, 7]])
+    v, _, lp = soft_value_iteration(reward, goal, lattice, n_iter=80)
+    vc, _, lpc = soft_value_iteration(reward.cuda(), goal.cuda(), lattice, n_iter=80)
+    fin = torch.isfinite(v)
+    torch.testing.assert_close(vc.cpu()[fin], v[fin], atol=1e-3, rtol=1e-5)
+    mu = state_visitation(lp, start, goal, lattice, n_steps=100)
+    muc = state_visitation(lpc, start.cuda(), goal.cuda(), lattice, n_steps=100)
+    torch.testing.assert_close(muc.cpu(), mu, atol=1e-4, rtol=0)
