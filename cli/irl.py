@@ -2,18 +2,111 @@
 
 from __future__ import annotations
 
+import json
+import sys
+from pathlib import Path
+
 import click
 
 from offroad_irl import __version__
 
 
+def _fail(err: Exception) -> None:
+    click.echo(f"ERROR: {err}", err=True)
+    sys.exit(1)
+
+
+def _errors() -> tuple[type[Exception], ...]:
+    from offroad_data.errors import OffroadDataError
+    from offroad_irl.errors import OffroadIrlError, PlanningError
+
+    return OffroadIrlError, OffroadDataError, PlanningError
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="offroad-irl")
 def main() -> None:
-    """Deep maximum-entropy IRL with vehicle kinematics (RL ConvNet and Svf ConvNet).
+    """Deep maximum-entropy IRL with vehicle kinematics (RL ConvNet and Svf ConvNet)."""
 
-    The train, eval and plan commands are not in this release yet; see the README.
-    """
+
+@main.command()
+@click.argument("data", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--out", "out", required=True, type=click.Path(path_type=Path),
+              help="Run folder: checkpoint.pt, metrics.jsonl, config.json.")
+@click.option("--config", "config_file", type=click.Path(path_type=Path), default=None,
+              help="TOML file with a [train] section (see docs/irl.md).")
+@click.option("--model", type=click.Choice(["kinematic", "wulfmeier"]), default=None,
+              help="Planner on the kinematic lattice (default) or position-only (baseline).")
+@click.option("--iterations", type=click.IntRange(min=1), default=None,
+              help="Gradient steps in all (default 300).")
+@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto",
+              show_default=True)
+@click.option("--resume", is_flag=True, help="Continue the run in --out from its checkpoint.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def train(data: tuple[Path, ...], out: Path, config_file: Path | None, model: str | None,
+          iterations: int | None, device: str, resume: bool, quiet: bool) -> None:
+    """Train a cost function on the 'train' scenes of DATA (one or more datasets)."""
+    from offroad_irl.train import load_train_config
+    from offroad_irl.train import train as run
+
+    try:
+        if resume and config_file is None and model is None:
+            from offroad_irl.train import TrainConfig, load_checkpoint
+
+            saved = TrainConfig.from_dict(load_checkpoint(out)["config"])
+            cfg = saved if iterations is None else TrainConfig.from_dict(
+                {**saved.to_dict(), "iterations": iterations})
+        else:
+            cfg = load_train_config(config_file, model=model, iterations=iterations)
+        last = run(list(data), out, cfg, device=device, resume=resume, progress=not quiet)
+    except _errors() as err:
+        _fail(err)
+    fig = ", ".join(f"{k} {last[k]:.3f}" for k in ("loss", "expert_reward", "policy_reward",
+                                                  "val_hd_cells") if k in last)
+    click.echo(f"{out}: step {last.get('step', '?')}: {fig}")
+
+
+@main.command(name="eval")
+@click.argument("run", type=click.Path(path_type=Path))
+@click.argument("data", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--split", default="test", show_default=True,
+              help="Scenes to evaluate: test, val, train or all.")
+@click.option("--samples", type=click.IntRange(min=1), default=None,
+              help="Sampled paths per scene (default: the run's, 30).")
+@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto",
+              show_default=True)
+@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
+def eval_(run: Path, data: tuple[Path, ...], split: str, samples: int | None, device: str,
+          as_json: bool) -> None:
+    """Hausdorff distance of sampled paths to the expert's, reach rate, obstacle crossings."""
+    from offroad_irl.evaluate import evaluate, format_evaluation
+
+    try:
+        result = evaluate(run, list(data), split=split, device=device, samples=samples)
+    except _errors() as err:
+        _fail(err)
+    click.echo(json.dumps(result, indent=2) if as_json else format_evaluation(result))
+
+
+@main.command()
+@click.argument("run", type=click.Path(path_type=Path))
+@click.argument("data", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--scene", "scene_id", required=True, help="Scene id (see offroad-data inspect).")
+@click.option("--out", "png", required=True, type=click.Path(path_type=Path),
+              help="PNG to write.")
+@click.option("--samples", type=click.IntRange(min=1), default=30, show_default=True)
+@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto",
+              show_default=True)
+def plan(run: Path, data: tuple[Path, ...], scene_id: str, png: Path, samples: int,
+         device: str) -> None:
+    """Features, cost map, visitation and planned paths of one scene, side by side."""
+    from offroad_irl.evaluate import plan_figure
+
+    try:
+        path = plan_figure(run, list(data), scene_id, png, device=device, samples=samples)
+    except _errors() as err:
+        _fail(err)
+    click.echo(f"wrote {path}")
 
 
 if __name__ == "__main__":

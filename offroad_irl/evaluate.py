@@ -1,0 +1,188 @@
+"""Evaluation of a trained cost function on a dataset, and the planning picture of a scene."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from offroad_irl.data import SceneSet, load_scenes
+from offroad_irl.errors import OffroadIrlError, PlanningError
+from offroad_irl.metrics import crosses, hausdorff, path_reward
+from offroad_irl.planning import most_likely_path, sample_paths, state_visitation
+from offroad_irl.train import (
+    TrainConfig,
+    check_compatible,
+    load_checkpoint,
+    make_batch,
+    net_from_checkpoint,
+    plan,
+    resolve_device,
+)
+
+NEGATIVE_MASKS = ("negative_obstacle", "negative_obstacle_truth")
+
+
+def _load(run: str | Path, data: list[str | Path], device: str):
+    state = load_checkpoint(run)
+    scenes = load_scenes(data)
+    check_compatible(state, scenes, ", ".join(map(str, data)))
+    dev = resolve_device(device)
+    from offroad_data.lattice import Lattice
+
+    return (state, scenes, TrainConfig.from_dict(state["config"]),
+            Lattice.from_dict(state["lattice"]), net_from_checkpoint(state, dev), dev)
+
+
+@torch.no_grad()
+def evaluate(run: str | Path, data: list[str | Path], *, split: str = "test",
+             device: str = "auto", samples: int | None = None, seed: int = 0) -> dict[str, Any]:
+    """Per scene and on average: Hausdorff distance expert vs sampled paths (cells, metres),
+    share of samples reaching the goal, rewards by Eq. 1, and whether the most likely path
+    crosses a negative obstacle (where the data has such a mask)."""
+    state, scenes, cfg, lattice, net, dev = _load(run, data, device)
+    scenes = scenes.select_split(split)
+    n = samples or cfg.samples
+    gen = torch.Generator().manual_seed(seed)
+    masks = {name: scenes.label(name) for name in NEGATIVE_MASKS if scenes.label(name) is not None}
+    rows = []
+    for k0 in range(0, len(scenes), cfg.batch_size):
+        idx = list(range(k0, min(k0 + cfg.batch_size, len(scenes))))
+        batch = make_batch(scenes, idx, lattice, dev)
+        try:
+            cost, _, log_policy = plan(net, batch, lattice, cfg)
+        except PlanningError as err:
+            raise OffroadIrlError(str(err)) from err
+        reward = (-cost).cpu().numpy()
+        sampled = sample_paths(log_policy, batch.start, batch.goal, lattice, n=n,
+                               max_steps=cfg.n_steps, generator=gen)
+        best = most_likely_path(log_policy, batch.start, batch.goal, lattice,
+                                max_steps=2 * cfg.n_steps)
+        for j, k in enumerate(idx):
+            goal = tuple(scenes.goal[k])
+            hd = [hausdorff(scenes.paths[k], p) for p in sampled[j]]
+            row = {"scene": scenes.ids[k], "behavior": scenes.behavior[k],
+                   "hd_cells": float(np.mean(hd)),
+                   "hd_m": float(np.mean(hd)) * scenes.resolution,
+                   "reached": float(np.mean([tuple(p[-1, :2]) == goal for p in sampled[j]])),
+                   "expert_reward": path_reward(reward[j], scenes.paths[k], cfg.discount),
+                   "policy_reward": float(np.mean([path_reward(reward[j], p, cfg.discount)
+                                                   for p in sampled[j]])),
+                   "most_likely_hd_cells": hausdorff(scenes.paths[k], best[j])}
+            for name, mask in masks.items():
+                if mask[k].any():
+                    row[f"crosses_{name}"] = crosses(mask[k], best[j])
+                    row[f"expert_crosses_{name}"] = crosses(mask[k], scenes.paths[k])
+            rows.append(row)
+    summary: dict[str, Any] = {"scenes": len(rows), "split": split, "samples": n,
+                               "model": cfg.model, "step": int(state["step"])}
+    for key in ("hd_cells", "hd_m", "reached", "expert_reward", "policy_reward",
+                "most_likely_hd_cells"):
+        summary[key] = float(np.mean([r[key] for r in rows]))
+    for name in masks:
+        hits = [r[f"crosses_{name}"] for r in rows if f"crosses_{name}" in r]
+        summary[f"crosses_{name}"] = float(np.mean(hits)) if hits else None
+        summary[f"scenes_with_{name}"] = len(hits)
+    return {"summary": summary, "scenes": rows}
+
+
+def format_evaluation(result: dict[str, Any]) -> str:
+    s = result["summary"]
+    cross_keys = [k for k in result["scenes"][0] if k.startswith("crosses_")] if result["scenes"] else []
+    head = f"{'scene':<28}{'HD cells':>10}{'HD m':>8}{'reached':>9}{'R expert':>10}{'R policy':>10}"
+    head += "".join(f"{k.replace('crosses_', 'x '):>20}" for k in cross_keys)
+    lines = [head]
+    for r in result["scenes"]:
+        line = (f"{r['scene'][:27]:<28}{r['hd_cells']:>10.2f}{r['hd_m']:>8.2f}{r['reached']:>9.2f}"
+                f"{r['expert_reward']:>10.1f}{r['policy_reward']:>10.1f}")
+        line += "".join(f"{str(r.get(k, '-')):>20}" for k in cross_keys)
+        lines.append(line)
+    lines.append(f"{'mean of ' + str(s['scenes']) + ' scenes':<28}{s['hd_cells']:>10.2f}"
+                 f"{s['hd_m']:>8.2f}{s['reached']:>9.2f}{s['expert_reward']:>10.1f}"
+                 f"{s['policy_reward']:>10.1f}")
+    lines.append(f"model {s['model']} at step {s['step']}, split {s['split']}, {s['samples']} "
+                 "sampled paths per scene; HD: Hausdorff distance expert vs sampled path")
+    for k, v in s.items():
+        if k.startswith("crosses_") and v is not None:
+            name = k[len("crosses_"):]
+            lines.append(f"most likely path crosses {name}: {v:.0%} of the "
+                         f"{s['scenes_with_' + name]} scenes that have one")
+    return "\n".join(lines)
+
+
+def _heat(values: np.ndarray, colormap: int, log: bool = False) -> np.ndarray:
+    import cv2
+
+    v = np.log1p(values) if log else values
+    lo, hi = float(v.min()), float(v.max())
+    t = np.clip((v - lo) / max(hi - lo, 1e-9), 0, 1)
+    return cv2.applyColorMap((t * 255).astype(np.uint8), colormap)
+
+
+@torch.no_grad()
+def plan_figure(run: str | Path, data: list[str | Path], scene_id: str, png: str | Path, *,
+                device: str = "auto", samples: int = 30, seed: int = 0, scale: int = 4) -> Path:
+    """Features, cost map, visitation map, and sampled / most likely / expert paths of a scene,
+    side by side (the paper's Fig. 7)."""
+    import cv2
+
+    from offroad_data.render import scene_image
+
+    state, scenes, cfg, lattice, net, dev = _load(run, data, device)
+    if scene_id not in scenes.ids:
+        raise OffroadIrlError(f"no scene {scene_id!r} in {', '.join(map(str, data))} (first ids:"
+                              f" {', '.join(scenes.ids[:5])})")
+    k = scenes.ids.index(scene_id)
+    one: SceneSet = scenes.subset([k])
+    batch = make_batch(one, [0], lattice, dev)
+    try:
+        cost, _, log_policy = plan(net, batch, lattice, cfg)
+        mu = state_visitation(log_policy, batch.start, batch.goal, lattice, n_steps=cfg.n_steps)
+    except PlanningError as err:
+        raise OffroadIrlError(str(err)) from err
+    sampled = sample_paths(log_policy, batch.start, batch.goal, lattice, n=samples,
+                           max_steps=cfg.n_steps, generator=torch.Generator().manual_seed(seed))[0]
+    best = most_likely_path(log_policy, batch.start, batch.goal, lattice,
+                            max_steps=2 * cfg.n_steps)[0]
+    size = one.features.shape[-1]
+    big = (size * scale, size * scale)
+
+    def up(img: np.ndarray) -> np.ndarray:
+        return cv2.resize(img, big, interpolation=cv2.INTER_NEAREST)
+
+    def title(img: np.ndarray, text: str) -> np.ndarray:
+        cv2.putText(img, text, (6, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1,
+                    cv2.LINE_AA)
+        return img
+
+    def draw(img: np.ndarray, path: np.ndarray, colour, thick: int) -> None:
+        pts = ((np.asarray(path)[:, [1, 0]] + 0.5) * scale).round().astype(np.int32)
+        cv2.polylines(img, [pts.reshape(-1, 1, 2)], False, colour, thick, cv2.LINE_AA)
+
+    features = scene_image(one.features[0], one.channels, lattice_path=one.paths[0],
+                           start=one.start[0], goal=one.goal[0], labels=one.labels[0],
+                           label_names=one.label_names, resolution=one.resolution, scale=scale,
+                           title=f"{scene_id}: max height, expert")
+    c = cost[0].cpu().numpy()
+    cost_img = title(up(_heat(c, cv2.COLORMAP_INFERNO)),
+                     f"cost {c.min():.2f} .. {c.max():.2f}")
+    visits = mu[0].cpu().numpy()
+    mu_img = title(up(_heat(visits, cv2.COLORMAP_JET, log=True)),
+                   f"visitation (log), sum {visits.sum():.0f}")
+    hmax = one.features[0][one.channels.index("max_height")]
+    grey = _heat(hmax, cv2.COLORMAP_BONE)
+    paths_img = up(grey)
+    for p in sampled:
+        draw(paths_img, p, (230, 200, 120), 1)
+    draw(paths_img, one.paths[0], (0, 140, 255), 2)
+    draw(paths_img, best, (255, 60, 30), 2)
+    hd = np.mean([hausdorff(one.paths[0], p) for p in sampled])
+    title(paths_img, f"orange expert, blue most likely, light {samples} samples; HD {hd:.1f}")
+    sheet = np.concatenate([features, cost_img, mu_img, paths_img], axis=1)
+    png = Path(png)
+    png.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(png), sheet):
+        raise OffroadIrlError(f"cannot write picture {png}")
+    return png

@@ -1,0 +1,394 @@
+"""Deep MaxEnt IRL training: the cost network learns from the demonstrations' visitation.
+
+One step (``train_step``): cost = f_theta(features); reward = -cost; soft value iteration
+(RL ConvNet) gives the policy, visitation (Svf ConvNet) gives mu_E; the demonstrations give
+mu_D; the gradient of the negative log-likelihood with respect to the cost map,
+mu_D - mu_E (the paper's Eq. 4 with the sign of a loss), is back-propagated into the
+network. No gradient flows through value iteration. The goal cell is left out of both
+visitations: its reward is not part of any path's value (V(goal) = 0).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from offroad_data.lattice import Lattice
+from offroad_irl import __version__
+from offroad_irl.data import SceneSet, load_scenes
+from offroad_irl.errors import OffroadIrlError, PlanningError
+from offroad_irl.metrics import expert_visitation, hausdorff, path_reward
+from offroad_irl.model import CostNet
+from offroad_irl.planning import (
+    check_reachable,
+    sample_paths,
+    soft_value_iteration,
+    state_visitation,
+)
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+CHECKPOINT = "checkpoint.pt"
+METRICS = "metrics.jsonl"
+CONFIG = "config.json"
+CKPT_FORMAT = "offroad-irl-checkpoint"
+CKPT_VERSION = 1
+MODELS = ("kinematic", "wulfmeier")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The ``[train]`` section of a config file; defaults are the paper's."""
+
+    model: str = "kinematic"  # kinematic (this paper) or wulfmeier (no kinematics)
+    iterations: int = 300  # gradient steps
+    batch_size: int = 5
+    lr: float = 1e-4
+    lr_decay: float = 0.99  # multiplied into the learning rate after every epoch
+    n_iter: int = 150  # K, value iterations
+    n_steps: int = 120  # T, visitation steps
+    discount: float = 1.0
+    hidden: int = 32
+    init_cost: float = 3.0
+    seed: int = 0
+    samples: int = 30  # paths sampled for the policy's reward and the Hausdorff distance
+    eval_every: int = 25  # steps between validation Hausdorff figures
+    val_scenes: int = 10
+    checkpoint_every: int = 50
+
+    def __post_init__(self) -> None:
+        if self.model not in MODELS:
+            raise OffroadIrlError(f"model must be one of {MODELS}, got {self.model!r}")
+        for name in ("iterations", "batch_size", "n_iter", "n_steps", "hidden", "samples",
+                     "eval_every", "val_scenes", "checkpoint_every"):
+            if int(getattr(self, name)) < 1:
+                raise OffroadIrlError(f"train.{name} must be at least 1, got "
+                                      f"{getattr(self, name)}")
+        if not 0 < self.discount <= 1:
+            raise OffroadIrlError(f"train.discount must be in (0, 1], got {self.discount}")
+        if self.lr <= 0 or not 0 < self.lr_decay <= 1:
+            raise OffroadIrlError("train.lr must be > 0 and train.lr_decay in (0, 1]")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], *, where: str = "config") -> TrainConfig:
+        known = {f.name: f for f in fields(cls)}
+        unknown = set(data) - set(known)
+        if unknown:
+            raise OffroadIrlError(f"{where}: unknown train option(s) {sorted(unknown)}; known: "
+                                  f"{sorted(known)}")
+        out = {}
+        for k, v in data.items():
+            default = getattr(cls(), k)
+            try:
+                out[k] = type(default)(v)
+            except (TypeError, ValueError) as err:
+                raise OffroadIrlError(f"{where}: train.{k} = {v!r} is not a "
+                                      f"{type(default).__name__}") from err
+        return cls(**out)
+
+
+def load_train_config(path: str | Path | None, **overrides: Any) -> TrainConfig:
+    """Defaults, then the file's ``[train]`` section, then the command line's options."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        path = Path(path)
+        try:
+            doc = tomllib.loads(path.read_text())
+        except (OSError, tomllib.TOMLDecodeError) as err:
+            raise OffroadIrlError(f"cannot read config {path}: {err}") from err
+        data = dict(doc.get("train", {}))
+    data.update({k: v for k, v in overrides.items() if v is not None})
+    return TrainConfig.from_dict(data, where=str(path or "options"))
+
+
+def planning_lattice(model: str, dataset_lattice: Lattice) -> Lattice:
+    """The lattice the planner runs on: the dataset's, or position-only for the baseline."""
+    return dataset_lattice if model == "kinematic" else Lattice.holonomic()
+
+
+def resolve_device(device: str) -> torch.device:
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise OffroadIrlError("--device cuda: no CUDA device is available (torch "
+                              f"{torch.__version__})")
+    if device not in ("cpu", "cuda"):
+        raise OffroadIrlError(f"--device must be auto, cpu or cuda, got {device!r}")
+    return torch.device(device)
+
+
+@dataclass
+class Batch:
+    """Scenes of one step on the device: features (B, C, H, W), starts, goals, mu_D."""
+
+    ids: list[str]
+    features: torch.Tensor
+    start: torch.Tensor  # (B, 3) on the planning lattice
+    goal: torch.Tensor  # (B, 2)
+    mu_d: torch.Tensor  # (B, H, W), goal cell zero
+    paths: list[np.ndarray]
+
+
+def make_batch(scenes: SceneSet, index: list[int], lattice: Lattice,
+               device: torch.device) -> Batch:
+    sub = scenes.subset(index)
+    h, w = sub.features.shape[-2:]
+    start = sub.start.copy()
+    if lattice.n_orientations == 1:
+        start[:, 2] = 0
+    mu = np.stack([expert_visitation(p, (h, w)) for p in sub.paths])
+    mu[np.arange(len(sub)), sub.goal[:, 0], sub.goal[:, 1]] = 0.0
+    return Batch(sub.ids, torch.from_numpy(sub.features).to(device),
+                 torch.from_numpy(start).to(device), torch.from_numpy(sub.goal).to(device),
+                 torch.from_numpy(mu).float().to(device), sub.paths)
+
+
+def plan(net: CostNet, batch: Batch, lattice: Lattice, cfg: TrainConfig
+         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """cost (B, H, W) with autograd, soft values V and log-policy (no autograd)."""
+    cost = net(batch.features)
+    v, _, log_policy = soft_value_iteration(-cost.detach(), batch.goal, lattice,
+                                            n_iter=cfg.n_iter, discount=cfg.discount)
+    check_reachable(v, batch.start, scene_ids=batch.ids)
+    return cost, v, log_policy
+
+
+def train_step(net: CostNet, optimizer: torch.optim.Optimizer, batch: Batch, lattice: Lattice,
+               cfg: TrainConfig, generator: torch.Generator) -> dict[str, float]:
+    """One MaxEnt gradient step on a batch; returns the step's figures."""
+    net.train()
+    cost, v, log_policy = plan(net, batch, lattice, cfg)
+    mu_e = state_visitation(log_policy, batch.start, batch.goal, lattice, n_steps=cfg.n_steps,
+                            scene_ids=batch.ids)
+    b = len(batch.ids)
+    bi = torch.arange(b, device=mu_e.device)
+    mu_e[bi, batch.goal[:, 0], batch.goal[:, 1]] = 0.0
+    optimizer.zero_grad(set_to_none=True)
+    cost.backward((batch.mu_d - mu_e) / b)
+    optimizer.step()
+    with torch.no_grad():
+        c = cost.detach()
+        v0 = v[bi, batch.start[:, 2], batch.start[:, 0], batch.start[:, 1]]
+        # -log p(demonstration) = sum of its costs + log Z, with log Z = V(start)
+        nll = (batch.mu_d * c).sum((1, 2)) + v0
+    reward = (-c).cpu().numpy()
+    sampled = sample_paths(log_policy, batch.start, batch.goal, lattice, n=cfg.samples,
+                           max_steps=cfg.n_steps, generator=generator)
+    expert_r = [path_reward(reward[k], batch.paths[k], cfg.discount) for k in range(b)]
+    policy_r = [np.mean([path_reward(reward[k], p, cfg.discount) for p in sampled[k]])
+                for k in range(b)]
+    return {"loss": float(nll.mean()), "expert_reward": float(np.mean(expert_r)),
+            "policy_reward": float(np.mean(policy_r)),
+            "mu_mass_expert": float(batch.mu_d.sum((1, 2)).mean()),
+            "mu_mass_policy": float(mu_e.sum((1, 2)).mean())}
+
+
+@torch.no_grad()
+def hausdorff_of(net: CostNet, scenes: SceneSet, lattice: Lattice, cfg: TrainConfig,
+                 device: torch.device, generator: torch.Generator) -> dict[str, Any]:
+    """Per scene: mean Hausdorff distance (cells) between the expert and sampled paths, and
+    the share of samples that reach the goal."""
+    net.eval()
+    out: dict[str, Any] = {"scene": [], "hd_cells": [], "reached": []}
+    for k0 in range(0, len(scenes), cfg.batch_size):
+        batch = make_batch(scenes, list(range(k0, min(k0 + cfg.batch_size, len(scenes)))),
+                           lattice, device)
+        _, _, log_policy = plan(net, batch, lattice, cfg)
+        sampled = sample_paths(log_policy, batch.start, batch.goal, lattice, n=cfg.samples,
+                               max_steps=cfg.n_steps, generator=generator)
+        for k, sid in enumerate(batch.ids):
+            g = tuple(batch.goal[k].tolist())
+            out["scene"].append(sid)
+            out["hd_cells"].append(float(np.mean([hausdorff(batch.paths[k], p)
+                                                  for p in sampled[k]])))
+            out["reached"].append(float(np.mean([tuple(p[-1, :2]) == g for p in sampled[k]])))
+    return out
+
+
+# ---- checkpoints ----
+
+def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
+    """Write atomically: a temporary file in the same folder, then rename."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    torch.save(state, tmp)
+    tmp.replace(path)
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """A checkpoint written by ``train``, loaded with ``weights_only=True``; checked."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / CHECKPOINT
+    if not path.exists():
+        raise OffroadIrlError(f"{path}: no checkpoint (train a run first)")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises several types for a damaged or foreign file
+        raise OffroadIrlError(f"{path}: not a readable checkpoint: {err}") from err
+    if not isinstance(state, dict) or state.get("format") != CKPT_FORMAT:
+        raise OffroadIrlError(f"{path}: not an offroad-irl checkpoint")
+    if state.get("version") != CKPT_VERSION:
+        raise OffroadIrlError(f"{path}: checkpoint version {state.get('version')}; this "
+                              f"toolkit reads {CKPT_VERSION}")
+    return state
+
+
+def check_compatible(state: dict[str, Any], scenes: SceneSet, where: str) -> None:
+    """Refuse data whose lattice, channels or schema differ from the checkpoint's."""
+    if list(state["channels"]) != list(scenes.channels):
+        raise OffroadIrlError(f"{where}: channels {scenes.channels} differ from the "
+                              f"checkpoint's {state['channels']}")
+    if not Lattice.from_dict(state["dataset_lattice"]).same_as(scenes.lattice):
+        raise OffroadIrlError(f"{where}: its lattice differs from the one the checkpoint was "
+                              "trained with")
+    mine = {k: scenes.schema[k] for k in ("format", "version")}
+    theirs = {k: state["schema"][k] for k in ("format", "version")}
+    if mine != theirs:
+        raise OffroadIrlError(f"{where}: dataset schema {mine} differs from the checkpoint's "
+                              f"{theirs}")
+
+
+def build_net(state_or_cfg: dict[str, Any] | TrainConfig, channels: int,
+              stats: dict[str, dict[str, float]] | None = None) -> CostNet:
+    cfg = (state_or_cfg if isinstance(state_or_cfg, TrainConfig)
+           else TrainConfig.from_dict(state_or_cfg["config"]))
+    mean = std = None
+    if stats is not None:
+        mean = torch.tensor([s["mean"] for s in stats.values()])
+        std = torch.tensor([s["std"] for s in stats.values()])
+    return CostNet(channels, hidden=cfg.hidden, init_cost=cfg.init_cost, mean=mean, std=std)
+
+
+def net_from_checkpoint(state: dict[str, Any], device: torch.device) -> CostNet:
+    net = build_net(state, len(state["channels"]))
+    net.load_state_dict(state["model"])
+    return net.to(device).eval()
+
+
+# ---- the loop ----
+
+def _order(seed: int, epoch: int, n: int) -> np.ndarray:
+    return np.random.default_rng([seed, epoch]).permutation(n)
+
+
+def _validation(scenes: SceneSet, cfg: TrainConfig) -> tuple[SceneSet, str]:
+    if "val" in scenes.split:
+        val = scenes.select_split("val")
+        return val.subset(range(min(cfg.val_scenes, len(val)))), "val"
+    train = [k for k, s in enumerate(scenes.split) if s == "train"] or list(range(len(scenes)))
+    return scenes.subset(train[:cfg.val_scenes]), "train (no val split)"
+
+
+def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: str = "auto",
+          resume: bool = False, progress: bool = True) -> dict[str, Any]:
+    """Train a cost network on the datasets; writes checkpoint, metrics and config to ``out``."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    dev = resolve_device(device)
+    scenes = load_scenes(data)
+    train_idx = [k for k, s in enumerate(scenes.split) if s == "train"]
+    if not train_idx:
+        counts = {s: scenes.split.count(s) for s in sorted(set(scenes.split))}
+        raise OffroadIrlError(f"{', '.join(map(str, data))}: no scenes in split 'train' "
+                              f"({counts})")
+    lattice = planning_lattice(cfg.model, scenes.lattice)
+    state: dict[str, Any] | None = None
+    if resume:
+        state = load_checkpoint(out)
+        check_compatible(state, scenes, ", ".join(map(str, data)))
+        saved = TrainConfig.from_dict(state["config"])
+        if replace(saved, iterations=cfg.iterations) != cfg:
+            raise OffroadIrlError(f"{out}: --resume with a config that differs from the run's "
+                                  "(only --iterations may change); drop the options or start a "
+                                  "new run")
+    elif (out / CHECKPOINT).exists():
+        raise OffroadIrlError(f"{out} already holds a run; pass --resume to continue it or "
+                              "choose another folder")
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+    net = build_net(cfg, len(scenes.channels), scenes.stats).to(dev)
+    optimizer = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    step = 0
+    if state is not None:
+        net.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        step = int(state["step"])
+        _truncate_metrics(out / METRICS, step)
+    (out / CONFIG).write_text(json.dumps({"train": cfg.to_dict(), "data": [str(d) for d in data],
+                                          "device": str(dev), "tool": f"offroad-irl {__version__}"},
+                                         indent=2) + "\n")
+    val, val_source = _validation(scenes, cfg)
+    per_epoch = math.ceil(len(train_idx) / cfg.batch_size)
+
+    def checkpoint() -> None:
+        save_checkpoint(out / CHECKPOINT, {
+            "format": CKPT_FORMAT, "version": CKPT_VERSION, "tool": f"offroad-irl {__version__}",
+            "model": net.state_dict(), "optimizer": optimizer.state_dict(),
+            "config": cfg.to_dict(), "lattice": lattice.to_dict(),
+            "dataset_lattice": scenes.lattice.to_dict(), "channels": list(scenes.channels),
+            "schema": scenes.schema, "stats": scenes.stats, "step": step,
+            "resolution": scenes.resolution})
+
+    bar = tqdm(total=cfg.iterations, initial=step, disable=not progress, unit="step",
+               desc="train")
+    last: dict[str, Any] = {}
+    with open(out / METRICS, "a") as log:
+        while step < cfg.iterations:
+            epoch, k = divmod(step, per_epoch)
+            for group in optimizer.param_groups:  # the learning rate decays once per epoch
+                group["lr"] = cfg.lr * cfg.lr_decay ** epoch
+            order = _order(cfg.seed, epoch, len(train_idx))
+            pick = [train_idx[i] for i in order[k * cfg.batch_size:(k + 1) * cfg.batch_size]]
+            gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
+            batch = make_batch(scenes, pick, lattice, dev)
+            try:
+                rec: dict[str, Any] = train_step(net, optimizer, batch, lattice, cfg, gen)
+            except PlanningError as err:
+                raise OffroadIrlError(f"{err}; raise train.n_iter / train.n_steps") from err
+            step += 1
+            rec = {"step": step, "epoch": epoch, "lr": optimizer.param_groups[0]["lr"], **rec}
+            if step % cfg.eval_every == 0 or step == cfg.iterations:
+                hd = hausdorff_of(net, val, lattice, cfg, dev,
+                                  torch.Generator().manual_seed(cfg.seed))
+                rec["val_hd_cells"] = float(np.mean(hd["hd_cells"]))
+                rec["val_hd_m"] = rec["val_hd_cells"] * scenes.resolution
+                rec["val_reached"] = float(np.mean(hd["reached"]))
+                rec["val_source"] = val_source
+            log.write(json.dumps(rec) + "\n")
+            log.flush()
+            last = rec
+            if step % cfg.checkpoint_every == 0 or step == cfg.iterations:
+                checkpoint()
+            bar.update(1)
+            bar.set_postfix(loss=f"{rec['loss']:.2f}",
+                            **({"val_hd": f"{rec['val_hd_cells']:.2f}"}
+                               if "val_hd_cells" in rec else {}))
+    bar.close()
+    if not last:  # resumed a finished run
+        checkpoint()
+    return last
+
+
+def _truncate_metrics(path: Path, step: int) -> None:
+    """Drop lines past the checkpoint's step (a run killed between checkpoints wrote them)."""
+    if not path.exists():
+        return
+    keep = [ln for ln in path.read_text().splitlines() if ln.strip()
+            and json.loads(ln)["step"] <= step]
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text("".join(ln + "\n" for ln in keep))
+    tmp.replace(path)

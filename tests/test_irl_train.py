@@ -1,0 +1,171 @@
+"""MaxEnt training, checkpoints, evaluation and the command line, on scenes of known cost."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+from irl_scenes import block_scene, true_cost, write_block_dataset
+
+from cli.irl import main as irl_cli
+from offroad_data.lattice import Lattice
+from offroad_data.scenes import CHANNELS
+from offroad_data.shards import write_dataset
+from offroad_irl.errors import OffroadIrlError
+from offroad_irl.evaluate import evaluate
+from offroad_irl.train import TrainConfig, load_checkpoint, train
+
+SMALL = dict(batch_size=5, n_iter=90, n_steps=90, hidden=16, samples=10, eval_every=1000,
+             checkpoint_every=1000)
+
+
+@pytest.fixture(scope="module")
+def blocks(tmp_path_factory):
+    return write_block_dataset(tmp_path_factory.mktemp("irl") / "blocks", n_train=30,
+                               n_test=10)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    return write_block_dataset(tmp_path_factory.mktemp("irl") / "tiny", n_train=6, n_test=2,
+                               seed=1)
+
+
+def test_the_expert_really_follows_the_known_cost(blocks):
+    """The fixture itself: demonstrations avoid the pits and are feasible."""
+    from offroad_irl.data import load_scenes
+
+    scenes = load_scenes([blocks])
+    pits = scenes.label("negative_obstacle")
+    for k in range(len(scenes)):
+        path = scenes.paths[k]
+        assert scenes.lattice.is_feasible(path)
+        assert not pits[k][path[:, 0], path[:, 1]].any()
+        assert true_cost(pits[k])[path[:, 0], path[:, 1]].max() == 1.0
+
+
+def test_training_learns_a_known_cost(blocks, tmp_path):
+    """Held-out Hausdorff distance falls far below an untrained network's, and the planned
+    paths stop crossing the pits the expert avoids."""
+    untrained = tmp_path / "untrained"
+    train([blocks], untrained, TrainConfig(**SMALL, iterations=1, lr=1e-12), progress=False)
+    before = evaluate(untrained, [blocks], split="test")["summary"]
+    run = tmp_path / "run"
+    train([blocks], run, TrainConfig(**SMALL, iterations=150, lr=3e-3), progress=False)
+    after = evaluate(run, [blocks], split="test")["summary"]
+    print(f"held-out HD: untrained {before['hd_cells']:.2f} cells, trained "
+          f"{after['hd_cells']:.2f} cells; most likely path crosses a pit: "
+          f"{before['crosses_negative_obstacle']:.0%} -> {after['crosses_negative_obstacle']:.0%}")
+    assert before["hd_cells"] > 8.0  # a flat cost drives straight through the pit
+    assert after["hd_cells"] < 2.5
+    assert after["hd_cells"] < 0.3 * before["hd_cells"]
+    assert after["reached"] > 0.95
+    assert before["crosses_negative_obstacle"] >= 0.7
+    assert after["crosses_negative_obstacle"] <= 0.1
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in lines] == list(range(1, 151))
+    assert lines[-1]["loss"] < lines[0]["loss"]
+    assert "val_hd_cells" in lines[-1]
+
+
+def test_resume_continues_exactly(tiny, tmp_path):
+    cfg = TrainConfig(**{**SMALL, "checkpoint_every": 2}, iterations=6, lr=3e-3)
+    train([tiny], tmp_path / "straight", cfg, progress=False)
+    half = TrainConfig(**{**SMALL, "checkpoint_every": 2}, iterations=3, lr=3e-3)
+    train([tiny], tmp_path / "split", half, progress=False)
+    train([tiny], tmp_path / "split", cfg, resume=True, progress=False)
+    a = load_checkpoint(tmp_path / "straight")
+    b = load_checkpoint(tmp_path / "split")
+    assert a["step"] == b["step"] == 6
+    for key, value in a["model"].items():
+        assert torch.equal(value, b["model"][key]), key
+    def lines(run):  # a run also evaluates at its last step: leave those figures out
+        return [{k: v for k, v in json.loads(x).items() if not k.startswith("val_")}
+                for x in (tmp_path / run / "metrics.jsonl").read_text().splitlines()]
+
+    assert lines("straight") == lines("split")
+    with pytest.raises(OffroadIrlError, match="already holds a run"):
+        train([tiny], tmp_path / "straight", cfg, progress=False)
+    with pytest.raises(OffroadIrlError, match="config that differs"):
+        train([tiny], tmp_path / "straight", TrainConfig(**SMALL, iterations=8, lr=1e-3),
+              resume=True, progress=False)
+
+
+def test_checkpoint_contents_and_refusals(tiny, tmp_path):
+    run = tmp_path / "run"
+    train([tiny], run, TrainConfig(**SMALL, iterations=1), progress=False)
+    state = torch.load(run / "checkpoint.pt", weights_only=True)
+    for key in ("model", "optimizer", "config", "lattice", "dataset_lattice", "channels", "step"):
+        assert key in state
+    assert Lattice.from_dict(state["lattice"]).same_as(Lattice.kinematic())
+    # another lattice, other channels
+    rng = np.random.default_rng(0)
+    rows = [block_scene(rng, k, 32, "test", Lattice.kinematic()) for k in range(2)]
+    write_dataset(tmp_path / "lat16", rows, channels=list(CHANNELS), labels=["negative_obstacle"],
+                  lattice=Lattice.kinematic(16), resolution=0.25, provenance={})
+    with pytest.raises(OffroadIrlError, match="lattice differs"):
+        evaluate(run, [tmp_path / "lat16"], split="test")
+    renamed = ["height_max"] + list(CHANNELS[1:])
+    write_dataset(tmp_path / "chan", rows, channels=renamed, labels=["negative_obstacle"],
+                  lattice=Lattice.kinematic(), resolution=0.25, provenance={})
+    with pytest.raises(OffroadIrlError, match="channels"):
+        evaluate(run, [tmp_path / "chan"], split="test")
+    with pytest.raises(OffroadIrlError, match="no scenes in split 'val'"):
+        evaluate(run, [tiny], split="val")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(OffroadIrlError, match="not a readable checkpoint"):
+        load_checkpoint(tmp_path / "junk.pt")
+    torch.save({"weights": torch.zeros(2)}, tmp_path / "other.pt")
+    with pytest.raises(OffroadIrlError, match="not an offroad-irl checkpoint"):
+        load_checkpoint(tmp_path / "other.pt")
+
+
+def test_a_start_that_cannot_reach_its_goal_names_the_scene(tiny, tmp_path):
+    with pytest.raises(OffroadIrlError, match=r"scene 'block-000\d'.*cannot reach the goal"):
+        train([tiny], tmp_path / "run", TrainConfig(**{**SMALL, "n_iter": 10}, iterations=1),
+              progress=False)
+
+
+def test_command_line(tiny, tmp_path):
+    runner = CliRunner()
+    cfg = tmp_path / "train.toml"
+    cfg.write_text("[train]\nbatch_size = 4\nn_iter = 90\nn_steps = 90\nhidden = 8\n"
+                   "samples = 5\nlr = 3e-3\n")
+    run = tmp_path / "run"
+    res = runner.invoke(irl_cli, ["train", str(tiny), "--out", str(run), "--config", str(cfg),
+                                  "--iterations", "2", "--device", "cpu", "--quiet"])
+    assert res.exit_code == 0, res.output
+    assert "step 2" in res.output
+    assert json.loads((run / "config.json").read_text())["train"]["batch_size"] == 4
+    res = runner.invoke(irl_cli, ["eval", str(run), str(tiny), "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.output)
+    assert out["summary"]["scenes"] == 2 and len(out["scenes"]) == 2
+    assert out["summary"]["hd_m"] == pytest.approx(out["summary"]["hd_cells"] * 0.25)
+    res = runner.invoke(irl_cli, ["eval", str(run), str(tiny), "--split", "all"])
+    assert res.exit_code == 0 and "mean of 8 scenes" in res.output
+    png = tmp_path / "plan.png"
+    res = runner.invoke(irl_cli, ["plan", str(run), str(tiny), "--scene", "block-0006",
+                                  "--out", str(png)])
+    assert res.exit_code == 0, res.output
+    img = cv2.imread(str(png))
+    assert img.shape[1] == 4 * img.shape[0]  # four square panels side by side
+    res = runner.invoke(irl_cli, ["plan", str(run), str(tiny), "--scene", "nope",
+                                  "--out", str(png)])
+    assert res.exit_code == 1 and "no scene 'nope'" in res.output
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[train]\nlearning_rate = 1\n")
+    res = runner.invoke(irl_cli, ["train", str(tiny), "--out", str(tmp_path / "r2"),
+                                  "--config", str(bad)])
+    assert res.exit_code == 1 and "unknown train option" in res.output
+    res = runner.invoke(irl_cli, ["train", str(tmp_path / "missing"), "--out",
+                                  str(tmp_path / "r3")])
+    assert res.exit_code == 1 and "is not a dataset" in res.output
+    if not torch.cuda.is_available():
+        res = runner.invoke(irl_cli, ["train", str(tiny), "--out", str(tmp_path / "r4"),
+                                      "--device", "cuda"])
+        assert res.exit_code == 1 and "no CUDA device" in res.output
