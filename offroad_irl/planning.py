@@ -69,8 +69,12 @@ def _structured_push(members: dict[tuple, list[tuple[int, int]]], m: int):
         return None, None, None
     d = len(by_k[0])
     src: list[list[int]] = []
+
+    def order(k: int, pairs: list[tuple[int, int]]) -> list[tuple[int, int]]:
+        return sorted(pairs, key=lambda ji: ((ji[0] - k) % m, ji[1]))  # relative orientation
+
     for k in range(m):
-        lists = [sorted(members[t]) for t in by_k[k]]
+        lists = [order(k, members[t]) for t in by_k[k]]
         js = [[j for j, _ in lst] for lst in lists]
         if any(x != js[0] for x in js) or len(set(js[0])) != len(js[0]):
             return None, None, None
@@ -80,7 +84,7 @@ def _structured_push(members: dict[tuple, list[tuple[int, int]]], m: int):
     act = np.full((s, d, m), -1, np.int64)
     for k in range(m):
         for dd, t in enumerate(by_k[k]):
-            for slot, (j, i) in enumerate(sorted(members[t])):
+            for slot, (j, i) in enumerate(order(k, members[t])):
                 src_t[slot, k] = j
                 act[slot, dd, k] = i
     offs = tuple(tuple((by_k[k][dd][1], by_k[k][dd][2]) for k in range(m)) for dd in range(d))
@@ -337,7 +341,8 @@ def state_visitation(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.
     return total if per_orientation else total.sum(1)
 
 
-def _visitation_structured(log_policy, start, goal, t: _Tables, n_steps: int) -> torch.Tensor:
+def _visitation_structured(log_policy, start, goal, t: _Tables, n_steps: int, *,
+                           views: bool = True) -> torch.Tensor:
     """Each target orientation k takes D shifted maps, slot s of each from orientation J[s, k]:
     per step one multiply-add per (slot, offset, orientation, cell), then D x M shifted adds."""
     b, m, n, h, w = log_policy.shape
@@ -353,14 +358,69 @@ def _visitation_structured(log_policy, start, goal, t: _Tables, n_steps: int) ->
     jj = src[:, None, :].expand(n_slots, n_off, m)
     ii = torch.where(act < 0, n, act)
     pol = pol[:, jj, ii]  # indexed as [b, slot, offset, orientation, row, col]
-    d = log_policy.new_zeros(b, m, h, w)
+    shift = _circulant(src, m) if views else None
+    if shift is None:
+        return _structured_loop(pol, start, goal, t, n_steps, src)
+    # Orientation wraps around: d lives in two ping-pong buffers padded by q orientations
+    # on each side (copies of the far end), so slot s reads orientation k + shift[s] as a
+    # view. The pushed mass is gathered instead: D'[k](s) = sum_d A[d, k](s - offset(d, k)),
+    # read from A padded with p cells of zeros, so no scatter and no clearing per step.
+    q = max(abs(x) for x in shift)
+    bufs = [log_policy.new_zeros(b, m + 2 * q, h, w) for _ in range(2)]
+    bufs[0][bi, q + start[:, 2], start[:, 0], start[:, 1]] = 1.0
+    total = bufs[0][:, q:q + m].clone()
+    acc_pad = log_policy.new_zeros(b, n_off, m, h + 2 * p, w + 2 * p)
+    acc = acc_pad[..., p:p + h, p:p + w]
+    reads = [[acc_pad[:, dd, k, p - t.push_offset[dd][k][0]:p - t.push_offset[dd][k][0] + h,
+                      p - t.push_offset[dd][k][1]:p - t.push_offset[dd][k][1] + w]
+              for dd in range(n_off)] for k in range(m)]
+    for it in range(n_steps):
+        cur, nxt = bufs[it % 2], bufs[(it + 1) % 2]
+        if q:
+            cur[:, :q] = cur[:, m:m + q]
+            cur[:, m + q:] = cur[:, q:2 * q]
+        cur[bi, :, goal[:, 0], goal[:, 1]] = 0.0  # absorbed: counted on arrival, not pushed on
+        views = [cur[:, q + c:q + c + m].unsqueeze(1) for c in shift]
+        torch.mul(pol[:, 0], views[0], out=acc)
+        for s in range(1, n_slots):
+            acc.addcmul_(pol[:, s], views[s])
+        for k in range(m):
+            out = nxt[:, q + k]
+            if n_off == 1:
+                out.copy_(reads[k][0])
+            else:
+                torch.add(reads[k][0], reads[k][1], out=out)
+                for extra in reads[k][2:]:
+                    out += extra
+        total += nxt[:, q:q + m]
+    return total
+
+
+def _circulant(src: torch.Tensor, m: int) -> list[int] | None:
+    """Per slot s the constant c with J[s, k] = k + c (mod M), or None."""
+    k = torch.arange(m)
+    out = []
+    for row in src.cpu():
+        c = int(row[0])
+        c = c - m if c > m // 2 else c
+        if not torch.equal(row, (k + c) % m):
+            return None
+        out.append(c)
+    return out
+
+
+def _structured_loop(pol, start, goal, t: _Tables, n_steps: int, src) -> torch.Tensor:
+    b, n_slots, n_off, m, h, w = pol.shape
+    p = t.pad
+    bi = torch.arange(b, device=pol.device)
+    d = pol.new_zeros(b, m, h, w)
     d[bi, start[:, 2], start[:, 0], start[:, 1]] = 1.0
     total = d.clone()
-    acc = log_policy.new_empty(b, n_off, m, h, w)
-    out = log_policy.new_zeros(b, m, h + 2 * p, w + 2 * p)
+    acc = pol.new_empty(b, n_off, m, h, w)
+    out = pol.new_zeros(b, m, h + 2 * p, w + 2 * p)
     inner = out[:, :, p:p + h, p:p + w]
     for _ in range(n_steps):
-        d[bi, :, goal[:, 0], goal[:, 1]] = 0.0  # absorbed: counted on arrival, not pushed on
+        d[bi, :, goal[:, 0], goal[:, 1]] = 0.0
         torch.mul(pol[:, 0], d.index_select(1, src[0]).unsqueeze(1), out=acc)
         for s in range(1, n_slots):
             acc.addcmul_(pol[:, s], d.index_select(1, src[s]).unsqueeze(1))

@@ -149,7 +149,9 @@ def test_every_code_path_agrees():
     tables = planning._tables(lattice)
     mu = planning._visitation_structured(lp, start, goal, tables, 30)
     mu_general = planning._visitation_general(lp, start, goal, tables, 30)
+    mu_gather = planning._visitation_structured(lp, start, goal, tables, 30, views=False)
     torch.testing.assert_close(mu, mu_general, atol=1e-12, rtol=0)
+    torch.testing.assert_close(mu_gather, mu_general, atol=1e-12, rtol=0)
 
 
 @pytest.mark.parametrize("name", sorted(LATTICES))
