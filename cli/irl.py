@@ -42,9 +42,11 @@ def main() -> None:
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto",
               show_default=True)
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its checkpoint.")
+@click.option("--overwrite", is_flag=True, help="Replace a run already in --out.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def train(data: tuple[Path, ...], out: Path, config_file: Path | None, model: str | None,
-          iterations: int | None, device: str, resume: bool, quiet: bool) -> None:
+          iterations: int | None, device: str, resume: bool, overwrite: bool,
+          quiet: bool) -> None:
     """Train a cost function on the 'train' scenes of DATA (one or more datasets)."""
     from offroad_irl.train import load_train_config
     from offroad_irl.train import train as run
@@ -58,7 +60,10 @@ def train(data: tuple[Path, ...], out: Path, config_file: Path | None, model: st
                 {**saved.to_dict(), "iterations": iterations})
         else:
             cfg = load_train_config(config_file, model=model, iterations=iterations)
-        last = run(list(data), out, cfg, device=device, resume=resume, progress=not quiet)
+        if resume and overwrite:
+            raise click.UsageError("--resume and --overwrite exclude each other")
+        last = run(list(data), out, cfg, device=device, resume=resume, overwrite=overwrite,
+                   progress=not quiet)
     except _errors() as err:
         _fail(err)
     fig = ", ".join(f"{k} {last[k]:.3f}" for k in ("loss", "expert_reward", "policy_reward",
@@ -91,13 +96,14 @@ def eval_(run: Path, data: tuple[Path, ...], split: str, samples: int | None, de
 @main.command()
 @click.argument("run", type=click.Path(path_type=Path))
 @click.argument("data", nargs=-1, required=True, type=click.Path(path_type=Path))
-@click.option("--scene", "scene_id", required=True, help="Scene id (see offroad-data inspect).")
+@click.option("--scene", "scene_id", default=None,
+              help="Scene id (see offroad-data inspect); default: the first scene.")
 @click.option("--out", "png", required=True, type=click.Path(path_type=Path),
               help="PNG to write.")
 @click.option("--samples", type=click.IntRange(min=1), default=30, show_default=True)
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto",
               show_default=True)
-def plan(run: Path, data: tuple[Path, ...], scene_id: str, png: Path, samples: int,
+def plan(run: Path, data: tuple[Path, ...], scene_id: str | None, png: Path, samples: int,
          device: str) -> None:
     """Features, cost map, visitation and planned paths of one scene, side by side."""
     from offroad_irl.evaluate import plan_figure
@@ -106,7 +112,7 @@ def plan(run: Path, data: tuple[Path, ...], scene_id: str, png: Path, samples: i
         path = plan_figure(run, list(data), scene_id, png, device=device, samples=samples)
     except _errors() as err:
         _fail(err)
-    click.echo(f"wrote {path}")
+    click.echo(f"wrote {path} ({scene_id or 'the first scene'})")
 
 
 if __name__ == "__main__":

@@ -112,17 +112,20 @@ def format_evaluation(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _heat(values: np.ndarray, colormap: int, log: bool = False) -> np.ndarray:
+def _heat(values: np.ndarray, colormap: int, log: bool = False,
+          robust: bool = False) -> np.ndarray:
+    """Colours from the minimum to the maximum (``robust``: the 1st to 99th percentile)."""
     import cv2
 
     v = np.log1p(values) if log else values
-    lo, hi = float(v.min()), float(v.max())
+    lo, hi = ((float(np.percentile(v, 1)), float(np.percentile(v, 99))) if robust
+              else (float(v.min()), float(v.max())))
     t = np.clip((v - lo) / max(hi - lo, 1e-9), 0, 1)
     return cv2.applyColorMap((t * 255).astype(np.uint8), colormap)
 
 
 @torch.no_grad()
-def plan_figure(run: str | Path, data: list[str | Path], scene_id: str, png: str | Path, *,
+def plan_figure(run: str | Path, data: list[str | Path], scene_id: str | None, png: str | Path, *,
                 device: str = "auto", samples: int = 30, seed: int = 0, scale: int = 4) -> Path:
     """Features, cost map, visitation map, and sampled / most likely / expert paths of a scene,
     side by side (the paper's Fig. 7)."""
@@ -131,6 +134,7 @@ def plan_figure(run: str | Path, data: list[str | Path], scene_id: str, png: str
     from offroad_data.render import scene_image
 
     state, scenes, cfg, lattice, net, dev = _load(run, data, device)
+    scene_id = scenes.ids[0] if scene_id is None else scene_id
     if scene_id not in scenes.ids:
         raise OffroadIrlError(f"no scene {scene_id!r} in {', '.join(map(str, data))} (first ids:"
                               f" {', '.join(scenes.ids[:5])})")
@@ -166,8 +170,8 @@ def plan_figure(run: str | Path, data: list[str | Path], scene_id: str, png: str
                            label_names=one.label_names, resolution=one.resolution, scale=scale,
                            title=f"{scene_id}: max height, expert")
     c = cost[0].cpu().numpy()
-    cost_img = title(up(_heat(c, cv2.COLORMAP_INFERNO)),
-                     f"cost {c.min():.2f} .. {c.max():.2f}")
+    cost_img = title(up(_heat(c, cv2.COLORMAP_INFERNO, robust=True)),
+                     f"cost {c.min():.1f} .. {c.max():.1f} (colours 1-99th pct)")
     visits = mu[0].cpu().numpy()
     mu_img = title(up(_heat(visits, cv2.COLORMAP_JET, log=True)),
                    f"visitation (log), sum {visits.sum():.0f}")

@@ -293,8 +293,13 @@ def _validation(scenes: SceneSet, cfg: TrainConfig) -> tuple[SceneSet, str]:
 
 
 def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: str = "auto",
-          resume: bool = False, progress: bool = True) -> dict[str, Any]:
-    """Train a cost network on the datasets; writes checkpoint, metrics and config to ``out``."""
+          resume: bool = False, overwrite: bool = False, progress: bool = True
+          ) -> dict[str, Any]:
+    """Train a cost network on the datasets; writes checkpoint, metrics and config to ``out``.
+
+    ``resume`` continues the run in ``out`` from its checkpoint (the same steps, batches and
+    samples as an uninterrupted run); ``overwrite`` replaces a run there.
+    """
     from tqdm import tqdm
 
     out = Path(out)
@@ -315,9 +320,12 @@ def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: 
             raise OffroadIrlError(f"{out}: --resume with a config that differs from the run's "
                                   "(only --iterations may change); drop the options or start a "
                                   "new run")
-    elif (out / CHECKPOINT).exists():
-        raise OffroadIrlError(f"{out} already holds a run; pass --resume to continue it or "
-                              "choose another folder")
+    elif (out / CHECKPOINT).exists() and not overwrite:
+        raise OffroadIrlError(f"{out} already holds a run; pass --resume to continue it, "
+                              "--overwrite to replace it, or choose another folder")
+    elif overwrite:
+        for name in (CHECKPOINT, METRICS, CONFIG):
+            (out / name).unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
     net = build_net(cfg, len(scenes.channels), scenes.stats).to(dev)

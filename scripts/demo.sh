@@ -22,3 +22,9 @@ offroad-data build --bag sample_data/sample.bag --out out/sample_shards --overwr
 offroad-data validate out/sample_shards
 offroad-data inspect out/sample_shards
 offroad-data render out/sample_shards --out out/sample_scenes.png --grid 1x3
+echo
+echo "== offroad-irl train out/sample_shards (a short run; the paper's settings but lr 3e-3)"
+offroad-irl train out/sample_shards --out out/sample_run --config sample_data/sample_train.toml \
+  --overwrite --quiet
+offroad-irl eval out/sample_run out/sample_shards --split train
+offroad-irl plan out/sample_run out/sample_shards --out out/sample_plan.png

@@ -1,9 +1,16 @@
 """Scene datasets with a known cost, written with the project's own writer, for IRL tests.
 
-Each scene has a pit (a block 0.8 m deep) somewhere between the start (bottom row) and the goal
-(top row). The expert's cost is known: 1 per cell left behind, 12 inside the pit, 2 more
-for a backward step; its demonstration is the cheapest lattice path under that cost, found
-here by a plain Dijkstra (independent of the planner under test).
+Two kinds of scene, start on the bottom row, goal on the top row:
+
+- ``lane_scene``: a smooth 5-cell lane curves across rough grass; the expert's cost is 1 per
+  cell on the lane, 10 off it;
+- ``block_scene``: a pit (a block 0.8 m deep) lies between start and goal; cost 12 in it,
+  1 elsewhere.
+
+A backward step costs 2 more. The demonstration is the cheapest lattice path under the
+known cost, found here by a plain Dijkstra (independent of the planner under test). On the
+lattice a diagonal step costs the same as a straight one, so around a pit many paths tie;
+the lane leaves little room for ties, which makes it the scene for measuring learning.
 """
 
 from __future__ import annotations
@@ -78,11 +85,39 @@ def block_scene(rng: np.random.Generator, k: int, size: int, split: str,
         quality={"observed_fraction": 1.0})
 
 
+def lane_scene(rng: np.random.Generator, k: int, size: int, split: str,
+               lattice: Lattice) -> SceneRow:
+    rows = np.arange(size)
+    centre = (size / 2 + rng.uniform(-3, 3) + rng.uniform(5, 9) * np.sin(
+        2 * np.pi * rows / rng.uniform(30, 44) + rng.uniform(0, 2 * np.pi)))
+    cols = np.arange(size)[None, :]
+    lane = np.abs(cols - centre[:, None]) <= 2.0
+    cost = 1.0 + 9.0 * ~lane
+    start = (size - 1, int(np.clip(round(centre[-1]), 0, size - 1)), 2)
+    goal = (0, int(np.clip(round(centre[0]), 0, size - 1)))
+    path = cheapest_path(cost, start, goal, lattice)
+    noise = rng.normal(0.0, 0.02, (size, size))
+    grass = ~lane
+    hmax = 0.25 * grass + noise
+    feats = np.stack([hmax, noise - 0.02, hmax / 2, 0.08 * grass + np.abs(noise),
+                      np.full((size, size), 3.0) + rng.normal(0, 0.1, (size, size)),
+                      np.ones((size, size)), np.zeros((size, size))]).astype(np.float32)
+    traj = np.column_stack([path[:, 1] + 0.5, path[:, 0] + 0.5, np.arange(len(path)) * 0.1])
+    return SceneRow(
+        scene_id=f"lane-{k:04d}", source="synthetic", behavior="expert", derived_from=None,
+        tags=["lane"], split=split, t_start_ns=0, t_end_ns=10**9,
+        features=feats, labels=np.zeros((1, size, size), np.uint8),
+        T_world_grid=np.array([[0.25, 0, 0], [0, -0.25, size * 0.25], [0, 0, 1]]), z_ref=0.0,
+        trajectory=traj, lattice_path=path, start=start, goal=goal,
+        quality={"observed_fraction": 1.0})
+
+
 def write_block_dataset(out: Path, *, n_train: int, n_test: int, size: int = 32,
-                        seed: int = 0) -> Path:
+                        seed: int = 0, kind: str = "block") -> Path:
     lattice = Lattice.kinematic()
     rng = np.random.default_rng(seed)
-    rows = [block_scene(rng, k, size, "train" if k < n_train else "test", lattice)
+    make = {"block": block_scene, "lane": lane_scene}[kind]
+    rows = [make(rng, k, size, "train" if k < n_train else "test", lattice)
             for k in range(n_train + n_test)]
     write_dataset(out, rows, channels=list(CHANNELS), labels=LABELS, lattice=lattice,
                   resolution=0.25, provenance={"made_by": "tests/irl_scenes.py"})

@@ -30,13 +30,19 @@ def blocks(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
+def lanes(tmp_path_factory):
+    return write_block_dataset(tmp_path_factory.mktemp("irl") / "lanes", n_train=30,
+                               n_test=10, kind="lane")
+
+
+@pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     return write_block_dataset(tmp_path_factory.mktemp("irl") / "tiny", n_train=6, n_test=2,
                                seed=1)
 
 
-def test_the_expert_really_follows_the_known_cost(blocks):
-    """The fixture itself: demonstrations avoid the pits and are feasible."""
+def test_the_expert_really_follows_the_known_cost(blocks, lanes):
+    """The fixtures themselves: demonstrations avoid the pits, keep to the lane, are feasible."""
     from offroad_irl.data import load_scenes
 
     scenes = load_scenes([blocks])
@@ -46,30 +52,51 @@ def test_the_expert_really_follows_the_known_cost(blocks):
         assert scenes.lattice.is_feasible(path)
         assert not pits[k][path[:, 0], path[:, 1]].any()
         assert true_cost(pits[k])[path[:, 0], path[:, 1]].max() == 1.0
+    scenes = load_scenes([lanes])
+    grass = scenes.features[:, CHANNELS.index("roughness")] > 0.07
+    for k in range(len(scenes)):
+        path = scenes.paths[k]
+        assert scenes.lattice.is_feasible(path)
+        assert grass[k][path[:, 0], path[:, 1]].mean() < 0.05
 
 
-def test_training_learns_a_known_cost(blocks, tmp_path):
-    """Held-out Hausdorff distance falls far below an untrained network's, and the planned
-    paths stop crossing the pits the expert avoids."""
+def _untrained_and_trained(data, tmp_path, iterations=150):
     untrained = tmp_path / "untrained"
-    train([blocks], untrained, TrainConfig(**SMALL, iterations=1, lr=1e-12), progress=False)
-    before = evaluate(untrained, [blocks], split="test")["summary"]
+    train([data], untrained, TrainConfig(**SMALL, iterations=1, lr=1e-12), progress=False)
+    before = evaluate(untrained, [data], split="test")["summary"]
     run = tmp_path / "run"
-    train([blocks], run, TrainConfig(**SMALL, iterations=150, lr=3e-3), progress=False)
-    after = evaluate(run, [blocks], split="test")["summary"]
-    print(f"held-out HD: untrained {before['hd_cells']:.2f} cells, trained "
-          f"{after['hd_cells']:.2f} cells; most likely path crosses a pit: "
-          f"{before['crosses_negative_obstacle']:.0%} -> {after['crosses_negative_obstacle']:.0%}")
-    assert before["hd_cells"] > 8.0  # a flat cost drives straight through the pit
-    assert after["hd_cells"] < 2.5
-    assert after["hd_cells"] < 0.3 * before["hd_cells"]
+    train([data], run, TrainConfig(**SMALL, iterations=iterations, lr=3e-3), progress=False)
+    return before, evaluate(run, [data], split="test")["summary"], run
+
+
+def test_training_learns_a_known_cost(lanes, tmp_path):
+    """The expert keeps to a curving lane: after 150 steps on 30 scenes the held-out
+    Hausdorff distance falls far below an untrained network's."""
+    before, after, run = _untrained_and_trained(lanes, tmp_path)
+    print(f"lanes, held-out HD: untrained {before['hd_cells']:.2f} cells, trained "
+          f"{after['hd_cells']:.2f} cells")
+    assert before["hd_cells"] > 6.0  # a flat cost heads straight for the goal
+    assert after["hd_cells"] < 1.5
+    assert after["hd_cells"] < 0.2 * before["hd_cells"]
     assert after["reached"] > 0.95
-    assert before["crosses_negative_obstacle"] >= 0.7
-    assert after["crosses_negative_obstacle"] <= 0.1
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in lines] == list(range(1, 151))
     assert lines[-1]["loss"] < lines[0]["loss"]
     assert "val_hd_cells" in lines[-1]
+
+
+def test_training_learns_to_avoid_pits(blocks, tmp_path):
+    """The expert drives round pits: the planned paths stop crossing them. (Round a pit many
+    lattice paths cost the same, so the Hausdorff distance is noisy here; the crossing rate
+    is not.)"""
+    before, after, _ = _untrained_and_trained(blocks, tmp_path)
+    print(f"pits, most likely path crosses one: {before['crosses_negative_obstacle']:.0%} -> "
+          f"{after['crosses_negative_obstacle']:.0%}; held-out HD {before['hd_cells']:.2f} -> "
+          f"{after['hd_cells']:.2f} cells")
+    assert before["scenes_with_negative_obstacle"] == 10
+    assert before["crosses_negative_obstacle"] >= 0.7
+    assert after["crosses_negative_obstacle"] <= 0.1
+    assert after["hd_cells"] < 0.5 * before["hd_cells"]
 
 
 def test_resume_continues_exactly(tiny, tmp_path):

@@ -224,21 +224,41 @@ def test_push_and_pull_offsets_are_not_confused():
     assert float(mu.sum()) == pytest.approx(8.0, abs=1e-2)
 
 
-def test_walled_off_goal_gives_no_nan_and_a_clear_error():
+@pytest.mark.parametrize("grad", [False, True])
+def test_walled_off_goal_gives_no_nan_and_a_clear_error(grad):
+    """A ring of impassable cells (reward -inf) around the goal of the second scene."""
     lattice = LATTICES["kinematic"]
-    reward = torch.full((2, 10, 10), -1.0)
-    goal = torch.tensor([[2, 2], [2, 2]])
-    # the second scene's start lies in a closed box far from the goal: with n_iter small,
-    # its start cannot reach the goal within the iterations
-    v, q, lp = soft_value_iteration(reward, goal, lattice, n_iter=4)
-    assert not torch.isnan(v).any() and not torch.isnan(lp).any() and not torch.isnan(q).any()
-    start = torch.tensor([[3, 3, 0], [9, 9, 0]])
+    reward = torch.full((2, 12, 12), -1.0, dtype=torch.float64)
+    reward[1, 3:8, 3:8] = float("-inf")
+    reward[1, 4:7, 4:7] = -1.0
+    goal = torch.tensor([[5, 5], [5, 5]])
+    v, q, lp = soft_value_iteration(reward.requires_grad_(grad), goal, lattice, n_iter=60)
+    for x in (v, q, lp):
+        assert not torch.isnan(x).any()
+    assert torch.isinf(v[1, :, 0, 0]).all() and torch.isfinite(v[0, :, 0, 0]).all()
+    assert (lp[1, :, :, 0, 0] == float("-inf")).all()
+    start = torch.tensor([[0, 0, 0], [0, 0, 0]])
     with pytest.raises(PlanningError, match="scene 'far'.*cannot reach the goal"):
         check_reachable(v, start, scene_ids=["near", "far"])
     with pytest.raises(PlanningError, match="scene 'far'.*cannot reach the goal"):
-        state_visitation(lp, start, goal, lattice, n_steps=10, scene_ids=["near", "far"])
+        state_visitation(lp.detach(), start, goal, lattice, n_steps=10,
+                         scene_ids=["near", "far"])
+    # within the ring the goal is reachable and visitation stays inside it
+    inside = torch.tensor([[0, 0, 0], [4, 4, 0]])
+    check_reachable(v[:1], inside[:1])
+    mu = state_visitation(lp.detach()[1:], inside[1:], goal[1:], lattice, n_steps=40)[0]
+    assert float(mu[4:7, 4:7].sum()) == pytest.approx(float(mu.sum()))
     with pytest.raises(PlanningError, match="outside"):
-        soft_value_iteration(reward, torch.tensor([[2, 2], [10, 0]]), lattice)
+        soft_value_iteration(reward.detach(), torch.tensor([[2, 2], [12, 0]]), lattice)
+
+
+def test_too_few_iterations_is_a_clear_error():
+    lattice = LATTICES["kinematic"]
+    reward = torch.full((1, 10, 10), -1.0)
+    v, _, _ = soft_value_iteration(reward, torch.tensor([[0, 0]]), lattice, n_iter=4)
+    assert not torch.isnan(v).any()
+    with pytest.raises(PlanningError, match="scene 0 of the batch.*raise the iterations"):
+        check_reachable(v, torch.tensor([[9, 9, 0]]))
 
 
 def test_sampled_paths_are_feasible_and_follow_the_policy():
