@@ -22,13 +22,12 @@ three times more and risks NaN); the results carry ``-inf`` where the sentinel s
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import torch
 import torch.nn.functional as F
 
 from offroad_data.lattice import Lattice
+from offroad_irl.tables import Tables, circulant, lattice_tables
 
 NEG = -1e30  # sentinel for "cannot reach the goal" inside the loops
 _UNREACHED = NEG / 2  # anything below this is the sentinel plus rounding
@@ -36,115 +35,6 @@ _UNREACHED = NEG / 2  # anything below this is the sentinel plus rounding
 
 class PlanningError(ValueError):
     """A start that cannot reach its goal, or states outside the grid; names the scene."""
-
-
-@dataclass(frozen=True)
-class _Tables:
-    """Index tables of one lattice, built once (see module docstring)."""
-
-    pad: int
-    # pull: groups of (orientation, drow, dcol) maps combined by one soft maximum, and for
-    # each orientation j the groups it takes the soft maximum over
-    pull_groups: tuple[tuple[tuple[int, int, int], ...], ...]
-    pull_succ: torch.Tensor  # (M, S) long into pull_groups
-    # push, general form: groups of (j, i) pairs landing in the same (orientation, offset)
-    push_target: tuple[tuple[int, int, int], ...]  # (orientation, drow, dcol) per group
-    push_j: torch.Tensor  # (S2, G) long: source orientation of slot m of group g
-    push_flat: torch.Tensor  # (G, S2) long: j * N + i of each slot, or -1 for none
-    # push, structured form (None when the lattice lacks it): every target orientation k
-    # receives D offsets, and slot s of each comes from the same orientation J[s, k]
-    push_src: torch.Tensor | None  # (S, M) long: J
-    push_action: torch.Tensor | None  # (S, D, M) long: action of slot s, offset d, or -1
-    push_offset: tuple[tuple[tuple[int, int], ...], ...] | None  # [d][k] = (drow, dcol)
-
-
-_CACHE: dict[tuple, _Tables] = {}
-
-
-def _structured_push(members: dict[tuple, list[tuple[int, int]]], m: int):
-    by_k: dict[int, list[tuple]] = {k: [] for k in range(m)}
-    for t in sorted(members):
-        by_k[t[0]].append(t)
-    if len({len(v) for v in by_k.values()}) != 1:
-        return None, None, None
-    d = len(by_k[0])
-    src: list[list[int]] = []
-
-    def order(k: int, pairs: list[tuple[int, int]]) -> list[tuple[int, int]]:
-        return sorted(pairs, key=lambda ji: ((ji[0] - k) % m, ji[1]))  # relative orientation
-
-    for k in range(m):
-        lists = [order(k, members[t]) for t in by_k[k]]
-        js = [[j for j, _ in lst] for lst in lists]
-        if any(x != js[0] for x in js) or len(set(js[0])) != len(js[0]):
-            return None, None, None
-        src.append(js[0])
-    s = max(len(x) for x in src)
-    src_t = np.zeros((s, m), np.int64)
-    act = np.full((s, d, m), -1, np.int64)
-    for k in range(m):
-        for dd, t in enumerate(by_k[k]):
-            for slot, (j, i) in enumerate(order(k, members[t])):
-                src_t[slot, k] = j
-                act[slot, dd, k] = i
-    offs = tuple(tuple((by_k[k][dd][1], by_k[k][dd][2]) for k in range(m)) for dd in range(d))
-    return torch.as_tensor(src_t), torch.as_tensor(act), offs
-
-
-def _tables(lattice: Lattice) -> _Tables:
-    key = (lattice.offsets.tobytes(), lattice.offsets.shape, lattice.next_orientation.tobytes())
-    if key in _CACHE:
-        return _CACHE[key]
-    off, nxt = lattice.offsets, lattice.next_orientation
-    m, n = nxt.shape
-
-    def unit(j: int, i: int) -> tuple[int, int, int]:
-        return int(nxt[j, i]), int(off[j, i, 0]), int(off[j, i, 1])
-
-    units = {unit(j, i) for j in range(m) for i in range(n)}
-    by_g: dict[int, set] = {}
-    for u in units:
-        by_g.setdefault(u[0], set()).add(u)
-    # Factor when every orientation that reaches g uses all of g's maps, each once.
-    factored = True
-    for j in range(m):
-        mine = [unit(j, i) for i in range(n)]
-        if len(set(mine)) != len(mine):
-            factored = False
-        for g in {u[0] for u in mine}:
-            if {u for u in mine if u[0] == g} != by_g[g]:
-                factored = False
-    succ = None
-    if factored:
-        groups = [tuple(sorted(by_g[g])) for g in sorted(by_g)]
-        index = {grp[0][0]: k for k, grp in enumerate(groups)}
-        succ = [sorted({index[int(nxt[j, i])] for i in range(n)}) for j in range(m)]
-        if len({len(x) for x in succ}) != 1:
-            succ = None
-    if succ is None:  # generic: one soft maximum over the N actions of each orientation
-        groups = [(u,) for u in sorted(units)]
-        index = {grp[0]: k for k, grp in enumerate(groups)}
-        succ = [[index[unit(j, i)] for i in range(n)] for j in range(m)]
-    targets = sorted(units)
-    members: dict[tuple, list[tuple[int, int]]] = {t: [] for t in targets}
-    for j in range(m):
-        for i in range(n):
-            members[unit(j, i)].append((j, i))
-    slots = max(len(v) for v in members.values())
-    push_j = np.zeros((slots, len(targets)), np.int64)
-    push_flat = np.full((len(targets), slots), -1, np.int64)
-    for g, t in enumerate(targets):
-        for s, (j, i) in enumerate(members[t]):
-            push_j[s, g] = j
-            push_flat[g, s] = j * n + i
-    src, act, offs = _structured_push(members, m)
-    tables = _Tables(
-        pad=int(np.abs(off).max()) if off.size else 0,
-        pull_groups=tuple(groups), pull_succ=torch.as_tensor(succ, dtype=torch.long),
-        push_target=tuple(targets), push_j=torch.as_tensor(push_j),
-        push_flat=torch.as_tensor(push_flat), push_src=src, push_action=act, push_offset=offs)
-    _CACHE[key] = tables
-    return tables
 
 
 def _check_cells(name: str, cells: torch.Tensor, shape: tuple[int, int], batch: int,
@@ -200,7 +90,7 @@ def soft_value_iteration(reward: torch.Tensor, goal: torch.Tensor, lattice: Latt
     b, h, w = reward.shape
     goal = torch.as_tensor(goal, dtype=torch.long, device=reward.device)
     _check_cells("goal", goal, (h, w), b, 2, None)
-    t = _tables(lattice)
+    t = lattice_tables(lattice)
     if reward.requires_grad and torch.is_grad_enabled():
         v, vp = _value_iteration_autograd(reward, goal, t, lattice.n_orientations, n_iter,
                                           discount)
@@ -224,7 +114,7 @@ def soft_value_iteration(reward: torch.Tensor, goal: torch.Tensor, lattice: Latt
     return v, q, log_policy
 
 
-def _value_iteration_autograd(reward, goal, t: _Tables, m: int, n_iter: int, discount: float):
+def _value_iteration_autograd(reward, goal, t: Tables, m: int, n_iter: int, discount: float):
     """Out-of-place iterations (autograd keeps them); returns V and the last padded V read."""
     b, h, w = reward.shape
     p = t.pad
@@ -249,7 +139,7 @@ def _value_iteration_autograd(reward, goal, t: _Tables, m: int, n_iter: int, dis
     return v, vp
 
 
-def _value_iteration_inplace(reward, goal, t: _Tables, m: int, n_iter: int, discount: float):
+def _value_iteration_inplace(reward, goal, t: Tables, m: int, n_iter: int, discount: float):
     """The same iterations in preallocated buffers (no autograd): a pairwise logaddexp per
     group of shifted maps, then over each orientation's successor groups."""
     b, h, w = reward.shape
@@ -332,7 +222,7 @@ def state_visitation(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.
         k = int(torch.nonzero(dead)[0, 0])
         raise PlanningError(f"{_scene(k, scene_ids)}: the start state {start[k].tolist()} "
                             "cannot reach the goal (no action has a path to it)")
-    t = _tables(lattice)
+    t = lattice_tables(lattice)
     with torch.no_grad():
         if t.push_src is not None:
             total = _visitation_structured(log_policy, start, goal, t, n_steps)
@@ -341,10 +231,10 @@ def state_visitation(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.
     return total if per_orientation else total.sum(1)
 
 
-def _visitation_structured(log_policy, start, goal, t: _Tables, n_steps: int, *,
+def _visitation_structured(log_policy, start, goal, t: Tables, n_steps: int, *,
                            views: bool = True) -> torch.Tensor:
     """Each target orientation k takes D shifted maps, slot s of each from orientation J[s, k]:
-    per step one multiply-add per (slot, offset, orientation, cell), then D x M shifted adds."""
+    per step one multiply-add per (slot, offset, orientation, cell), then D x M shifted reads."""
     b, m, n, h, w = log_policy.shape
     p = t.pad
     dev = log_policy.device
@@ -358,7 +248,7 @@ def _visitation_structured(log_policy, start, goal, t: _Tables, n_steps: int, *,
     jj = src[:, None, :].expand(n_slots, n_off, m)
     ii = torch.where(act < 0, n, act)
     pol = pol[:, jj, ii]  # indexed as [b, slot, offset, orientation, row, col]
-    shift = _circulant(src, m) if views else None
+    shift = circulant(src, m) if views else None
     if shift is None:
         return _structured_loop(pol, start, goal, t, n_steps, src)
     # Orientation wraps around: d lives in two ping-pong buffers padded by q orientations
@@ -380,10 +270,10 @@ def _visitation_structured(log_policy, start, goal, t: _Tables, n_steps: int, *,
             cur[:, :q] = cur[:, m:m + q]
             cur[:, m + q:] = cur[:, q:2 * q]
         cur[bi, :, goal[:, 0], goal[:, 1]] = 0.0  # absorbed: counted on arrival, not pushed on
-        views = [cur[:, q + c:q + c + m].unsqueeze(1) for c in shift]
-        torch.mul(pol[:, 0], views[0], out=acc)
+        sources = [cur[:, q + c:q + c + m].unsqueeze(1) for c in shift]
+        torch.mul(pol[:, 0], sources[0], out=acc)
         for s in range(1, n_slots):
-            acc.addcmul_(pol[:, s], views[s])
+            acc.addcmul_(pol[:, s], sources[s])
         for k in range(m):
             out = nxt[:, q + k]
             if n_off == 1:
@@ -396,20 +286,8 @@ def _visitation_structured(log_policy, start, goal, t: _Tables, n_steps: int, *,
     return total
 
 
-def _circulant(src: torch.Tensor, m: int) -> list[int] | None:
-    """Per slot s the constant c with J[s, k] = k + c (mod M), or None."""
-    k = torch.arange(m)
-    out = []
-    for row in src.cpu():
-        c = int(row[0])
-        c = c - m if c > m // 2 else c
-        if not torch.equal(row, (k + c) % m):
-            return None
-        out.append(c)
-    return out
-
-
-def _structured_loop(pol, start, goal, t: _Tables, n_steps: int, src) -> torch.Tensor:
+def _structured_loop(pol, start, goal, t: Tables, n_steps: int, src) -> torch.Tensor:
+    """The structured push for lattices whose sources do not wrap round: gathered copies."""
     b, n_slots, n_off, m, h, w = pol.shape
     p = t.pad
     bi = torch.arange(b, device=pol.device)
@@ -433,7 +311,7 @@ def _structured_loop(pol, start, goal, t: _Tables, n_steps: int, src) -> torch.T
     return total
 
 
-def _visitation_general(log_policy, start, goal, t: _Tables, n_steps: int) -> torch.Tensor:
+def _visitation_general(log_policy, start, goal, t: Tables, n_steps: int) -> torch.Tensor:
     """Any lattice: the policy regrouped by landing (orientation, offset)."""
     b, m, n, h, w = log_policy.shape
     p = t.pad
@@ -514,7 +392,7 @@ def most_likely_path(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.
     """
     lp = log_policy.detach()
     b, m, na, h, w = lp.shape
-    t = _tables(lattice)
+    t = lattice_tables(lattice)
     p = t.pad
     dev = lp.device
     start = torch.as_tensor(start, dtype=torch.long, device=dev)

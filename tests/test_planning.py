@@ -131,10 +131,10 @@ def test_value_iteration_and_visitation_match_brute_force(name, n_iter, n_steps,
 
 def test_every_code_path_agrees():
     """The in-place and autograd value iterations; the structured and general visitation."""
-    from offroad_irl import planning
+    from offroad_irl import planning, tables
 
-    assert planning._tables(LATTICES["kinematic"]).push_src is not None
-    assert planning._tables(LATTICES["odd"]).push_src is None
+    assert tables.lattice_tables(LATTICES["kinematic"]).push_src is not None
+    assert tables.lattice_tables(LATTICES["odd"]).push_src is None
     lattice = LATTICES["kinematic"]
     rng = np.random.default_rng(3)
     reward = torch.tensor(rng.uniform(-2.0, -0.5, (2, 9, 10)))
@@ -146,10 +146,10 @@ def test_every_code_path_agrees():
                                            n_iter=40, discount=discount)
         torch.testing.assert_close(va.detach(), v, atol=1e-9, rtol=0)
         torch.testing.assert_close(lpa.detach(), lp, atol=1e-9, rtol=0)
-    tables = planning._tables(lattice)
-    mu = planning._visitation_structured(lp, start, goal, tables, 30)
-    mu_general = planning._visitation_general(lp, start, goal, tables, 30)
-    mu_gather = planning._visitation_structured(lp, start, goal, tables, 30, views=False)
+    tab = tables.lattice_tables(lattice)
+    mu = planning._visitation_structured(lp, start, goal, tab, 30)
+    mu_general = planning._visitation_general(lp, start, goal, tab, 30)
+    mu_gather = planning._visitation_structured(lp, start, goal, tab, 30, views=False)
     torch.testing.assert_close(mu, mu_general, atol=1e-12, rtol=0)
     torch.testing.assert_close(mu_gather, mu_general, atol=1e-12, rtol=0)
 
