@@ -92,12 +92,13 @@ def format_evaluation(result: dict[str, Any]) -> str:
     s = result["summary"]
     cross_keys = [k for k in result["scenes"][0] if k.startswith("crosses_")] if result["scenes"] else []
     head = f"{'scene':<28}{'HD cells':>10}{'HD m':>8}{'reached':>9}{'R expert':>10}{'R policy':>10}"
-    head += "".join(f"{k.replace('crosses_', 'x '):>20}" for k in cross_keys)
+    head += "".join(f"  {'crosses ' + k[len('crosses_'):]:>31}" for k in cross_keys)
     lines = [head]
     for r in result["scenes"]:
         line = (f"{r['scene'][:27]:<28}{r['hd_cells']:>10.2f}{r['hd_m']:>8.2f}{r['reached']:>9.2f}"
                 f"{r['expert_reward']:>10.1f}{r['policy_reward']:>10.1f}")
-        line += "".join(f"{str(r.get(k, '-')):>20}" for k in cross_keys)
+        line += "".join(f"  {('yes' if r[k] else 'no') if k in r else '-':>31}"
+                        for k in cross_keys)
         lines.append(line)
     lines.append(f"{'mean of ' + str(s['scenes']) + ' scenes':<28}{s['hd_cells']:>10.2f}"
                  f"{s['hd_m']:>8.2f}{s['reached']:>9.2f}{s['expert_reward']:>10.1f}"
