@@ -90,7 +90,7 @@ def evaluate(run: str | Path, data: list[str | Path], *, split: str = "test",
 
 def format_evaluation(result: dict[str, Any]) -> str:
     s = result["summary"]
-    cross_keys = [k for k in result["scenes"][0] if k.startswith("crosses_")] if result["scenes"] else []
+    cross_keys = sorted({k for r in result["scenes"] for k in r if k.startswith("crosses_")})
     head = f"{'scene':<28}{'HD cells':>10}{'HD m':>8}{'reached':>9}{'R expert':>10}{'R policy':>10}"
     head += "".join(f"  {'crosses ' + k[len('crosses_'):]:>31}" for k in cross_keys)
     lines = [head]
