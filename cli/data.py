@@ -185,33 +185,130 @@ def validate(folder: Path) -> None:
 
 
 @main.command()
-@click.argument("folder", type=click.Path(path_type=Path))
+@click.argument("src", type=click.Path(path_type=Path))
+@click.option("--behavior", required=True, type=click.Choice(["avoid", "cross-blocking",
+                                                                "cross-all"]),
+              help="The demonstration to synthesize (see docs/dataset.md).")
+@click.option("--out", "dst", required=True, type=click.Path(path_type=Path),
+              help="Dataset folder to write (SRC is never modified).")
+@click.option("--labels", type=click.Choice(["detected", "truth"]), default="detected",
+              show_default=True, help="Obstacle masks: detected, or the simulator's truth.")
+@click.option("--config", "config_file", type=click.Path(path_type=Path), default=None,
+              help="TOML file with a [synth] section.")
+@click.option("--overwrite", is_flag=True, help="Replace a dataset already in --out.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def synth(src: Path, behavior: str, dst: Path, labels: str, config_file: Path | None,
+          overwrite: bool, quiet: bool) -> None:
+    """Re-demonstrate SRC's negative-obstacle scenes with another behaviour."""
+    from offroad_data.experiments import format_synth_summary, load_synth_config, synth_dataset
+
+    try:
+        summary = synth_dataset(src, dst, behavior, labels=labels,
+                                cfg=load_synth_config(config_file), overwrite=overwrite,
+                                progress=not quiet)
+    except OffroadDataError as err:
+        _fail(err)
+    click.echo(format_synth_summary(summary, dst))
+
+
+@main.command()
+@click.argument("data", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--out", required=True, type=click.Path(path_type=Path),
+              help="Folder for E1, E2, E3, E4 and split.json.")
+@click.option("--seed", type=click.IntRange(min=0), default=None, help="Which stretches test.")
+@click.option("--test-fraction", type=click.FloatRange(0.01, 0.9), default=None,
+              help="Share of negative-obstacle scenes held out (default 0.3).")
+@click.option("--stretch-m", type=click.FloatRange(min=1.0), default=None,
+              help="Metres of drive in one stretch (default 60).")
+@click.option("--labels", type=click.Choice(["detected", "truth"]), default="detected",
+              show_default=True, help="Obstacle masks for E3 and E4.")
+@click.option("--config", "config_file", type=click.Path(path_type=Path), default=None,
+              help="TOML file with [split] and [synth] sections.")
+@click.option("--overwrite", is_flag=True, help="Replace E1-E4 already in --out.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def split(data: tuple[Path, ...], out: Path, seed: int | None, test_fraction: float | None,
+          stretch_m: float | None, labels: str, config_file: Path | None, overwrite: bool,
+          quiet: bool) -> None:
+    """Build the experiment datasets E1-E4 of the paper's Table I from built datasets."""
+    from dataclasses import replace
+
+    from offroad_data.experiments import (
+        format_split_report,
+        load_split_config,
+        load_synth_config,
+        split_experiments,
+    )
+
+    try:
+        cfg = load_split_config(config_file)
+        cfg = replace(cfg, **{k: v for k, v in (("seed", seed), ("test_fraction", test_fraction),
+                                                ("stretch_m", stretch_m)) if v is not None})
+        report = split_experiments(list(data), out, split=cfg,
+                                   synth=load_synth_config(config_file), labels=labels,
+                                   overwrite=overwrite, progress=not quiet)
+    except OffroadDataError as err:
+        _fail(err)
+    click.echo(format_split_report(report, out))
+
+
+@main.command()
+@click.argument("folders", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="PNG to write.")
-@click.option("--scene", "scene_id", default=None, help="One scene by id.")
+@click.option("--scene", "scene_id", default=None,
+              help="One scene by id; with several datasets, every behaviour of it on one map.")
 @click.option("--grid", default="4x4", help="Contact sheet of ROWSxCOLS scenes.")
-def render(folder: Path, out: Path, scene_id: str | None, grid: str) -> None:
-    """Draw a scene (or a contact sheet): height map, trajectory, lattice path, obstacles."""
-    from offroad_data.render import render_dataset
+def render(folders: tuple[Path, ...], out: Path, scene_id: str | None, grid: str) -> None:
+    """Draw a scene (or a contact sheet): height map, trajectory, lattice path, obstacles.
+
+    With --scene and more than one dataset (say shards/ and its synth outputs), the scene's
+    demonstrations of every behaviour are drawn on its one height map.
+    """
+    from offroad_data.render import render_behaviors, render_dataset
 
     try:
         rows, cols = (int(v) for v in grid.lower().split("x"))
     except ValueError:
         _fail(OffroadDataError(f"--grid must look like 4x4, got {grid!r}"))
     try:
-        render_dataset(folder, out, scene_id=scene_id, grid=(rows, cols))
+        if len(folders) > 1:
+            if scene_id is None:
+                raise OffroadDataError("several datasets need --scene (the one to compare)")
+            render_behaviors(list(folders), out, scene_id)
+        else:
+            render_dataset(folders[0], out, scene_id=scene_id, grid=(rows, cols))
     except OffroadDataError as err:
         _fail(err)
     click.echo(f"picture: {out}")
 
 
 @main.command()
-@click.argument("path", type=click.Path(path_type=Path))
+@click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
 @click.option("--png", type=click.Path(path_type=Path), default=None,
               help="Also draw the drive (ground truth and LiDAR points) to this PNG.")
-def inspect(path: Path, as_json: bool, png: Path | None) -> None:
-    """Summarise a dataset folder, or a bag: topics, rates, point-cloud layout, ground truth."""
+@click.option("--scene", "scene_id", default=None,
+              help="With datasets: one scene's demonstrations of every behaviour in them.")
+def inspect(paths: tuple[Path, ...], as_json: bool, png: Path | None,
+            scene_id: str | None) -> None:
+    """Summarise a dataset folder, or a bag: topics, rates, point-cloud layout, ground truth.
+
+    With --scene (and one or more datasets, say shards/ and its synth outputs): that scene's
+    demonstrations side by side, one line per behaviour.
+    """
     from offroad_data.baginfo import bag_info, format_bag_info
+
+    if scene_id is not None:
+        from offroad_data.datasetinfo import behaviour_summary, format_behaviour_summary
+
+        try:
+            recs = behaviour_summary(list(paths), scene_id)
+        except OffroadDataError as err:
+            _fail(err)
+        click.echo(json.dumps(recs, indent=2) if as_json else format_behaviour_summary(recs))
+        return
+    if len(paths) > 1:
+        _fail(OffroadDataError("several paths need --scene (the scene to compare)"))
+    path = paths[0]
 
     if (path / "info.json").exists() or (path.is_dir() and (path / "data").is_dir()):
         from offroad_data.datasetinfo import dataset_summary, format_dataset_summary

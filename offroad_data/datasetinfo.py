@@ -87,3 +87,38 @@ def validate_dataset(folder: Path) -> str:
     return (f"{folder}: valid: {table.num_rows} scenes in {len(info['shards'])} shard(s), "
             f"{len(info['channels'])} channels, {len(info['labels'])} labels, lattice "
             f"{lattice.name}")
+
+
+def behaviour_summary(folders: list[Path], scene_id: str) -> list[dict[str, Any]]:
+    """One scene's demonstrations across datasets: length, steering, obstacle cells crossed."""
+    from offroad_data.experiments import behaviours_of
+
+    out = []
+    for folder, row in behaviours_of(folders, scene_id):
+        info = read_info(Path(folder))
+        lattice = Lattice.from_dict(info["lattice"])
+        path = row.lattice_path
+        steps = [(int(a[2]), int(b[2])) for a, b in zip(path[:-1], path[1:], strict=True)]
+        d = np.diff(path[:, :2], axis=0)
+        rec = {"dataset": folder, "scene": row.scene_id, "behavior": row.behavior,
+               "length_m": float(np.hypot(d[:, 0], d[:, 1]).sum() * info["grid"]["resolution"]),
+               "steering_actions": sum(a != b for a, b in steps),
+               "feasible": bool(lattice.is_feasible(path))}
+        for k, name in enumerate(info["labels"]):
+            if name.startswith("negative_obstacle"):
+                rec[f"cells_in_{name}"] = int(row.labels[k][path[:, 0], path[:, 1]].sum())
+        out.append(rec)
+    return out
+
+
+def format_behaviour_summary(recs: list[dict[str, Any]]) -> str:
+    extra = [k for k in recs[0] if k.startswith("cells_in_")]
+    lines = [f"{'behaviour':<16}{'scene':<36}{'length m':>9}{'steers':>8}"
+             + "".join(f"{k[len('cells_in_'):]:>26}" for k in extra)]
+    for r in recs:
+        lines.append(f"{r['behavior']:<16}{r['scene'][:35]:<36}{r['length_m']:>9.1f}"
+                     f"{r['steering_actions']:>8}" + "".join(f"{r.get(k, '-'):>26}"
+                                                            for k in extra))
+    lines.append("steers: steering actions on the lattice path; last columns: path cells inside "
+                 "each negative-obstacle mask")
+    return "\n".join(lines)

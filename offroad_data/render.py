@@ -214,3 +214,36 @@ def render_dataset(folder: str | Path, png: str | Path, *, scene_id: str | None 
     if not cv2.imwrite(str(png), sheet):
         raise OffroadDataError(f"cannot write picture {png}")
     return png
+
+
+BEHAVIOR_COLOURS = {"expert": (0, 140, 255), "avoid": (80, 220, 80),
+                    "cross-blocking": (255, 200, 0), "cross-all": (255, 60, 230)}
+
+
+def render_behaviors(folders: list[str | Path], png: str | Path, scene_id: str,
+                     scale: int = 6) -> Path:
+    """One scene's demonstrations of every behaviour found in the datasets, on its height map:
+    expert orange, avoid green, cross-blocking cyan, cross-all magenta."""
+    from offroad_data.experiments import behaviours_of
+    from offroad_data.shards import read_info
+
+    found = behaviours_of(folders, scene_id)
+    folder0, base = found[0]
+    info = read_info(Path(folder0))
+    img = scene_image(base.features, info["channels"], start=base.start, goal=base.goal,
+                      labels=base.labels, label_names=info["labels"],
+                      resolution=info["grid"]["resolution"], scale=scale,
+                      title=base.derived_from or base.scene_id)
+    y = 34
+    for k, (_, row) in enumerate(found):  # earlier ones drawn wider, so equal paths all show
+        colour = BEHAVIOR_COLOURS.get(row.behavior, (255, 255, 255))
+        pts = ((row.lattice_path[:, [1, 0]] + 0.5) * scale).round().astype(np.int32)
+        cv2.polylines(img, [pts.reshape(-1, 1, 2)], False, colour,
+                      2 + 2 * (len(found) - 1 - k), cv2.LINE_AA)
+        cv2.putText(img, row.behavior, (8, y), cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1,
+                    cv2.LINE_AA)
+        y += 18
+    png = Path(png)
+    if not cv2.imwrite(str(png), img):
+        raise OffroadDataError(f"cannot write picture {png}")
+    return png

@@ -207,3 +207,25 @@ def read_scenes(folder: Path) -> pa.Table:
                                    "labels); the shard was written by another build")
         tables.append(table)
     return pa.concat_tables(tables)
+
+
+def read_rows(folder: Path) -> list[SceneRow]:
+    """Every scene of a dataset as a SceneRow (the inverse of write_dataset's rows)."""
+    table = read_scenes(folder)
+    feats = table.column("features").combine_chunks().to_numpy_ndarray()
+    labels = table.column("labels").combine_chunks().to_numpy_ndarray()
+    rows = []
+    for k, rec in enumerate(table.drop_columns(["features", "labels"]).to_pylist()):
+        rows.append(SceneRow(
+            scene_id=rec["scene_id"], source=rec["source"], behavior=rec["behavior"],
+            derived_from=rec["derived_from"], tags=list(rec["tags"]), split=rec["split"],
+            t_start_ns=rec["t_start_ns"], t_end_ns=rec["t_end_ns"], features=feats[k],
+            labels=labels[k], T_world_grid=np.array(rec["T_world_grid"]).reshape(3, 3),
+            z_ref=rec["z_ref"],
+            trajectory=np.array([[p["col"], p["row"], p["t"]] for p in rec["trajectory"]],
+                                np.float64).reshape(-1, 3),
+            lattice_path=np.array([[s["row"], s["col"], s["orientation"]]
+                                   for s in rec["lattice_path"]], np.int64).reshape(-1, 3),
+            start=(rec["start"]["row"], rec["start"]["col"], rec["start"]["orientation"]),
+            goal=(rec["goal"]["row"], rec["goal"]["col"]), quality=dict(rec["quality"])))
+    return rows

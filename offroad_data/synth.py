@@ -1,0 +1,347 @@
+"""Synthesized demonstrations: avoid, cross-blocking and cross-all (experiments E2-E4).
+
+For a scene with negative obstacles, a new demonstration from the expert's start state to
+its goal cell, planned on the lattice (so always feasible) as a shortest path over lattice
+states whose step cost is its length in metres times the cells' cost, plus ``turn_cost``
+for each steering action and ``backward_cost`` for each backward step: paths keep straight
+and steer seldom, as a driver does, instead of zig-zagging between equally long lattice
+paths. The areas (``behaviour_masks``):
+
+- road: the simulator's road mask where ``labels="truth"`` (widened by 1 m around the
+  expert's trajectory, where the expert was), else the cells within ``road_half_width_m``
+  of the expert's trajectory;
+- positive obstacles: the truth mask, or observed cells whose max height stands more than
+  ``max_step_m`` above the local ground (a median of mean heights over ``ground_window_m``);
+- negative obstacles: the detected ``negative_obstacle`` mask, or the truth's; connected
+  groups of at least ``min_obstacle_cells`` cells;
+- drivable: road minus both kinds of obstacle.
+
+Behaviours:
+
+- ``avoid``: on the drivable area only; cells within ``margin_m`` of a negative obstacle cost
+  ``1 + clearance_cost``, so the path keeps clear of rims where it can.
+- ``cross-blocking``: L_free is the shortest path length on the road without positive
+  obstacles (negative ones passable), L_avoid the shortest on the drivable area. The
+  obstacles block the way when no avoiding path is short enough,
+  L_avoid > (1 + detour_ratio) L_free + detour_m (or none exists); then the demonstration is
+  the cheapest path that enters a negative obstacle, with cells inside one costing
+  ``cross_cost``, so it crosses where it must and not elsewhere; otherwise it is the
+  avoiding path.
+- ``cross-all``: the negative obstacles on the road, ordered by where the expert passes
+  them; the path must enter the core of each (the group eroded by ``core_erosion_cells``,
+  or the whole group when that leaves nothing) in that order: a shortest path over
+  (stage, orientation, row, col) where entering the next obstacle's core moves to the next
+  stage.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+from typing import Any
+
+import numpy as np
+from scipy import ndimage
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from offroad_data.errors import OffroadDataError
+from offroad_data.lattice import Lattice
+from offroad_data.scenes import CHANNELS
+from offroad_data.shards import SceneRow
+
+BEHAVIORS = ("avoid", "cross-blocking", "cross-all")
+LABEL_SOURCES = ("detected", "truth")
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """The ``[synth]`` section of a config file."""
+
+    road_half_width_m: float = 2.5
+    max_step_m: float = 0.3
+    ground_window_m: float = 2.0
+    min_obstacle_cells: int = 3
+    margin_m: float = 0.5
+    clearance_cost: float = 3.0
+    detour_ratio: float = 0.3
+    detour_m: float = 2.0
+    cross_cost: float = 2.0
+    core_erosion_cells: int = 1
+    turn_cost: float = 0.4  # metres of travel one steering action is worth
+    backward_cost: float = 20.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], *, where: str = "config") -> SynthConfig:
+        known = set(cls.__dataclass_fields__)
+        unknown = set(data) - known
+        if unknown:
+            raise OffroadDataError(f"{where}: unknown synth option(s) {sorted(unknown)}; "
+                                   f"known: {sorted(known)}")
+        out = {}
+        for k, v in data.items():
+            default = getattr(cls(), k)
+            try:
+                out[k] = type(default)(v)
+            except (TypeError, ValueError) as err:
+                raise OffroadDataError(f"{where}: synth.{k} = {v!r} is not a "
+                                       f"{type(default).__name__}") from err
+            if out[k] < 0:
+                raise OffroadDataError(f"{where}: synth.{k} must not be negative")
+        return replace(cls(), **out)
+
+
+@dataclass(frozen=True)
+class Masks:
+    """Boolean (H, W) areas of one scene and its negative obstacles (see module docstring)."""
+
+    road: np.ndarray
+    positive: np.ndarray
+    negative: np.ndarray
+    obstacles: list[np.ndarray]  # one mask per negative obstacle on the road, in travel order
+
+    @property
+    def drivable(self) -> np.ndarray:
+        return self.road & ~self.positive & ~self.negative
+
+
+def _label(row: SceneRow, names: list[str], name: str) -> np.ndarray:
+    if name not in names:
+        raise OffroadDataError(f"scene {row.scene_id}: the dataset has no {name!r} label "
+                               f"(labels: {', '.join(names) or 'none'})")
+    return row.labels[names.index(name)] > 0
+
+
+def _arc_length(line: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Arc length along ``line`` (K, 2) of the nearest point to each of (P, 2) points."""
+    seg = np.diff(line, axis=0)
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))])
+    out = np.zeros(len(points))
+    for k, p in enumerate(points):
+        den = np.maximum((seg ** 2).sum(1), 1e-12)
+        t = np.clip(((p - line[:-1]) * seg).sum(1) / den, 0, 1)
+        d = np.hypot(*(line[:-1] + t[:, None] * seg - p).T)
+        j = int(np.argmin(d))
+        out[k] = cum[j] + t[j] * np.sqrt(den[j])
+    return out
+
+
+def _distance_to_line(points: np.ndarray, line: np.ndarray, step: float = 0.1) -> np.ndarray:
+    """Distance (cells) from points to a polyline, through a KD-tree of the line sampled every
+    ``step`` cells (so within step / 2 of the exact distance)."""
+    from scipy.spatial import cKDTree
+
+    seg = np.diff(line, axis=0)
+    n = np.maximum(np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / step).astype(int), 1)
+    dense = np.concatenate([line[:-1][k] + seg[k] * np.arange(n[k])[:, None] / n[k]
+                            for k in range(len(seg))] + [line[-1:]]) if len(seg) else line
+    return cKDTree(dense).query(points)[0]
+
+
+def behaviour_masks(row: SceneRow, names: list[str], resolution: float, labels: str,
+                    cfg: SynthConfig) -> Masks:
+    """Road, positive and negative obstacle masks of a scene, and its on-road obstacles."""
+    size = row.features.shape[-1]
+    rr, cc = np.mgrid[0:size, 0:size]
+    centres = np.column_stack([cc.ravel() + 0.5, rr.ravel() + 0.5])
+    traj = row.trajectory[:, :2]
+    near = _distance_to_line(centres, traj).reshape(size, size) * resolution
+    if labels == "truth":
+        road = _label(row, names, "road_truth") | (near <= 1.0)
+        positive = _label(row, names, "positive_obstacle_truth")
+        negative = _label(row, names, "negative_obstacle_truth")
+    else:
+        road = near <= cfg.road_half_width_m
+        f = row.features
+        obs = f[CHANNELS.index("observed")] > 0
+        mean = f[CHANNELS.index("mean_height")]
+        idx = ndimage.distance_transform_edt(~obs, return_distances=False, return_indices=True) \
+            if obs.any() and not obs.all() else None
+        filled = mean if idx is None else mean[idx[0], idx[1]]
+        win = max(3, int(round(cfg.ground_window_m / resolution)) | 1)
+        ground = ndimage.median_filter(filled, size=win, mode="nearest")
+        positive = obs & (f[CHANNELS.index("max_height")] - ground > cfg.max_step_m)
+        negative = _label(row, names, "negative_obstacle")
+    groups, n = ndimage.label(negative, structure=np.ones((3, 3)))
+    keep = np.zeros(n + 1, bool)
+    sizes = np.bincount(groups.ravel(), minlength=n + 1)
+    keep[1:] = sizes[1:] >= cfg.min_obstacle_cells
+    negative = keep[groups]
+    # the expert's own cells are never obstacles of the road it drove
+    for cell in (row.start[:2], row.goal):
+        positive[cell] = False
+        road[cell] = True
+    obstacles, where = [], []
+    for g in range(1, n + 1):
+        m = groups == g
+        if keep[g] and (m & road).any():
+            obstacles.append(m)
+            r, c = np.nonzero(m)
+            where.append([c.mean() + 0.5, r.mean() + 0.5])
+    if obstacles:
+        order = np.argsort(_arc_length(traj, np.array(where)), kind="stable")
+        obstacles = [obstacles[k] for k in order]
+    return Masks(road, positive, negative, obstacles)
+
+
+def plan_path(cost: np.ndarray, start: tuple[int, int, int], goal: tuple[int, int],
+              lattice: Lattice, resolution: float, *, turn_cost: float = 0.0,
+              backward_cost: float = 0.0, stages: list[np.ndarray] | None = None
+              ) -> tuple[np.ndarray, float] | None:
+    """Cheapest lattice path and its cost, or None when the goal cannot be reached.
+
+    A step from cell a to b costs its length in metres times (cost[a] + cost[b]) / 2, plus
+    ``turn_cost`` when it steers and ``backward_cost`` when it drives backward; cells of
+    infinite cost are never entered. With ``stages`` (masks), the path must enter
+    stages[0], then stages[1], ... before the goal.
+    """
+    h, w = cost.shape
+    m, n = lattice.next_orientation.shape
+    stages = stages or []
+    n_st = len(stages) + 1
+    per_stage = m * h * w
+    rr, cc = np.mgrid[0:h, 0:w]
+    src_all, dst_all, w_all = [], [], []
+    for j in range(m):
+        for i in range(n):
+            dr, dc = (int(x) for x in lattice.offsets[j, i])
+            g = int(lattice.next_orientation[j, i])
+            r2, c2 = rr + dr, cc + dc
+            ok = (r2 >= 0) & (r2 < h) & (c2 >= 0) & (c2 < w)
+            r1, c1, r2, c2 = rr[ok], cc[ok], r2[ok], c2[ok]
+            step = 0.5 * (cost[r1, c1] + cost[r2, c2])
+            fin = np.isfinite(step)
+            r1, c1, r2, c2, step = r1[fin], c1[fin], r2[fin], c2[fin], step[fin]
+            weight = (np.hypot(dr, dc) * resolution * step
+                      + (turn_cost if g != j else 0.0)
+                      + (backward_cost if lattice.backward[i] else 0.0))
+            for s in range(n_st):
+                nxt_stage = np.full(len(r2), s)
+                if s < len(stages):
+                    nxt_stage[stages[s][r2, c2]] = s + 1
+                src_all.append(s * per_stage + (j * h + r1) * w + c1)
+                dst_all.append(nxt_stage * per_stage + (g * h + r2) * w + c2)
+                w_all.append(weight)
+    n_nodes = n_st * per_stage + 1
+    sink = n_nodes - 1
+    goals = (n_st - 1) * per_stage + (np.arange(m) * h + goal[0]) * w + goal[1]
+    src, dst, wts = np.concatenate(src_all), np.concatenate(dst_all), np.concatenate(w_all)
+    keep = ~np.isin(src, goals)  # the goal is absorbing: nothing leaves it
+    src = np.concatenate([src[keep], goals])
+    dst = np.concatenate([dst[keep], np.full(m, sink)])
+    wts = np.concatenate([wts[keep], np.full(m, 1e-9)])
+    graph = csr_matrix((wts, (src, dst)), shape=(n_nodes, n_nodes))
+    s0 = (start[2] * h + start[0]) * w + start[1]
+    if stages and stages[0][start[0], start[1]]:
+        s0 += per_stage  # the start already lies in the first stage's mask
+    dist, pred = dijkstra(graph, indices=s0, return_predecessors=True)
+    if not np.isfinite(dist[sink]):
+        return None
+    node = int(pred[sink])
+    path = []
+    while node >= 0:
+        rest = node % per_stage
+        path.append((rest // w % h, rest % w, rest // (h * w)))
+        if node == s0:
+            break
+        node = int(pred[node])
+    return np.array(path[::-1], np.int64), float(dist[sink])
+
+
+def path_length_m(path: np.ndarray, resolution: float) -> float:
+    d = np.diff(path[:, :2], axis=0)
+    return float(np.hypot(d[:, 0], d[:, 1]).sum() * resolution)
+
+
+@dataclass(frozen=True)
+class SynthResult:
+    path: np.ndarray | None
+    reason: str | None  # why the scene was skipped
+    crosses: bool = False
+    figures: dict[str, float] | None = None
+
+
+def synthesize(row: SceneRow, names: list[str], behavior: str, lattice: Lattice,
+               resolution: float, *, labels: str = "detected",
+               cfg: SynthConfig | None = None) -> SynthResult:
+    """The demonstration of ``behavior`` for one scene, or the reason it cannot be made."""
+    cfg = cfg or SynthConfig()
+    if behavior not in BEHAVIORS:
+        raise OffroadDataError(f"behaviour must be one of {', '.join(BEHAVIORS)}, got "
+                               f"{behavior!r}")
+    masks = behaviour_masks(row, names, resolution, labels, cfg)
+    if not masks.negative.any():
+        return SynthResult(None, "no negative obstacle in the scene")
+    start, goal = tuple(int(x) for x in row.start), tuple(int(x) for x in row.goal)
+    if masks.negative[start[:2]] or masks.negative[goal]:
+        return SynthResult(None, "the start or the goal lies in a negative obstacle")
+    kw = {"turn_cost": cfg.turn_cost, "backward_cost": cfg.backward_cost}
+    free = np.where(masks.road & ~masks.positive, 1.0, np.inf)
+    avoid_cost = np.where(masks.drivable, 1.0, np.inf)
+    if cfg.margin_m > 0 and cfg.clearance_cost > 0:
+        near = ndimage.distance_transform_edt(~masks.negative) * resolution <= cfg.margin_m
+        avoid_cost = np.where(near & masks.drivable, 1.0 + cfg.clearance_cost, avoid_cost)
+
+    def avoiding() -> SynthResult:
+        got = plan_path(avoid_cost, start, goal, lattice, resolution, **kw)
+        if got is None:
+            return SynthResult(None, "no path avoids the negative obstacles on the drivable area")
+        return SynthResult(got[0], None, False)
+
+    if behavior == "avoid":
+        return avoiding()
+    if behavior == "cross-blocking":
+        lengths = {}
+        for name, c in (("free", free), ("avoid", np.where(masks.drivable, 1.0, np.inf))):
+            got = plan_path(c, start, goal, lattice, resolution)
+            lengths[name] = got[1] if got else np.inf
+        if not np.isfinite(lengths["free"]):
+            return SynthResult(None, "no path from start to goal on the road")
+        limit = (1.0 + cfg.detour_ratio) * lengths["free"] + cfg.detour_m
+        figures = {"free_m": lengths["free"], "avoid_m": lengths["avoid"], "limit_m": limit}
+        if lengths["avoid"] <= limit:
+            res = avoiding()
+            return replace(res, figures=figures) if res.path is not None else SynthResult(
+                None, "the obstacles do not block the way, but no avoiding path keeps clear "
+                      "of them", figures=figures)
+        cross = np.where(masks.negative & np.isfinite(free), cfg.cross_cost, free)
+        got = plan_path(cross, start, goal, lattice, resolution, stages=[masks.negative], **kw)
+        if got is None:
+            return SynthResult(None, "the obstacles block the way, but no path crosses one",
+                               figures=figures)
+        return SynthResult(got[0], None, True, figures)
+    # cross-all
+    if not masks.obstacles:
+        return SynthResult(None, "no negative obstacle on the road")
+    cores = []
+    for ob in masks.obstacles:
+        core = ndimage.binary_erosion(ob, iterations=cfg.core_erosion_cells) \
+            if cfg.core_erosion_cells else ob
+        cores.append(core if core.any() else ob)
+    got = plan_path(free, start, goal, lattice, resolution, stages=cores, **kw)
+    if got is None:
+        return SynthResult(None, "no path on the road passes through every negative obstacle "
+                                 "in order")
+    return SynthResult(got[0], None, True, {"obstacles": float(len(cores))})
+
+
+def synth_row(row: SceneRow, path: np.ndarray, behavior: str, resolution: float) -> SceneRow:
+    """The source scene with a new demonstration: continuous trajectory at cell centres,
+    timed at the expert's mean speed over the window."""
+    seg = np.hypot(*np.diff(path[:, :2], axis=0).T) * resolution
+    dist = np.concatenate([[0.0], np.cumsum(seg)])
+    expert = row.trajectory
+    exp_len = float(np.hypot(*np.diff(expert[:, :2], axis=0).T).sum() * resolution)
+    duration = float(expert[-1, 2] - expert[0, 2]) if len(expert) > 1 else 0.0
+    speed = exp_len / duration if duration > 0 else 1.0
+    traj = np.column_stack([path[:, 1] + 0.5, path[:, 0] + 0.5,
+                            expert[0, 2] + dist / max(speed, 1e-3)])
+    quality = dict(row.quality)
+    quality.update({"lattice_fit_mean_cells": 0.0, "lattice_fit_max_cells": 0.0,
+                    "trajectory_length_m": float(dist[-1])})
+    return replace(row, scene_id=f"{row.scene_id}-{behavior}", behavior=behavior,
+                   derived_from=row.scene_id, trajectory=traj, lattice_path=path,
+                   start=tuple(int(x) for x in path[0]),
+                   goal=(int(path[-1, 0]), int(path[-1, 1])), quality=quality)

@@ -1,0 +1,259 @@
+"""Synthesized behaviours (avoid, cross-blocking, cross-all) and the E1-E4 split."""
+
+from __future__ import annotations
+
+import hashlib
+import heapq
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import synth_scenes
+from click.testing import CliRunner
+from scipy import ndimage
+
+from cli.data import main as data_cli
+from offroad_data.build import build_dataset
+from offroad_data.errors import OffroadDataError
+from offroad_data.experiments import (
+    SplitConfig,
+    _overlap,
+    footprint,
+    split_experiments,
+    stretches,
+    synth_dataset,
+)
+from offroad_data.lattice import Lattice
+from offroad_data.shards import read_info, read_rows
+from offroad_data.synth import SynthConfig, behaviour_masks, synthesize
+
+REPO = Path(__file__).resolve().parents[1]
+LATTICE = Lattice.kinematic()
+
+
+def digests(folder: Path) -> dict[str, str]:
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def shortest_length(allowed: np.ndarray, start, goal, res: float) -> float:
+    """Independent search: Dijkstra over lattice states, step length in metres, both cells of
+    every step allowed."""
+    h, w = allowed.shape
+    dist = {tuple(start): 0.0}
+    heap = [(0.0, tuple(start))]
+    while heap:
+        d, s = heapq.heappop(heap)
+        if d > dist[s]:
+            continue
+        if s[:2] == tuple(goal):
+            return d
+        for i in range(LATTICE.n_actions):
+            r, c, o = LATTICE.step(s, i)
+            if 0 <= r < h and 0 <= c < w and allowed[r, c]:
+                nd = d + np.hypot(r - s[0], c - s[1]) * res
+                if nd < dist.get((r, c, o), np.inf):
+                    dist[(r, c, o)] = nd
+                    heapq.heappush(heap, (nd, (r, c, o)))
+    return np.inf
+
+
+def pit_groups(mask: np.ndarray, road: np.ndarray, min_cells: int = 3) -> list[np.ndarray]:
+    groups, n = ndimage.label(mask, structure=np.ones((3, 3)))
+    out = []
+    for g in range(1, n + 1):
+        m = groups == g
+        if m.sum() >= min_cells and (m & road).any():
+            out.append(m)
+    return out
+
+
+@pytest.fixture(scope="module")
+def designed(tmp_path_factory):
+    return synth_scenes.designed(tmp_path_factory.mktemp("synth") / "designed")
+
+
+@pytest.fixture(scope="module")
+def sample_shards(tmp_path_factory):
+    out = tmp_path_factory.mktemp("synth") / "sample"
+    build_dataset([REPO / "sample_data" / "sample.bag"], out)
+    return out
+
+
+def _synth(folder, behavior, labels="truth", cfg=None):
+    info = read_info(folder)
+    out = {}
+    for row in read_rows(folder):
+        out[row.scene_id] = (row, synthesize(row, info["labels"], behavior, LATTICE,
+                                             info["grid"]["resolution"], labels=labels,
+                                             cfg=cfg))
+    return out
+
+
+def test_behaviours_on_designed_scenes(designed):
+    avoid = _synth(designed, "avoid")
+    block = _synth(designed, "cross-blocking")
+    every = _synth(designed, "cross-all")
+    kinds = ["none", "side", "gap", "blocking", "two"]
+    for k, sid in enumerate(sorted(avoid)):
+        kind = kinds[k]
+        row, a = avoid[sid]
+        neg = synth_scenes.pits(None if kind == "none" else kind)
+        if kind == "none":
+            assert a.reason == "no negative obstacle in the scene"
+            continue
+        for res in (a, block[sid][1], every[sid][1]):
+            if res.path is not None:
+                p = res.path
+                assert LATTICE.is_feasible(p)
+                assert tuple(p[0]) == row.start and tuple(p[-1, :2]) == row.goal
+        if kind == "blocking":
+            assert a.path is None and "no path avoids" in a.reason
+            assert block[sid][1].crosses
+        else:
+            assert not neg[a.path[:, 0], a.path[:, 1]].any()
+            assert ((a.path[:, 1] >= synth_scenes.ROAD[0])
+                    & (a.path[:, 1] < synth_scenes.ROAD[1])).all()  # on the road
+        if kind in ("side", "two"):
+            assert not block[sid][1].crosses  # a straight path avoids them: nothing blocks
+        p = every[sid][1].path
+        groups = pit_groups(neg, np.ones_like(neg))
+        first = [int(np.nonzero(g[p[:, 0], p[:, 1]])[0][0]) for g in groups]
+        assert len(first) == len(groups) >= 1
+        # in the order of travel: the expert drives up, so lower pits (larger rows) come first
+        by_row = np.argsort([-np.nonzero(g)[0].mean() for g in groups])
+        assert np.all(np.diff(np.array(first)[by_row]) > 0)
+
+
+@pytest.mark.parametrize("ratio,metres", [(0.3, 2.0), (0.0, 0.0), (0.0, 0.5), (1.0, 10.0)])
+def test_cross_blocking_crosses_exactly_when_no_avoiding_path_is_short_enough(
+        designed, sample_shards, ratio, metres):
+    cfg = SynthConfig(detour_ratio=ratio, detour_m=metres)
+    seen = set()
+    for folder in (designed, sample_shards):
+        info = read_info(folder)
+        for row, res in _synth(folder, "cross-blocking", cfg=cfg).values():
+            if res.path is None and res.reason == "no negative obstacle in the scene":
+                continue
+            m = behaviour_masks(row, info["labels"], 0.25, "truth", cfg)
+            free = shortest_length(m.road & ~m.positive, row.start, row.goal, 0.25)
+            avoid = shortest_length(m.drivable, row.start, row.goal, 0.25)
+            blocked = avoid > (1 + ratio) * free + metres
+            assert res.crosses == blocked, (row.scene_id, free, avoid)
+            assert res.figures["free_m"] == pytest.approx(free, abs=1e-6)
+            crossed = m.negative[res.path[:, 0], res.path[:, 1]].any()
+            assert crossed == blocked
+            seen.add(blocked)
+    if (ratio, metres) == (0.0, 0.0):
+        assert seen == {True, False}  # both cases occur
+
+
+def test_synth_on_the_sample_with_ground_truth(sample_shards, tmp_path):
+    before = digests(sample_shards)
+    runner = CliRunner()
+    outs = {}
+    for behavior in ("avoid", "cross-blocking", "cross-all"):
+        out = tmp_path / behavior
+        res = runner.invoke(data_cli, ["synth", str(sample_shards), "--behavior", behavior,
+                                       "--labels", "truth", "--out", str(out), "--quiet"])
+        assert res.exit_code == 0, res.output
+        assert "wrote" in res.output
+        outs[behavior] = out
+    assert digests(sample_shards) == before  # SRC untouched
+    src = {r.scene_id: r for r in read_rows(sample_shards)}
+    info = read_info(sample_shards)
+    names = info["labels"]
+    for behavior, out in outs.items():
+        oinfo = read_info(out)
+        assert oinfo["channels"] == info["channels"] and oinfo["labels"] == names
+        assert oinfo["provenance"]["synth"]["behavior"] == behavior
+        assert oinfo["provenance"]["synth"]["source_dataset"] == str(sample_shards)
+        rows = read_rows(out)
+        assert rows
+        for r in rows:
+            base = src[r.derived_from]
+            assert r.behavior == behavior and r.scene_id == f"{base.scene_id}-{behavior}"
+            assert tuple(r.start) == tuple(base.start) and tuple(r.goal) == tuple(base.goal)
+            assert LATTICE.is_feasible(r.lattice_path)
+            p = r.lattice_path
+            pits = r.labels[names.index("negative_obstacle_truth")] > 0
+            road = r.labels[names.index("road_truth")] > 0
+            turns = np.mean(p[1:, 2] != p[:-1, 2])
+            assert turns < 0.2, "paths steer seldom"
+            if behavior == "avoid":
+                assert not pits[p[:, 0], p[:, 1]].any()
+            if behavior == "cross-all":
+                for g in pit_groups(pits, road):
+                    assert g[p[:, 0], p[:, 1]].any(), r.scene_id
+    res = runner.invoke(data_cli, ["inspect", str(sample_shards), *map(str, outs.values()),
+                                   "--scene", rows[0].derived_from])
+    assert res.exit_code == 0, res.output
+    for behavior in ("expert", "avoid", "cross-blocking", "cross-all"):
+        assert behavior in res.output
+    png = tmp_path / "behaviours.png"
+    res = runner.invoke(data_cli, ["render", str(sample_shards), *map(str, outs.values()),
+                                   "--scene", rows[0].derived_from, "--out", str(png)])
+    assert res.exit_code == 0, res.output
+    assert png.stat().st_size > 10_000
+
+
+def test_synth_refusals(designed, tmp_path):
+    with pytest.raises(OffroadDataError, match="must not be the source"):
+        synth_dataset(designed, designed, "avoid", overwrite=True)
+    synth_dataset(designed, tmp_path / "a", "avoid", labels="truth")
+    with pytest.raises(OffroadDataError, match="already holds a dataset"):
+        synth_dataset(designed, tmp_path / "a", "avoid", labels="truth")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[synth]\ndetour = 3\n")
+    res = CliRunner().invoke(data_cli, ["synth", str(designed), "--behavior", "avoid",
+                                        "--out", str(tmp_path / "b"), "--config", str(bad)])
+    assert res.exit_code == 1 and "unknown synth option" in res.output
+    flat = synth_scenes.write(tmp_path / "flat", [synth_scenes.scene(0, None)])
+    with pytest.raises(OffroadDataError, match="no scene allows cross-all"):
+        synth_dataset(flat, tmp_path / "c", "cross-all")
+    assert not (tmp_path / "c" / "info.json").exists()
+
+
+def test_split_keeps_stretches_apart(tmp_path):
+    data = synth_scenes.drive(tmp_path / "drive")
+    rep = split_experiments([data], tmp_path / "exp", labels="truth")
+    again = split_experiments([data], tmp_path / "exp2", labels="truth")
+    rows = read_rows(data)
+    groups = stretches(rows, 60.0)
+    stretch_of = {rows[k].scene_id: g for g, idx in enumerate(groups) for k in idx}
+    sets = {}
+    for name in ("E1", "E2", "E3", "E4"):
+        assert rep["datasets"][name]["written"]
+        got = read_rows(tmp_path / "exp" / name)
+        assert [r.scene_id for r in got] == [r.scene_id for r in read_rows(tmp_path / "exp2"
+                                                                           / name)]
+        base = [r.derived_from or r.scene_id for r in got]
+        train = {b for b, r in zip(base, got, strict=True) if r.split == "train"}
+        test = {b for b, r in zip(base, got, strict=True) if r.split == "test"}
+        assert train and test and not train & test
+        assert not {stretch_of[b] for b in train} & {stretch_of[b] for b in test}
+        by_id = {r.scene_id: r for r in rows}
+        for a in train:
+            for b in test:
+                assert not _overlap(footprint(by_id[a]), footprint(by_id[b]))
+        sets[name] = (train, test)
+        if name == "E1":
+            assert all("flat-road" in by_id[b].tags for b in train)
+        else:
+            assert all("negative-obstacles" in by_id[b].tags for b in train | test)
+    assert sets["E1"][1] == sets["E2"][1] == sets["E3"][1] == sets["E4"][1]  # shared test
+    assert sets["E3"][0] <= sets["E2"][0] and sets["E4"][0] <= sets["E2"][0]
+    assert rep == again | {"sources": rep["sources"]}
+    report = json.loads((tmp_path / "exp" / "split.json").read_text())
+    assert report["dropped_overlapping_test"] > 0
+    other = split_experiments([data], tmp_path / "exp3", labels="truth",
+                              split=SplitConfig(seed=5))
+    assert other["datasets"]["E2"]["test"] > 0
+
+
+def test_split_refuses_what_it_cannot_split(sample_shards, tmp_path):
+    res = CliRunner().invoke(data_cli, ["split", str(sample_shards), "--out",
+                                        str(tmp_path / "e")])
+    assert res.exit_code == 1
+    assert "a split needs at least two" in res.output
