@@ -27,11 +27,11 @@ Behaviours:
   the cheapest path that enters a negative obstacle, with cells inside one costing
   ``cross_cost``, so it crosses where it must and not elsewhere; otherwise it is the
   avoiding path.
-- ``cross-all``: the negative obstacles on the road, ordered by where the expert passes
-  them; the path must enter the core of each (the group eroded by ``core_erosion_cells``,
-  or the whole group when that leaves nothing) in that order: a shortest path over
-  (stage, orientation, row, col) where entering the next obstacle's core moves to the next
-  stage.
+- ``cross-all``: the negative obstacles on the road within ``road_half_width_m`` of the
+  expert's trajectory, ordered by where the expert passes them; the path must enter the
+  core of each (the group eroded by ``core_erosion_cells``, or the whole group when that
+  leaves nothing) in that order: a shortest path over (stage, orientation, row, col) where
+  entering the next obstacle's core moves to the next stage.
 """
 
 from __future__ import annotations
@@ -176,7 +176,8 @@ def behaviour_masks(row: SceneRow, names: list[str], resolution: float, labels: 
     obstacles, where = [], []
     for g in range(1, n + 1):
         m = groups == g
-        if keep[g] and (m & road).any():
+        # on the road, and near the driven line (not on a stretch of road past the goal)
+        if keep[g] and (m & road).any() and near[m].min() <= cfg.road_half_width_m:
             obstacles.append(m)
             r, c = np.nonzero(m)
             where.append([c.mean() + 0.5, r.mean() + 0.5])

@@ -23,6 +23,18 @@ offroad-data validate out/sample_shards
 offroad-data inspect out/sample_shards
 offroad-data render out/sample_shards --out out/sample_scenes.png --grid 1x3
 echo
+echo "== offroad-data synth: avoid, cross-blocking, cross-all demonstrations of the same scenes"
+for behavior in avoid cross-blocking cross-all; do
+  offroad-data synth out/sample_shards --behavior "$behavior" --out "out/sample_$behavior" \
+    --overwrite --quiet
+done
+scene=$("${PYTHON:-python3}" -c "from offroad_data.shards import read_scenes; \
+print(read_scenes('out/sample_shards').column('scene_id')[1])")
+offroad-data inspect out/sample_shards out/sample_avoid out/sample_cross-blocking \
+  out/sample_cross-all --scene "$scene"
+offroad-data render out/sample_shards out/sample_avoid out/sample_cross-blocking \
+  out/sample_cross-all --scene "$scene" --out out/sample_behaviours.png
+echo
 echo "== offroad-irl train out/sample_shards (a short run; the paper's settings but lr 3e-3)"
 offroad-irl train out/sample_shards --out out/sample_run --config sample_data/sample_train.toml \
   --overwrite --quiet
