@@ -177,7 +177,8 @@ def behaviour_masks(row: SceneRow, names: list[str], resolution: float, labels: 
     for g in range(1, n + 1):
         m = groups == g
         # on the road, and near the driven line (not on a stretch of road past the goal)
-        if keep[g] and (m & road).any() and near[m].min() <= cfg.road_half_width_m:
+        on_road = m & road & ~positive
+        if keep[g] and on_road.any() and near[on_road].min() <= cfg.road_half_width_m:
             obstacles.append(m)
             r, c = np.nonzero(m)
             where.append([c.mean() + 0.5, r.mean() + 0.5])
@@ -317,10 +318,12 @@ def synthesize(row: SceneRow, names: list[str], behavior: str, lattice: Lattice,
     if not masks.obstacles:
         return SynthResult(None, "no negative obstacle on the road")
     cores = []
+    passable = np.isfinite(free)
     for ob in masks.obstacles:
         core = ndimage.binary_erosion(ob, iterations=cfg.core_erosion_cells) \
             if cfg.core_erosion_cells else ob
-        cores.append(core if core.any() else ob)
+        core &= passable  # the part on the road: a detected pit may reach beyond it
+        cores.append(core if core.any() else ob & passable)
     got = plan_path(free, start, goal, lattice, resolution, stages=cores, **kw)
     if got is None:
         return SynthResult(None, "no path on the road passes through every negative obstacle "
