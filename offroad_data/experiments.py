@@ -185,7 +185,8 @@ def split_experiments(folders: list[str | Path], out: str | Path, *,
 
     E1 flat-road scenes, E2 negative-obstacle scenes, both with the expert's demonstrations;
     E3 and E4 the E2 scenes with cross-blocking and cross-all demonstrations. Their split
-    ``test`` is one shared set of negative-obstacle scenes (re-demonstrated in E3, E4). Train
+    ``test`` is one shared set of negative-obstacle scenes (re-demonstrated in E3, E4), and
+    in E1 also held-out flat-road scenes (from stretches without negative obstacles). Train
     and test are whole stretches of drive; train scenes whose window overlaps a test scene's
     are dropped, so no ground is on both sides. Writes out/E1 .. out/E4 and out/split.json.
     """
@@ -224,16 +225,24 @@ def split_experiments(folders: list[str | Path], out: str | Path, *,
             "obstacles: a split needs at least two with them (one to train on, one to test "
             "on); give a longer drive or a shorter --stretch-m")
     rng = np.random.default_rng(split.seed)
-    order = rng.permutation(len(neg_groups))
-    total_neg = sum(negative)
-    test: set[int] = set()
-    target = split.test_fraction * total_neg
-    for g in order[:-1]:  # at least one stretch with negative obstacles stays for training
-        have = sum(negative[k] for k in test)
-        more = have + sum(negative[k] for k in neg_groups[g])
-        if test and abs(more - target) >= abs(have - target):
-            break  # another stretch would move the share away from the target
-        test.update(neg_groups[g])
+
+    def hold_out(candidates: list[list[int]], count) -> set[int]:
+        """Stretches in seeded order while they bring the held-out count nearer the target;
+        at least one stays for training."""
+        chosen: set[int] = set()
+        target = split.test_fraction * sum(count(g) for g in candidates)
+        for g in rng.permutation(len(candidates))[:-1]:
+            have = count(list(chosen))
+            more = have + count(candidates[g])
+            if chosen and abs(more - target) >= abs(have - target):
+                break  # another stretch would move the share away from the target
+            chosen.update(candidates[g])
+        return chosen
+
+    test = hold_out(neg_groups, lambda idx: sum(negative[k] for k in idx))
+    flat_groups = [g for g in groups if not any(negative[k] for k in g)]
+    flat_test = hold_out(flat_groups, len) if len(flat_groups) > 1 else set()
+    test |= flat_test
     test_prints = [footprint(rows[k]) for k in sorted(test)]
     train, dropped = [], 0
     for k in range(len(rows)):
@@ -250,7 +259,8 @@ def split_experiments(folders: list[str | Path], out: str | Path, *,
         return [replace(rows[k], split=name) for k in idx]
 
     shared = with_split([k for k in sorted(test) if negative[k]], "test")
-    e1 = with_split([k for k in train if not negative[k]], "train") + shared
+    e1 = (with_split([k for k in train if not negative[k]], "train")
+          + with_split([k for k in sorted(test) if not negative[k]], "test") + shared)
     e2 = with_split([k for k in train if negative[k]], "train") + shared
     made: dict[str, list[SceneRow]] = {"E1": e1, "E2": e2}
     summaries = {}
@@ -262,6 +272,7 @@ def split_experiments(folders: list[str | Path], out: str | Path, *,
         "seed": split.seed, "test_fraction": split.test_fraction, "stretch_m": split.stretch_m,
         "labels": labels, "sources": [str(f) for f in folders], "stretches": len(groups),
         "test_stretches": sum(1 for g in groups if g[0] in test),
+        "flat_test_scenes": len(flat_test), "shared_test_scenes": len(shared),
         "dropped_overlapping_test": dropped, "synth": summaries, "datasets": {}}
     lattice = Lattice.from_dict(info0["lattice"])
     for name, dataset_rows in made.items():

@@ -240,9 +240,12 @@ def test_split_keeps_stretches_apart(tmp_path):
         sets[name] = (train, test)
         if name == "E1":
             assert all("flat-road" in by_id[b].tags for b in train)
+            assert any("flat-road" in by_id[b].tags for b in test)
         else:
             assert all("negative-obstacles" in by_id[b].tags for b in train | test)
-    assert sets["E1"][1] == sets["E2"][1] == sets["E3"][1] == sets["E4"][1]  # shared test
+    assert sets["E2"][1] == sets["E3"][1] == sets["E4"][1]  # the shared test set
+    assert sets["E1"][1] >= sets["E2"][1]  # and held-out flat-road scenes besides
+    assert all("flat-road" in by_id[b].tags for b in sets["E1"][1] - sets["E2"][1])
     assert sets["E3"][0] <= sets["E2"][0] and sets["E4"][0] <= sets["E2"][0]
     assert rep == again | {"sources": rep["sources"]}
     report = json.loads((tmp_path / "exp" / "split.json").read_text())
