@@ -115,5 +115,22 @@ def plan(run: Path, data: tuple[Path, ...], scene_id: str | None, png: Path, sam
     click.echo(f"wrote {path} ({scene_id or 'the first scene'})")
 
 
+@main.command()
+@click.option("--config", "config_file", required=True, type=click.Path(path_type=Path),
+              help="Study config (experiments/paper.toml).")
+@click.option("--out", required=True, type=click.Path(path_type=Path),
+              help="Folder for datasets, runs, evaluations and results.md.")
+@click.option("--quick", is_flag=True, help="The [quick] profile: a smoke test of every stage.")
+def experiment(config_file: Path, out: Path, quick: bool) -> None:
+    """Run (or resume) the paper's study: drives, E1-E4, training, evaluation, results.md."""
+    from offroad_irl.experiment import run_study
+
+    try:
+        md = run_study(config_file, out, quick=quick)
+    except _errors() as err:
+        _fail(err)
+    click.echo(f"results: {md}")
+
+
 if __name__ == "__main__":
     main()

@@ -27,6 +27,7 @@ class SceneSet:
     goal: np.ndarray  # (S, 2) int: row, col
     split: list[str]
     behavior: list[str]
+    tags: list[list[str]]
     channels: list[str]
     label_names: list[str]
     lattice: Lattice  # the dataset's lattice (that of the stored paths)
@@ -42,7 +43,8 @@ class SceneSet:
         return SceneSet(
             [self.ids[k] for k in index], self.features[index], self.labels[index],
             [self.paths[k] for k in index], self.start[index], self.goal[index],
-            [self.split[k] for k in index], [self.behavior[k] for k in index], self.channels,
+            [self.split[k] for k in index], [self.behavior[k] for k in index],
+            [self.tags[k] for k in index], self.channels,
             self.label_names, self.lattice, self.resolution, self.stats, self.schema)
 
     def select_split(self, split: str) -> SceneSet:
@@ -93,7 +95,8 @@ def load_scenes(folders: list[str | Path]) -> SceneSet:
     if not folders:
         raise OffroadIrlError("no dataset given")
     first: dict[str, Any] | None = None
-    ids, feats, labels, paths, starts, goals, splits, behaviors, stat_parts = ([] for _ in range(9))
+    ids, feats, labels, paths, starts, goals, splits, behaviors, tags, stat_parts = (
+        [] for _ in range(10))
     for folder in map(Path, folders):
         info, stats, table = _read_one(folder)
         if info["format"] != FORMAT or info["version"] != VERSION:
@@ -122,6 +125,7 @@ def load_scenes(folders: list[str | Path]) -> SceneSet:
             goals.append([rec["goal"]["row"], rec["goal"]["col"]])
         splits += table.column("split").to_pylist()
         behaviors += table.column("behavior").to_pylist()
+        tags += [list(t) for t in table.column("tags").to_pylist()]
     assert first is not None
     features = np.concatenate(feats).astype(np.float32)
     if not np.isfinite(features).all():
@@ -130,7 +134,7 @@ def load_scenes(folders: list[str | Path]) -> SceneSet:
     if len(set(ids)) != len(ids):
         raise OffroadIrlError("scene ids repeat across the datasets given")
     return SceneSet(ids, features, np.concatenate(labels), paths, np.array(starts, np.int64),
-                    np.array(goals, np.int64), splits, behaviors, list(first["channels"]),
+                    np.array(goals, np.int64), splits, behaviors, tags, list(first["channels"]),
                     list(first["labels"]), Lattice.from_dict(first["lattice"]),
                     float(first["grid"]["resolution"]), pooled_stats(stat_parts),
                     {"format": first["format"], "version": first["version"],

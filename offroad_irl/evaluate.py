@@ -64,6 +64,7 @@ def evaluate(run: str | Path, data: list[str | Path], *, split: str = "test",
             goal = tuple(scenes.goal[k])
             hd = [hausdorff(scenes.paths[k], p) for p in sampled[j]]
             row = {"scene": scenes.ids[k], "behavior": scenes.behavior[k],
+                   "tags": scenes.tags[k],
                    "hd_cells": float(np.mean(hd)),
                    "hd_m": float(np.mean(hd)) * scenes.resolution,
                    "reached": float(np.mean([tuple(p[-1, :2]) == goal for p in sampled[j]])),
@@ -126,21 +127,15 @@ def _heat(values: np.ndarray, colormap: int, log: bool = False,
 
 
 @torch.no_grad()
-def plan_figure(run: str | Path, data: list[str | Path], scene_id: str | None, png: str | Path, *,
-                device: str = "auto", samples: int = 30, seed: int = 0, scale: int = 4) -> Path:
-    """Features, cost map, visitation map, and sampled / most likely / expert paths of a scene,
-    side by side (the paper's Fig. 7)."""
-    import cv2
-
-    from offroad_data.render import scene_image
-
+def scene_products(run: str | Path, data: list[str | Path], scene_id: str | None, *,
+                   device: str = "auto", samples: int = 30, seed: int = 0) -> dict[str, Any]:
+    """For one scene: the scene, cost map, visitation map, sampled and most likely paths."""
     state, scenes, cfg, lattice, net, dev = _load(run, data, device)
     scene_id = scenes.ids[0] if scene_id is None else scene_id
     if scene_id not in scenes.ids:
         raise OffroadIrlError(f"no scene {scene_id!r} in {', '.join(map(str, data))} (first ids:"
                               f" {', '.join(scenes.ids[:5])})")
-    k = scenes.ids.index(scene_id)
-    one: SceneSet = scenes.subset([k])
+    one: SceneSet = scenes.subset([scenes.ids.index(scene_id)])
     batch = make_batch(one, [0], lattice, dev)
     try:
         cost, _, log_policy = plan(net, batch, lattice, cfg)
@@ -151,40 +146,115 @@ def plan_figure(run: str | Path, data: list[str | Path], scene_id: str | None, p
                            max_steps=cfg.n_steps, generator=torch.Generator().manual_seed(seed))[0]
     best = most_likely_path(log_policy, batch.start, batch.goal, lattice,
                             max_steps=2 * cfg.n_steps)[0]
-    size = one.features.shape[-1]
-    big = (size * scale, size * scale)
+    return {"scene": one, "scene_id": scene_id, "cost": cost[0].cpu().numpy(),
+            "visitation": mu[0].cpu().numpy(), "sampled": sampled, "best": best}
 
-    def up(img: np.ndarray) -> np.ndarray:
-        return cv2.resize(img, big, interpolation=cv2.INTER_NEAREST)
 
-    def title(img: np.ndarray, text: str) -> np.ndarray:
-        cv2.putText(img, text, (6, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1,
-                    cv2.LINE_AA)
-        return img
+def draw_path(img: np.ndarray, path: np.ndarray, colour, thick: int, scale: int) -> None:
+    import cv2
 
-    def draw(img: np.ndarray, path: np.ndarray, colour, thick: int) -> None:
-        pts = ((np.asarray(path)[:, [1, 0]] + 0.5) * scale).round().astype(np.int32)
-        cv2.polylines(img, [pts.reshape(-1, 1, 2)], False, colour, thick, cv2.LINE_AA)
+    pts = ((np.asarray(path)[:, [1, 0]] + 0.5) * scale).round().astype(np.int32)
+    cv2.polylines(img, [pts.reshape(-1, 1, 2)], False, colour, thick, cv2.LINE_AA)
 
+
+def panel_title(img: np.ndarray, text: str) -> np.ndarray:
+    import cv2
+
+    cv2.putText(img, text, (6, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1,
+                cv2.LINE_AA)
+    return img
+
+
+def heat_panel(values: np.ndarray, colormap: int, scale: int, *, log: bool = False,
+               robust: bool = False) -> np.ndarray:
+    import cv2
+
+    size = values.shape[0]
+    return cv2.resize(_heat(values, colormap, log=log, robust=robust),
+                      (size * scale, size * scale), interpolation=cv2.INTER_NEAREST)
+
+
+@torch.no_grad()
+def obstacle_costs(run: str | Path, data: list[str | Path], *, split: str = "test",
+                   device: str = "auto") -> dict[str, Any]:
+    """Mean learned cost of negative-obstacle cells and of flat road cells over a split's
+    scenes with obstacles, and their ratio (the paper's Fig. 8 comparison).
+
+    Obstacles: the truth mask where the data has it, else the detected one. Flat road: the
+    truth road (else the cells within 2.5 m of the expert's trajectory) without obstacles of
+    either kind.
+    """
+    state, scenes, cfg, lattice, net, dev = _load(run, data, device)
+    scenes = scenes.select_split(split)
+    neg = scenes.label("negative_obstacle_truth")
+    source = "truth"
+    if neg is None:
+        neg, source = scenes.label("negative_obstacle"), "detected"
+    if neg is None:
+        raise OffroadIrlError(f"{', '.join(map(str, data))}: no negative-obstacle mask")
+    road = scenes.label("road_truth")
+    pos = scenes.label("positive_obstacle_truth")
+    size = scenes.features.shape[-1]
+    rr, cc = np.mgrid[0:size, 0:size]
+    ob_costs, road_costs = [], []
+    for k0 in range(0, len(scenes), cfg.batch_size):
+        idx = list(range(k0, min(k0 + cfg.batch_size, len(scenes))))
+        batch = make_batch(scenes, idx, lattice, dev)
+        cost = net(batch.features).cpu().numpy()
+        for j, k in enumerate(idx):
+            if not neg[k].any():
+                continue
+            if road is not None:
+                flat = road[k].copy()
+            else:
+                from scipy.spatial import cKDTree
+
+                d = cKDTree(scenes.paths[k][:, :2] + 0.0).query(
+                    np.column_stack([rr.ravel(), cc.ravel()]))[0].reshape(size, size)
+                flat = d * scenes.resolution <= 2.5
+            flat &= ~neg[k]
+            if pos is not None:
+                flat &= ~pos[k]
+            ob_costs.append(float(cost[j][neg[k]].mean()))
+            road_costs.append(float(cost[j][flat].mean()))
+    if not ob_costs:
+        return {"scenes": 0, "mask": source}
+    ob, rd = float(np.mean(ob_costs)), float(np.mean(road_costs))
+    return {"scenes": len(ob_costs), "mask": source, "obstacle_cost": ob, "road_cost": rd,
+            "ratio": ob / rd,
+            "ratio_per_scene": float(np.mean(np.array(ob_costs) / np.array(road_costs)))}
+
+
+def plan_figure(run: str | Path, data: list[str | Path], scene_id: str | None, png: str | Path,
+                *, device: str = "auto", samples: int = 30, seed: int = 0,
+                scale: int = 4) -> Path:
+    """Features, cost map, visitation map, and sampled / most likely / expert paths of a scene,
+    side by side (the paper's Fig. 7)."""
+    import cv2
+
+    from offroad_data.render import scene_image
+
+    got = scene_products(run, data, scene_id, device=device, samples=samples, seed=seed)
+    one, scene_id = got["scene"], got["scene_id"]
     features = scene_image(one.features[0], one.channels, lattice_path=one.paths[0],
                            start=one.start[0], goal=one.goal[0], labels=one.labels[0],
                            label_names=one.label_names, resolution=one.resolution, scale=scale,
                            title=f"{scene_id}: max height, expert")
-    c = cost[0].cpu().numpy()
-    cost_img = title(up(_heat(c, cv2.COLORMAP_INFERNO, robust=True)),
-                     f"cost {c.min():.1f} .. {c.max():.1f} (colours 1-99th pct)")
-    visits = mu[0].cpu().numpy()
-    mu_img = title(up(_heat(visits, cv2.COLORMAP_JET, log=True)),
-                   f"visitation (log), sum {visits.sum():.0f}")
+    c = got["cost"]
+    cost_img = panel_title(heat_panel(c, cv2.COLORMAP_INFERNO, scale, robust=True),
+                           f"cost {c.min():.1f} .. {c.max():.1f} (colours 1-99th pct)")
+    visits = got["visitation"]
+    mu_img = panel_title(heat_panel(visits, cv2.COLORMAP_JET, scale, log=True),
+                         f"visitation (log), sum {visits.sum():.0f}")
     hmax = one.features[0][one.channels.index("max_height")]
-    grey = _heat(hmax, cv2.COLORMAP_BONE)
-    paths_img = up(grey)
-    for p in sampled:
-        draw(paths_img, p, (230, 200, 120), 1)
-    draw(paths_img, one.paths[0], (0, 140, 255), 2)
-    draw(paths_img, best, (255, 60, 30), 2)
-    hd = np.mean([hausdorff(one.paths[0], p) for p in sampled])
-    title(paths_img, f"orange expert, blue most likely, light {samples} samples; HD {hd:.1f}")
+    paths_img = heat_panel(hmax, cv2.COLORMAP_BONE, scale)
+    for p in got["sampled"]:
+        draw_path(paths_img, p, (230, 200, 120), 1, scale)
+    draw_path(paths_img, one.paths[0], (0, 140, 255), 2, scale)
+    draw_path(paths_img, got["best"], (255, 60, 30), 2, scale)
+    hd = np.mean([hausdorff(one.paths[0], p) for p in got["sampled"]])
+    panel_title(paths_img, f"orange expert, blue most likely, light {samples} samples; "
+                           f"HD {hd:.1f}")
     sheet = np.concatenate([features, cost_img, mu_img, paths_img], axis=1)
     png = Path(png)
     png.parent.mkdir(parents=True, exist_ok=True)

@@ -381,54 +381,74 @@ def sample_paths(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.Tens
             for k in range(b)]
 
 
+def _state_edges(lattice: Lattice, h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For every in-grid move: its index into the flat (M, N, H, W) policy, source state and
+    next state (states numbered (orientation * H + row) * W + col)."""
+    key = ("edges", lattice.offsets.tobytes(), lattice.next_orientation.tobytes(), h, w)
+    if key not in _EDGES:
+        m, n = lattice.next_orientation.shape
+        rr, cc = np.mgrid[0:h, 0:w]
+        flat, src, dst = [], [], []
+        for j in range(m):
+            for i in range(n):
+                dr, dc = (int(x) for x in lattice.offsets[j, i])
+                g = int(lattice.next_orientation[j, i])
+                r2, c2 = rr + dr, cc + dc
+                ok = (r2 >= 0) & (r2 < h) & (c2 >= 0) & (c2 < w)
+                flat.append(((j * n + i) * h + rr[ok]) * w + cc[ok])
+                src.append((j * h + rr[ok]) * w + cc[ok])
+                dst.append((g * h + r2[ok]) * w + c2[ok])
+        _EDGES[key] = (np.concatenate(flat), np.concatenate(src), np.concatenate(dst))
+    return _EDGES[key]
+
+
+_EDGES: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
 def most_likely_path(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
                      lattice: Lattice, *, max_steps: int = 300) -> list[np.ndarray]:
     """The lattice path from start to goal of highest probability under the policy, per scene.
 
-    A max-product dynamic programme over the policy (a shortest path with step cost
-    -log pi). For the soft-optimal policy of a converged value iteration with discount 1 the
-    product telescopes to exp(R(path) - V(start)), so this is also the path of highest reward.
-    A scene whose start cannot reach its goal gets the start state alone.
+    A shortest path with step cost -log pi (Dijkstra over the lattice states, scipy). For
+    the soft-optimal policy of a converged value iteration with discount 1 the product of
+    the policy telescopes to exp(R(path) - V(start)), so this is also the path of highest
+    reward. A scene whose start cannot reach its goal gets the start state alone; a path
+    longer than ``max_steps`` actions is cut there.
     """
-    lp = log_policy.detach()
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    lp = log_policy.detach().to("cpu", torch.float64).numpy()
     b, m, na, h, w = lp.shape
-    t = lattice_tables(lattice)
-    p = t.pad
-    dev = lp.device
-    start = torch.as_tensor(start, dtype=torch.long, device=dev)
-    goal = torch.as_tensor(goal, dtype=torch.long, device=dev)
-    bi = torch.arange(b, device=dev)
-    lpf = torch.where(torch.isfinite(lp), lp, torch.full_like(lp, NEG))
-    best = torch.full((b, m, h, w), NEG, dtype=lp.dtype, device=dev)
-    nxt, off = lattice.next_orientation, lattice.offsets
-    for _ in range(max_steps):
-        bp = F.pad(best, (p, p, p, p), value=NEG)
-        bp[bi, :, goal[:, 0] + p, goal[:, 1] + p] = 0.0
-        cand = torch.stack([torch.stack([_shifted(bp, int(nxt[j, i]), int(off[j, i, 0]),
-                                                  int(off[j, i, 1]), p, h, w)
-                                         for i in range(na)], 1) for j in range(m)], 1) + lpf
-        new = cand.max(2).values.clamp(min=NEG)
-        if torch.equal(new, best):
-            break
-        best = new
-    bp = F.pad(best, (p, p, p, p), value=NEG)
-    bp[bi, :, goal[:, 0] + p, goal[:, 1] + p] = 0.0
-    bp, lpf = bp.cpu(), lpf.cpu()
+    flat, src, dst = _state_edges(lattice, h, w)
+    start = torch.as_tensor(start, dtype=torch.long).cpu().numpy()
+    goal = torch.as_tensor(goal, dtype=torch.long).cpu().numpy()
+    n_states = m * h * w
     paths = []
     for k in range(b):
-        r, c, o = (int(x) for x in start[k].tolist())
-        path = [(r, c, o)]
-        gr, gc = int(goal[k, 0]), int(goal[k, 1])
-        for _ in range(max_steps):
-            if (r, c) == (gr, gc):
+        cost = -lp[k].ravel()[flat]
+        ok = np.isfinite(cost)
+        goals = (np.arange(m) * h + goal[k, 0]) * w + goal[k, 1]
+        keep = ok & ~np.isin(src, goals)  # the goal absorbs
+        sink = n_states
+        graph = csr_matrix((np.concatenate([np.maximum(cost[keep], 0.0) + 1e-12,
+                                            np.full(m, 1e-12)]),
+                            (np.concatenate([src[keep], goals]),
+                             np.concatenate([dst[keep], np.full(m, sink)]))),
+                           shape=(n_states + 1, n_states + 1))
+        s0 = (start[k, 2] * h + start[k, 0]) * w + start[k, 1]
+        if tuple(start[k, :2]) == tuple(goal[k]):
+            paths.append(start[k:k + 1].astype(np.int64))
+            continue
+        dist, pred = dijkstra(graph, indices=s0, return_predecessors=True)
+        if not np.isfinite(dist[sink]):
+            paths.append(start[k:k + 1].astype(np.int64))
+            continue
+        node, out = int(pred[sink]), []
+        while node >= 0:
+            out.append((node // w % h, node % w, node // (h * w)))
+            if node == s0:
                 break
-            scores = [float(lpf[k, o, i, r, c] + bp[k, nxt[o, i], p + r + off[o, i, 0],
-                                                    p + c + off[o, i, 1]])
-                      for i in range(na)]
-            i = int(np.argmax(scores))
-            if scores[i] < _UNREACHED:
-                break
-            r, c, o = r + int(off[o, i, 0]), c + int(off[o, i, 1]), int(nxt[o, i])
-            path.append((r, c, o))
-        paths.append(np.array(path, np.int64))
+            node = int(pred[node])
+        paths.append(np.array(out[::-1], np.int64)[:max_steps + 1])
     return paths

@@ -1,0 +1,211 @@
+"""``offroad-irl experiment``: the paper's study end to end, resumable, stage by stage.
+
+Stages, each skipped when its output is complete (so a killed run resumes):
+
+1. drives: simulate each configured drive (flat-road and negative-obstacles scenarios over
+   seeds), build its dataset, then delete the bag and its truth (disk stays bounded: one
+   bag at a time);
+2. split: E1-E4 (``offroad-data split``) with E3 and E4 synthesized;
+3. train: F_onroad, F_avoid-obs, F_cross-obs1, F_cross-obs2 (E1-E4) with each model
+   (the kinematic method and the Wulfmeier baseline); a run resumes from its checkpoint;
+4. eval: each run on its own experiment's test split, and the four kinematic cost functions
+   on the shared negative-obstacle test scenes (crossings, obstacle cost);
+5. report: ``results.md`` and its figures (``offroad_irl.report``).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from offroad_irl.errors import OffroadIrlError
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+EXPERIMENTS = {"E1": "F_onroad", "E2": "F_avoid-obs", "E3": "F_cross-obs1",
+               "E4": "F_cross-obs2"}
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """The ``[study]`` section (``[quick]`` overrides it with ``--quick``)."""
+
+    flat_seeds: list[int] = field(default_factory=lambda: [101, 102])
+    negative_seeds: list[int] = field(default_factory=lambda: [201, 202, 203])
+    duration: float = 120.0  # seconds of each drive
+    scan_rate: float = 2.0  # LiDAR sweeps a second written to the bags
+    models: list[str] = field(default_factory=lambda: ["kinematic", "wulfmeier"])
+    labels: str = "detected"  # obstacle masks for synth: detected or truth
+    min_train_scenes: int = 300  # reported against; the paper's count
+    figure_scenes: int = 3
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def load_study(path: str | Path, quick: bool) -> dict[str, Any]:
+    """The config file with ``[quick]`` merged over it when ``quick``; sections checked."""
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as err:
+        raise OffroadIrlError(f"cannot read config {path}: {err}") from err
+    quick_part = doc.pop("quick", {})
+    if quick:
+        doc = _merge(doc, quick_part)
+    known = {"study", "simulate", "split", "synth", "train", "eval"}
+    unknown = set(doc) - known
+    if unknown:
+        raise OffroadIrlError(f"{path}: unknown section(s) {sorted(unknown)}; known: "
+                              f"{sorted(known)} and [quick]")
+    study = doc.get("study", {})
+    bad = set(study) - set(StudyConfig.__dataclass_fields__)
+    if bad:
+        raise OffroadIrlError(f"{path}: unknown study option(s) {sorted(bad)}")
+    doc["study"] = StudyConfig(**study)
+    return doc
+
+
+def _log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def _drives(study: StudyConfig) -> list[tuple[str, str, int]]:
+    return ([(f"flat-{s}", "flat-road", s) for s in study.flat_seeds]
+            + [(f"neg-{s}", "negative-obstacles", s) for s in study.negative_seeds])
+
+
+def stage_drives(doc: dict[str, Any], work: Path) -> list[Path]:
+    """Simulate and build every drive not built yet; returns the datasets."""
+    from offroad_data.build import build_dataset
+    from offroad_data.sim.config import SimConfig
+    from offroad_data.sim.simulate import simulate
+    from offroad_data.sim.truth import truth_dir_for
+
+    study: StudyConfig = doc["study"]
+    out = []
+    for name, scenario, seed in _drives(study):
+        ds = work / "shards" / name
+        out.append(ds)
+        if (ds / "info.json").exists():
+            continue
+        _log(f"drive {name}: simulate {study.duration:g} s ({scenario}, seed {seed})")
+        cfg = SimConfig.from_dict(_merge(doc.get("simulate", {}), {
+            "seed": seed, "scenario": scenario, "duration": study.duration,
+            "scan_rate": study.scan_rate, "format": "ros1", "compression": "none"}))
+        bag = work / "bags" / f"{name}.bag"
+        bag.parent.mkdir(parents=True, exist_ok=True)
+        simulate(cfg, bag, overwrite=True, progress=False)
+        _log(f"drive {name}: build")
+        summary = build_dataset([bag], ds, overwrite=True)
+        _log(f"drive {name}: {summary.scenes} scenes {summary.by_tag}")
+        bag.unlink()
+        shutil.rmtree(truth_dir_for(bag), ignore_errors=True)
+    return out
+
+
+def stage_split(doc: dict[str, Any], datasets: list[Path], work: Path) -> Path:
+    from offroad_data.experiments import SplitConfig, split_experiments
+    from offroad_data.synth import SynthConfig
+
+    exp = work / "experiments"
+    if (exp / "split.json").exists():
+        return exp
+    _log("split into E1-E4, synthesize E3 (cross-blocking) and E4 (cross-all)")
+    rep = split_experiments(datasets, exp, split=SplitConfig(**doc.get("split", {})),
+                            synth=SynthConfig.from_dict(doc.get("synth", {})),
+                            labels=doc["study"].labels, overwrite=True)
+    for name, c in rep["datasets"].items():
+        _log(f"  {name}: train {c['train']}, test {c['test']}")
+    return exp
+
+
+def stage_train(doc: dict[str, Any], exp: Path, work: Path) -> dict[str, Path]:
+    from offroad_irl.train import CHECKPOINT, TrainConfig, load_checkpoint, train
+
+    runs = {}
+    for name in EXPERIMENTS:
+        for model in doc["study"].models:
+            run = work / "runs" / f"{name}-{model}"
+            runs[f"{name}-{model}"] = run
+            cfg = TrainConfig.from_dict({**doc.get("train", {}), "model": model})
+            resume = (run / CHECKPOINT).exists()
+            if resume and load_checkpoint(run)["step"] >= cfg.iterations:
+                continue
+            _log(f"train {EXPERIMENTS[name]} ({name}, {model}): {cfg.iterations} steps"
+                 + (" (resumed)" if resume else ""))
+            t = time.perf_counter()
+            last = train([exp / name], run, cfg, resume=resume, overwrite=not resume,
+                         progress=True, device="cpu")
+            _log(f"  done in {time.perf_counter() - t:.0f} s: loss {last.get('loss', 0):.2f}, "
+                 f"val HD {last.get('val_hd_cells', float('nan')):.2f} cells")
+    return runs
+
+
+def stage_eval(doc: dict[str, Any], exp: Path, runs: dict[str, Path], work: Path
+               ) -> dict[str, Any]:
+    from offroad_irl.evaluate import evaluate, obstacle_costs
+
+    path = work / "eval.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    samples = int(doc.get("eval", {}).get("samples", 30))
+    res: dict[str, Any] = {"own": {}, "shared": {}}
+    for key, run in runs.items():
+        name = key.split("-")[0]
+        _log(f"eval {key} on {name}'s test split")
+        res["own"][key] = evaluate(run, [exp / name], split="test", samples=samples,
+                                   device="cpu")
+    for name in EXPERIMENTS:
+        key = f"{name}-kinematic"
+        if key not in runs:
+            continue
+        _log(f"eval {key} on the shared negative-obstacle test scenes")
+        ev = evaluate(runs[key], [exp / "E2"], split="test", samples=samples, device="cpu")
+        res["shared"][key] = {"summary": ev["summary"],
+                              "costs": obstacle_costs(runs[key], [exp / "E2"], split="test")}
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(res, indent=2) + "\n")
+    tmp.replace(path)
+    return res
+
+
+def run_study(config: str | Path, out: str | Path, *, quick: bool = False) -> Path:
+    """Run (or resume) the whole study into ``out``; returns results.md."""
+    from offroad_irl.report import stage_timing, write_report
+
+    doc = load_study(config, quick)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    stamp = out / "study.json"
+    meta = {"config": str(config), "quick": quick,
+            "doc": {k: (v if not isinstance(v, StudyConfig) else v.__dict__)
+                    for k, v in doc.items()}}
+    if stamp.exists() and json.loads(stamp.read_text())["doc"] != meta["doc"]:
+        raise OffroadIrlError(f"{out} holds a study run with another config; choose another "
+                              "--out or delete it")
+    stamp.write_text(json.dumps(meta, indent=2) + "\n")
+    t0 = time.perf_counter()
+    datasets = stage_drives(doc, out)
+    exp = stage_split(doc, datasets, out)
+    runs = stage_train(doc, exp, out)
+    results = stage_eval(doc, exp, runs, out)
+    timing = stage_timing(out, quick=quick)
+    _log("report")
+    md = write_report(out, doc, exp, runs, results, timing)
+    _log(f"study done in {time.perf_counter() - t0:.0f} s (this call): {md}")
+    return md
+
+
+__all__ = ["EXPERIMENTS", "StudyConfig", "load_study", "replace", "run_study"]
