@@ -18,10 +18,12 @@ paths. The areas (``behaviour_masks``):
 
 Behaviours:
 
-- ``avoid``: on the drivable area only; cells within ``margin_m`` of a negative obstacle cost
-  ``1 + clearance_cost``, so the path keeps clear of rims where it can.
+- ``avoid``: on the drivable area farther than ``half_width_m`` from negative obstacles (the
+  vehicle's half width, so that its body, not only its centre, clears them; 0 by default);
+  cells within a further ``margin_m`` cost ``1 + clearance_cost``, so the path keeps clear
+  of rims where it can.
 - ``cross-blocking``: L_free is the shortest path length on the road without positive
-  obstacles (negative ones passable), L_avoid the shortest on the drivable area. The
+  obstacles (negative ones passable), L_avoid the shortest where ``avoid`` may go. The
   obstacles block the way when no avoiding path is short enough,
   L_avoid > (1 + detour_ratio) L_free + detour_m (or none exists); then the demonstration is
   the cheapest path that enters a negative obstacle, with cells inside one costing
@@ -61,6 +63,7 @@ class SynthConfig:
     max_step_m: float = 0.3
     ground_window_m: float = 2.0
     min_obstacle_cells: int = 3
+    half_width_m: float = 0.0  # avoiding paths keep this far from negative obstacles
     margin_m: float = 0.5
     clearance_cost: float = 3.0
     detour_ratio: float = 0.3
@@ -188,6 +191,18 @@ def behaviour_masks(row: SceneRow, names: list[str], resolution: float, labels: 
     return Masks(road, positive, negative, obstacles)
 
 
+def avoid_area(masks: Masks, cfg: SynthConfig, resolution: float, start, goal) -> np.ndarray:
+    """Where an avoiding path may go: the drivable area farther than ``half_width_m`` from
+    every negative obstacle (the vehicle's half width: its body clears the rim), and the
+    start and goal cells."""
+    area = masks.drivable.copy()
+    if cfg.half_width_m > 0:
+        gap = ndimage.distance_transform_edt(~masks.negative) * resolution
+        area &= gap > cfg.half_width_m
+    area[start[0], start[1]] = area[goal[0], goal[1]] = True
+    return area
+
+
 def plan_path(cost: np.ndarray, start: tuple[int, int, int], goal: tuple[int, int],
               lattice: Lattice, resolution: float, *, turn_cost: float = 0.0,
               backward_cost: float = 0.0, stages: list[np.ndarray] | None = None
@@ -281,10 +296,12 @@ def synthesize(row: SceneRow, names: list[str], behavior: str, lattice: Lattice,
         return SynthResult(None, "the start or the goal lies in a negative obstacle")
     kw = {"turn_cost": cfg.turn_cost, "backward_cost": cfg.backward_cost}
     free = np.where(masks.road & ~masks.positive, 1.0, np.inf)
-    avoid_cost = np.where(masks.drivable, 1.0, np.inf)
+    area = avoid_area(masks, cfg, resolution, start, goal)
+    avoid_cost = np.where(area, 1.0, np.inf)
     if cfg.margin_m > 0 and cfg.clearance_cost > 0:
-        near = ndimage.distance_transform_edt(~masks.negative) * resolution <= cfg.margin_m
-        avoid_cost = np.where(near & masks.drivable, 1.0 + cfg.clearance_cost, avoid_cost)
+        gap = ndimage.distance_transform_edt(~masks.negative) * resolution
+        near = gap <= cfg.half_width_m + cfg.margin_m
+        avoid_cost = np.where(near & area, 1.0 + cfg.clearance_cost, avoid_cost)
 
     def avoiding() -> SynthResult:
         got = plan_path(avoid_cost, start, goal, lattice, resolution, **kw)
@@ -296,7 +313,7 @@ def synthesize(row: SceneRow, names: list[str], behavior: str, lattice: Lattice,
         return avoiding()
     if behavior == "cross-blocking":
         lengths = {}
-        for name, c in (("free", free), ("avoid", np.where(masks.drivable, 1.0, np.inf))):
+        for name, c in (("free", free), ("avoid", np.where(area, 1.0, np.inf))):
             got = plan_path(c, start, goal, lattice, resolution)
             lengths[name] = got[1] if got else np.inf
         if not np.isfinite(lengths["free"]):

@@ -26,7 +26,7 @@ from offroad_data.experiments import (
 )
 from offroad_data.lattice import Lattice
 from offroad_data.shards import read_info, read_rows
-from offroad_data.synth import SynthConfig, behaviour_masks, synthesize
+from offroad_data.synth import SynthConfig, avoid_area, behaviour_masks, synthesize
 
 REPO = Path(__file__).resolve().parents[1]
 LATTICE = Lattice.kinematic()
@@ -126,10 +126,12 @@ def test_behaviours_on_designed_scenes(designed):
         assert np.all(np.diff(np.array(first)[by_row]) > 0)
 
 
-@pytest.mark.parametrize("ratio,metres", [(0.3, 2.0), (0.0, 0.0), (0.0, 0.5), (1.0, 10.0)])
+@pytest.mark.parametrize("ratio,metres,half", [(0.3, 2.0, 0.0), (0.0, 0.0, 0.0),
+                                               (0.0, 0.5, 0.0), (1.0, 10.0, 0.0),
+                                               (0.0, 0.5, 0.8)])
 def test_cross_blocking_crosses_exactly_when_no_avoiding_path_is_short_enough(
-        designed, sample_shards, ratio, metres):
-    cfg = SynthConfig(detour_ratio=ratio, detour_m=metres)
+        designed, sample_shards, ratio, metres, half):
+    cfg = SynthConfig(detour_ratio=ratio, detour_m=metres, half_width_m=half)
     seen = set()
     for folder in (designed, sample_shards):
         info = read_info(folder)
@@ -138,14 +140,15 @@ def test_cross_blocking_crosses_exactly_when_no_avoiding_path_is_short_enough(
                 continue
             m = behaviour_masks(row, info["labels"], 0.25, "truth", cfg)
             free = shortest_length(m.road & ~m.positive, row.start, row.goal, 0.25)
-            avoid = shortest_length(m.drivable, row.start, row.goal, 0.25)
+            area = avoid_area(m, cfg, 0.25, row.start, row.goal)
+            avoid = shortest_length(area, row.start, row.goal, 0.25)
             blocked = avoid > (1 + ratio) * free + metres
             assert res.crosses == blocked, (row.scene_id, free, avoid)
             assert res.figures["free_m"] == pytest.approx(free, abs=1e-6)
             crossed = m.negative[res.path[:, 0], res.path[:, 1]].any()
             assert crossed == blocked
             seen.add(blocked)
-    if (ratio, metres) == (0.0, 0.0):
+    if (ratio, metres) == (0.0, 0.0) or half > 0:
         assert seen == {True, False}  # both cases occur
 
 
