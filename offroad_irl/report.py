@@ -122,7 +122,8 @@ def scene_figure(runs: dict[str, Path], data: Path, scene_id: str, png: Path,
                                scale=scale, title=f"{scene_id[-24:]}")
         c = heat_panel(got["cost"], cv2.COLORMAP_INFERNO, scale, robust=True)
         draw_path(c, got["best"], (255, 200, 0), 2, scale)
-        top.append(panel_title(c, f"{EXPERIMENTS[name]} cost, planned path"))
+        top.append(panel_title(c, f"{EXPERIMENTS[name]} cost {got['cost'].min():.1f}-"
+                                  f"{got['cost'].max():.1f}, planned path"))
         bottom.append(panel_title(heat_panel(got["visitation"], cv2.COLORMAP_JET, scale,
                                              log=True), f"{EXPERIMENTS[name]} visitation"))
     assert base is not None

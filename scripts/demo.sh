@@ -40,3 +40,10 @@ offroad-irl train out/sample_shards --out out/sample_run --config sample_data/sa
   --overwrite --quiet
 offroad-irl eval out/sample_run out/sample_shards --split train
 offroad-irl plan out/sample_run out/sample_shards --out out/sample_plan.png
+echo
+echo "== a short version of the study (docs/results/): a cost function from the cross-all"
+echo "   demonstrations beside the one from the expert's, on the same scenes"
+offroad-irl train out/sample_cross-all --out out/sample_run_cross_all \
+  --config sample_data/sample_train.toml --overwrite --quiet
+offroad-irl eval out/sample_run_cross_all out/sample_cross-all --split train
+echo "full study: offroad-irl experiment --config experiments/paper.toml --out results/ (docs/results/)"
