@@ -243,12 +243,15 @@ def split_experiments(folders: list[str | Path], out: str | Path, *,
     flat_groups = [g for g in groups if not any(negative[k] for k in g)]
     flat_test = hold_out(flat_groups, len) if len(flat_groups) > 1 else set()
     test |= flat_test
-    test_prints = [footprint(rows[k]) for k in sorted(test)]
+    # footprints are in each bag's own local frame: compare scenes of the same source only
+    test_prints: dict[str, list[np.ndarray]] = {}
+    for k in sorted(test):
+        test_prints.setdefault(rows[k].source, []).append(footprint(rows[k]))
     train, dropped = [], 0
     for k in range(len(rows)):
         if k in test:
             continue
-        if any(_overlap(footprint(rows[k]), fp) for fp in test_prints):
+        if any(_overlap(footprint(rows[k]), fp) for fp in test_prints.get(rows[k].source, [])):
             dropped += 1
             continue
         train.append(k)

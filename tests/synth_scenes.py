@@ -86,11 +86,13 @@ def designed(out: Path) -> Path:
     return write(out, [scene(k, kind, y0=100.0 * k) for k, kind in enumerate(kinds)])
 
 
-def drive(out: Path, *, sources: int = 2, scenes: int = 40) -> Path:
-    """Long straight drives: alternating 30 m stretches of flat road and of side pits."""
+def drive(out: Path, *, sources: int = 2, scenes: int = 40, apart: float = 1000.0) -> Path:
+    """Long straight drives: alternating 30 m stretches of flat road and of side pits; each
+    source starts ``apart`` metres north of the previous (0: all in the same place of their
+    own frames, as bags with their own origins are)."""
     rows = []
     for s in range(sources):
         for k in range(scenes):
             kind = "side" if (k * 3.0 // 30) % 2 else None
-            rows.append(scene(k, kind, source=f"drive{s}", y0=1000.0 * s))
+            rows.append(scene(k, kind, source=f"drive{s}", y0=apart * s))
     return write(out, rows)

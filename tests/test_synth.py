@@ -258,6 +258,22 @@ def test_split_keeps_stretches_apart(tmp_path):
     assert other["datasets"]["E2"]["test"] > 0
 
 
+def test_overlap_is_judged_within_one_bag(tmp_path):
+    """Two bags whose local frames coincide: a window of one never excludes the other's."""
+    data = synth_scenes.drive(tmp_path / "drive", apart=0.0)
+    rep = split_experiments([data], tmp_path / "exp", labels="truth")
+    rows = read_rows(data)
+    e2 = {r.scene_id: r.split for r in read_rows(tmp_path / "exp" / "E2")}
+    e1 = {r.scene_id: r.split for r in read_rows(tmp_path / "exp" / "E1")}
+    test_ids = {i for i, s in {**e1, **e2}.items() if s == "test"}
+    test_rows = [r for r in rows if r.scene_id in test_ids]
+    rest = [r for r in rows if r.scene_id not in test_ids]
+    same = sum(any(_overlap(footprint(r), footprint(t)) for t in test_rows
+                   if t.source == r.source) for r in rest)
+    any_source = sum(any(_overlap(footprint(r), footprint(t)) for t in test_rows) for r in rest)
+    assert rep["dropped_overlapping_test"] == same < any_source
+
+
 def test_split_refuses_what_it_cannot_split(sample_shards, tmp_path):
     res = CliRunner().invoke(data_cli, ["split", str(sample_shards), "--out",
                                         str(tmp_path / "e")])
