@@ -11,7 +11,7 @@ import torch
 from offroad_irl.data import SceneSet, load_scenes
 from offroad_irl.errors import OffroadIrlError, PlanningError
 from offroad_irl.metrics import crosses, hausdorff, path_reward
-from offroad_irl.planning import most_likely_path, sample_paths, state_visitation
+from offroad_irl.planning import best_path, sample_paths, state_visitation
 from offroad_irl.train import (
     TrainConfig,
     check_compatible,
@@ -40,8 +40,9 @@ def _load(run: str | Path, data: list[str | Path], device: str):
 def evaluate(run: str | Path, data: list[str | Path], *, split: str = "test",
              device: str = "auto", samples: int | None = None, seed: int = 0) -> dict[str, Any]:
     """Per scene and on average: Hausdorff distance expert vs sampled paths (cells, metres),
-    share of samples reaching the goal, rewards by Eq. 1, and whether the most likely path
-    crosses a negative obstacle (where the data has such a mask)."""
+    share of samples reaching the goal, rewards by Eq. 1, and whether the planned path (the
+    path of highest reward, ``best_path``) crosses a negative obstacle (where the data has
+    such a mask)."""
     state, scenes, cfg, lattice, net, dev = _load(run, data, device)
     scenes = scenes.select_split(split)
     n = samples or cfg.samples
@@ -58,8 +59,7 @@ def evaluate(run: str | Path, data: list[str | Path], *, split: str = "test",
         reward = (-cost).cpu().numpy()
         sampled = sample_paths(log_policy, batch.start, batch.goal, lattice, n=n,
                                max_steps=cfg.n_steps, generator=gen)
-        best = most_likely_path(log_policy, batch.start, batch.goal, lattice,
-                                max_steps=2 * cfg.n_steps)
+        best = best_path(-cost, batch.start, batch.goal, lattice)
         for j, k in enumerate(idx):
             goal = tuple(scenes.goal[k])
             hd = [hausdorff(scenes.paths[k], p) for p in sampled[j]]
@@ -71,7 +71,7 @@ def evaluate(run: str | Path, data: list[str | Path], *, split: str = "test",
                    "expert_reward": path_reward(reward[j], scenes.paths[k], cfg.discount),
                    "policy_reward": float(np.mean([path_reward(reward[j], p, cfg.discount)
                                                    for p in sampled[j]])),
-                   "most_likely_hd_cells": hausdorff(scenes.paths[k], best[j])}
+                   "planned_hd_cells": hausdorff(scenes.paths[k], best[j])}
             for name, mask in masks.items():
                 if mask[k].any():
                     row[f"crosses_{name}"] = crosses(mask[k], best[j])
@@ -80,7 +80,7 @@ def evaluate(run: str | Path, data: list[str | Path], *, split: str = "test",
     summary: dict[str, Any] = {"scenes": len(rows), "split": split, "samples": n,
                                "model": cfg.model, "step": int(state["step"])}
     for key in ("hd_cells", "hd_m", "reached", "expert_reward", "policy_reward",
-                "most_likely_hd_cells"):
+                "planned_hd_cells"):
         summary[key] = float(np.mean([r[key] for r in rows]))
     for name in masks:
         hits = [r[f"crosses_{name}"] for r in rows if f"crosses_{name}" in r]
@@ -109,7 +109,7 @@ def format_evaluation(result: dict[str, Any]) -> str:
     for k, v in s.items():
         if k.startswith("crosses_") and v is not None:
             name = k[len("crosses_"):]
-            lines.append(f"most likely path crosses {name}: {v:.0%} of the "
+            lines.append(f"planned path crosses {name}: {v:.0%} of the "
                          f"{s['scenes_with_' + name]} scenes that have one")
     return "\n".join(lines)
 
@@ -129,7 +129,7 @@ def _heat(values: np.ndarray, colormap: int, log: bool = False,
 @torch.no_grad()
 def scene_products(run: str | Path, data: list[str | Path], scene_id: str | None, *,
                    device: str = "auto", samples: int = 30, seed: int = 0) -> dict[str, Any]:
-    """For one scene: the scene, cost map, visitation map, sampled and most likely paths."""
+    """For one scene: the scene, cost map, visitation map, sampled and planned paths."""
     state, scenes, cfg, lattice, net, dev = _load(run, data, device)
     scene_id = scenes.ids[0] if scene_id is None else scene_id
     if scene_id not in scenes.ids:
@@ -144,8 +144,7 @@ def scene_products(run: str | Path, data: list[str | Path], scene_id: str | None
         raise OffroadIrlError(str(err)) from err
     sampled = sample_paths(log_policy, batch.start, batch.goal, lattice, n=samples,
                            max_steps=cfg.n_steps, generator=torch.Generator().manual_seed(seed))[0]
-    best = most_likely_path(log_policy, batch.start, batch.goal, lattice,
-                            max_steps=2 * cfg.n_steps)[0]
+    best = best_path(-cost, batch.start, batch.goal, lattice)[0]
     return {"scene": one, "scene_id": scene_id, "cost": cost[0].cpu().numpy(),
             "visitation": mu[0].cpu().numpy(), "sampled": sampled, "best": best}
 
@@ -228,7 +227,7 @@ def obstacle_costs(run: str | Path, data: list[str | Path], *, split: str = "tes
 def plan_figure(run: str | Path, data: list[str | Path], scene_id: str | None, png: str | Path,
                 *, device: str = "auto", samples: int = 30, seed: int = 0,
                 scale: int = 4) -> Path:
-    """Features, cost map, visitation map, and sampled / most likely / expert paths of a scene,
+    """Features, cost map, visitation map, and sampled / planned / expert paths of a scene,
     side by side (the paper's Fig. 7)."""
     import cv2
 
@@ -253,7 +252,7 @@ def plan_figure(run: str | Path, data: list[str | Path], scene_id: str | None, p
     draw_path(paths_img, one.paths[0], (0, 140, 255), 2, scale)
     draw_path(paths_img, got["best"], (255, 60, 30), 2, scale)
     hd = np.mean([hausdorff(one.paths[0], p) for p in got["sampled"]])
-    panel_title(paths_img, f"orange expert, blue most likely, light {samples} samples; "
+    panel_title(paths_img, f"orange expert, blue planned, light {samples} samples; "
                            f"HD {hd:.1f}")
     sheet = np.concatenate([features, cost_img, mu_img, paths_img], axis=1)
     png = Path(png)

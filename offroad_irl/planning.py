@@ -452,3 +452,59 @@ def most_likely_path(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.
             node = int(pred[node])
         paths.append(np.array(out[::-1], np.int64)[:max_steps + 1])
     return paths
+
+
+def best_path(reward: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
+              lattice: Lattice) -> list[np.ndarray]:
+    """The lattice path of highest reward from start to goal, per scene: the plan a planner
+    makes with the learned cost, and the mode of the MaxEnt distribution over paths
+    (P(path) proportional to exp R(path)). A shortest path (Dijkstra over lattice states,
+    scipy) where each step costs -R of the cell it leaves; ``reward`` (B, H, W) must be
+    negative where finite (-inf: impassable). A start that cannot reach its goal gets the
+    start state alone.
+
+    Unlike ``most_likely_path`` (the product of the policy's action probabilities) it has
+    no pull towards the grid's edges, where fewer actions are allowed and so each one is
+    likelier; with K and T shorter than needed to converge on a 100 x 100 grid that pull is
+    strong, so evaluation and figures use this path.
+    """
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    rew = reward.detach().to("cpu", torch.float64).numpy()
+    b, h, w = rew.shape
+    m = lattice.n_orientations
+    _, src, dst = _state_edges(lattice, h, w)
+    start = torch.as_tensor(start, dtype=torch.long).cpu().numpy()
+    goal = torch.as_tensor(goal, dtype=torch.long).cpu().numpy()
+    if np.nanmax(np.where(np.isfinite(rew), rew, -1.0)) >= 0:
+        raise PlanningError("best_path needs a negative reward (a positive cost) in every cell")
+    n_states = m * h * w
+    cell = src % (h * w)
+    paths = []
+    for k in range(b):
+        step = -rew[k].ravel()[cell]
+        goals = (np.arange(m) * h + goal[k, 0]) * w + goal[k, 1]
+        keep = np.isfinite(step) & np.isfinite(-rew[k].ravel()[dst % (h * w)]) \
+            & ~np.isin(src, goals)
+        sink = n_states
+        graph = csr_matrix((np.concatenate([step[keep], np.full(m, 1e-12)]),
+                            (np.concatenate([src[keep], goals]),
+                             np.concatenate([dst[keep], np.full(m, sink)]))),
+                           shape=(n_states + 1, n_states + 1))
+        s0 = int((start[k, 2] * h + start[k, 0]) * w + start[k, 1])
+        if tuple(start[k, :2]) == tuple(goal[k]):
+            paths.append(start[k:k + 1].astype(np.int64))
+            continue
+        dist, pred = dijkstra(graph, indices=s0, return_predecessors=True)
+        if not np.isfinite(dist[sink]):
+            paths.append(start[k:k + 1].astype(np.int64))
+            continue
+        node, out = int(pred[sink]), []
+        while node >= 0:
+            out.append((node // w % h, node % w, node // (h * w)))
+            if node == s0:
+                break
+            node = int(pred[node])
+        paths.append(np.array(out[::-1], np.int64))
+    return paths

@@ -100,7 +100,7 @@ def training_curves(runs: dict[str, Path], png: Path) -> Path:
 
 def scene_figure(runs: dict[str, Path], data: Path, scene_id: str, png: Path,
                  scale: int = 3) -> Path:
-    """Height map and expert path; per cost function its cost map with the most likely path
+    """Height map and expert path; per cost function its cost map with the planned path
     (top) and its visitation map (bottom): the paper's Figs. 7 and 8 for one scene."""
     import cv2
 
@@ -194,7 +194,7 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
           ""]
     # Fig. 8 claims
     L += ["## The four cost functions on the shared negative-obstacle test scenes", "",
-          "| cost function | most likely path crosses an obstacle | obstacle cost / flat road "
+          "| cost function | planned path crosses an obstacle | obstacle cost / flat road "
           "cost | mask |", "| --- | --- | --- | --- |"]
     ratios = {}
     crossing = {}
@@ -250,7 +250,7 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
         L += ["Scene figures: left, the max-height map with the expert's lattice path (white), "
               "start (green) and goal (red), detected obstacles (magenta) and the truth's "
               "(red outline); then each kinematic cost function's cost map (colours from the "
-              "1st to the 99th percentile) with its most likely path, and below it its "
+              "1st to the 99th percentile) with its planned path (highest reward), and below it its "
               "visitation map (log scale).", ""]
     md = work / "results.md"
     md.write_text("\n".join(L) + "\n")

@@ -90,7 +90,7 @@ def test_training_learns_to_avoid_pits(blocks, tmp_path):
     lattice paths cost the same, so the Hausdorff distance is noisy here; the crossing rate
     is not.)"""
     before, after, _ = _untrained_and_trained(blocks, tmp_path)
-    print(f"pits, most likely path crosses one: {before['crosses_negative_obstacle']:.0%} -> "
+    print(f"pits, planned path crosses one: {before['crosses_negative_obstacle']:.0%} -> "
           f"{after['crosses_negative_obstacle']:.0%}; held-out HD {before['hd_cells']:.2f} -> "
           f"{after['hd_cells']:.2f} cells")
     assert before["scenes_with_negative_obstacle"] == 10

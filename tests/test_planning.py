@@ -9,6 +9,7 @@ import torch
 from offroad_data.lattice import Lattice
 from offroad_irl.planning import (
     PlanningError,
+    best_path,
     check_reachable,
     most_likely_path,
     sample_paths,
@@ -291,7 +292,8 @@ def test_sampled_paths_are_feasible_and_follow_the_policy():
 
 
 def test_most_likely_path_is_the_best_path():
-    """Converged, discount 1: the most likely path is the one of highest reward (Dijkstra)."""
+    """Converged, discount 1: the most likely path is the one of highest reward (Dijkstra),
+    and so is best_path, which plans on the reward directly."""
     import heapq
 
     lattice = LATTICES["kinematic"]
@@ -303,6 +305,9 @@ def test_most_likely_path_is_the_best_path():
                                     n_iter=120)
     path = most_likely_path(lp, torch.tensor([start]), torch.tensor([goal]), lattice)[0]
     assert lattice.is_feasible(path) and tuple(path[-1, :2]) == goal
+    plan = best_path(torch.tensor(rew[None]), torch.tensor([start]), torch.tensor([goal]),
+                     lattice)[0]
+    assert lattice.is_feasible(plan) and tuple(plan[-1, :2]) == goal
     # Dijkstra on cost -R of the cell left behind
     dist = {start: 0.0}
     heap = [(0.0, start)]
@@ -323,6 +328,7 @@ def test_most_likely_path_is_the_best_path():
                     heapq.heappush(heap, (nd, (r2, c2, o2)))
     got = -sum(rew[r, c] for r, c, _ in path[:-1])
     assert got == pytest.approx(best, abs=1e-9)
+    assert -sum(rew[r, c] for r, c, _ in plan[:-1]) == pytest.approx(best, abs=1e-9)
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
