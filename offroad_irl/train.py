@@ -42,7 +42,7 @@ CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.jsonl"
 CONFIG = "config.json"
 CKPT_FORMAT = "offroad-irl-checkpoint"
-CKPT_VERSION = 1
+CKPT_VERSION = 2  # 2: the network pads by replication
 MODELS = ("kinematic", "wulfmeier")
 
 
