@@ -136,6 +136,9 @@ def stage_train(doc: dict[str, Any], exp: Path, work: Path) -> dict[str, Path]:
 
     runs = {}
     for name in EXPERIMENTS:
+        if not (exp / name / "info.json").exists():
+            _log(f"no {name} dataset (split wrote none: no training scene); not trained")
+            continue
         for model in doc["study"].models:
             run = work / "runs" / f"{name}-{model}"
             runs[f"{name}-{model}"] = run
@@ -162,19 +165,32 @@ def stage_eval(doc: dict[str, Any], exp: Path, runs: dict[str, Path], work: Path
         return json.loads(path.read_text())
     samples = int(doc.get("eval", {}).get("samples", 30))
     res: dict[str, Any] = {"own": {}, "shared": {}}
+    def attempt(what: str, fn):
+        try:
+            return fn()
+        except OffroadIrlError as err:  # say what could not be measured, and go on
+            _log(f"  {what}: not measured: {err}")
+            res.setdefault("not_measured", {})[what] = str(err)
+            return None
+
     for key, run in runs.items():
         name = key.split("-")[0]
         _log(f"eval {key} on {name}'s test split")
-        res["own"][key] = evaluate(run, [exp / name], split="test", samples=samples,
-                                   device="cpu")
+        got = attempt(key, lambda r=run, n=name: evaluate(r, [exp / n], split="test",
+                                                           samples=samples, device="cpu"))
+        if got is not None:
+            res["own"][key] = got
     for name in EXPERIMENTS:
         key = f"{name}-kinematic"
-        if key not in runs:
+        if key not in runs or not (exp / "E2" / "info.json").exists():
             continue
         _log(f"eval {key} on the shared negative-obstacle test scenes")
-        ev = evaluate(runs[key], [exp / "E2"], split="test", samples=samples, device="cpu")
-        res["shared"][key] = {"summary": ev["summary"],
-                              "costs": obstacle_costs(runs[key], [exp / "E2"], split="test")}
+        ev = attempt(f"shared {key}", lambda k=key: evaluate(
+            runs[k], [exp / "E2"], split="test", samples=samples, device="cpu"))
+        costs = attempt(f"costs {key}", lambda k=key: obstacle_costs(
+            runs[k], [exp / "E2"], split="test"))
+        if ev is not None and costs is not None:
+            res["shared"][key] = {"summary": ev["summary"], "costs": costs}
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(res, indent=2) + "\n")
     tmp.replace(path)

@@ -178,6 +178,9 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
         k_ev = results["own"].get(f"{name}-kinematic")
         w_ev = results["own"].get(f"{name}-wulfmeier")
         if k_ev is None:
+            missed.append(name)
+            L.append(f"| {name} | - | - | - | - | {PAPER_HD[name][0]:.2f} | "
+                     f"{PAPER_HD[name][1]:.2f} | not measured |")
             continue
         hd_k, n_k, which = _hd_of(k_ev, name)
         hd_w = _hd_of(w_ev, name)[0] if w_ev else None
@@ -189,6 +192,8 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
         L.append(f"| {name} ({n_k} {which}) | {_fmt(hd_w)} | {_fmt(hd_k)} | {_fmt(hd_k * res)} | "
                  f"{_fmt(ratio)} | {PAPER_HD[name][0]:.2f} | {PAPER_HD[name][1]:.2f} | "
                  f"{'yes' if ok else 'no'} |")
+    for what, why in results.get("not_measured", {}).items():
+        L.append(f"\nNot measured, {what}: {why}")
     L += ["", "Target: ours at most the paper's figure and at most 0.8 x Wulfmeier's in the same "
           "run. " + (f"Missed in {', '.join(missed)}." if missed else "Met in every experiment."),
           ""]
