@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import shutil
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -224,4 +224,4 @@ def run_study(config: str | Path, out: str | Path, *, quick: bool = False) -> Pa
     return md
 
 
-__all__ = ["EXPERIMENTS", "StudyConfig", "load_study", "replace", "run_study"]
+__all__ = ["EXPERIMENTS", "StudyConfig", "load_study", "run_study"]
