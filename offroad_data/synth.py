@@ -43,11 +43,10 @@ from typing import Any
 
 import numpy as np
 from scipy import ndimage
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
+from offroad_data.latticegraph import decode, moves, shortest_path
 from offroad_data.scenes import CHANNELS
 from offroad_data.shards import SceneRow
 
@@ -219,52 +218,33 @@ def plan_path(cost: np.ndarray, start: tuple[int, int, int], goal: tuple[int, in
     stages = stages or []
     n_st = len(stages) + 1
     per_stage = m * h * w
-    rr, cc = np.mgrid[0:h, 0:w]
-    src_all, dst_all, w_all = [], [], []
-    for j in range(m):
-        for i in range(n):
-            dr, dc = (int(x) for x in lattice.offsets[j, i])
-            g = int(lattice.next_orientation[j, i])
-            r2, c2 = rr + dr, cc + dc
-            ok = (r2 >= 0) & (r2 < h) & (c2 >= 0) & (c2 < w)
-            r1, c1, r2, c2 = rr[ok], cc[ok], r2[ok], c2[ok]
-            step = 0.5 * (cost[r1, c1] + cost[r2, c2])
-            fin = np.isfinite(step)
-            r1, c1, r2, c2, step = r1[fin], c1[fin], r2[fin], c2[fin], step[fin]
-            weight = (np.hypot(dr, dc) * resolution * step
-                      + (turn_cost if g != j else 0.0)
-                      + (backward_cost if lattice.backward[i] else 0.0))
-            for s in range(n_st):
-                nxt_stage = np.full(len(r2), s)
-                if s < len(stages):
-                    nxt_stage[stages[s][r2, c2]] = s + 1
-                src_all.append(s * per_stage + (j * h + r1) * w + c1)
-                dst_all.append(nxt_stage * per_stage + (g * h + r2) * w + c2)
-                w_all.append(weight)
-    n_nodes = n_st * per_stage + 1
-    sink = n_nodes - 1
+    act, src, dst = moves(lattice, h, w)
+    j, i = act // n, act % n
+    a_cell, b_cell = src % (h * w), dst % (h * w)
+    step = 0.5 * (cost.ravel()[a_cell] + cost.ravel()[b_cell])
+    fin = np.isfinite(step)
+    j, i, src, dst, b_cell, step = j[fin], i[fin], src[fin], dst[fin], b_cell[fin], step[fin]
+    off = lattice.offsets[j, i]
+    weight = (np.hypot(off[:, 0], off[:, 1]) * resolution * step
+              + np.where(lattice.next_orientation[j, i] != j, turn_cost, 0.0)
+              + np.where(lattice.backward[i], backward_cost, 0.0))
+    src_all, dst_all = [], []
+    for s in range(n_st):
+        nxt_stage = np.full(len(dst), s)
+        if s < len(stages):
+            nxt_stage[stages[s].ravel()[b_cell]] = s + 1
+        src_all.append(s * per_stage + src)
+        dst_all.append(nxt_stage * per_stage + dst)
     goals = (n_st - 1) * per_stage + (np.arange(m) * h + goal[0]) * w + goal[1]
-    src, dst, wts = np.concatenate(src_all), np.concatenate(dst_all), np.concatenate(w_all)
-    keep = ~np.isin(src, goals)  # the goal is absorbing: nothing leaves it
-    src = np.concatenate([src[keep], goals])
-    dst = np.concatenate([dst[keep], np.full(m, sink)])
-    wts = np.concatenate([wts[keep], np.full(m, 1e-9)])
-    graph = csr_matrix((wts, (src, dst)), shape=(n_nodes, n_nodes))
     s0 = (start[2] * h + start[0]) * w + start[1]
     if stages and stages[0][start[0], start[1]]:
         s0 += per_stage  # the start already lies in the first stage's mask
-    dist, pred = dijkstra(graph, indices=s0, return_predecessors=True)
-    if not np.isfinite(dist[sink]):
+    got = shortest_path(n_st * per_stage, np.concatenate(src_all), np.concatenate(dst_all),
+                        np.tile(weight, n_st), s0, goals)
+    if got is None:
         return None
-    node = int(pred[sink])
-    path = []
-    while node >= 0:
-        rest = node % per_stage
-        path.append((rest // w % h, rest % w, rest // (h * w)))
-        if node == s0:
-            break
-        node = int(pred[node])
-    return np.array(path[::-1], np.int64), float(dist[sink])
+    states, total = got
+    return decode(np.array(states) % per_stage, h, w), total
 
 
 def path_length_m(path: np.ndarray, resolution: float) -> float:

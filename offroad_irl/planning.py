@@ -27,6 +27,7 @@ import torch
 import torch.nn.functional as F
 
 from offroad_data.lattice import Lattice
+from offroad_data.latticegraph import decode, moves, shortest_path
 from offroad_irl.tables import Tables, circulant, lattice_tables
 
 NEG = -1e30  # sentinel for "cannot reach the goal" inside the loops
@@ -381,30 +382,6 @@ def sample_paths(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.Tens
             for k in range(b)]
 
 
-def _state_edges(lattice: Lattice, h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For every in-grid move: its index into the flat (M, N, H, W) policy, source state and
-    next state (states numbered (orientation * H + row) * W + col)."""
-    key = ("edges", lattice.offsets.tobytes(), lattice.next_orientation.tobytes(), h, w)
-    if key not in _EDGES:
-        m, n = lattice.next_orientation.shape
-        rr, cc = np.mgrid[0:h, 0:w]
-        flat, src, dst = [], [], []
-        for j in range(m):
-            for i in range(n):
-                dr, dc = (int(x) for x in lattice.offsets[j, i])
-                g = int(lattice.next_orientation[j, i])
-                r2, c2 = rr + dr, cc + dc
-                ok = (r2 >= 0) & (r2 < h) & (c2 >= 0) & (c2 < w)
-                flat.append(((j * n + i) * h + rr[ok]) * w + cc[ok])
-                src.append((j * h + rr[ok]) * w + cc[ok])
-                dst.append((g * h + r2[ok]) * w + c2[ok])
-        _EDGES[key] = (np.concatenate(flat), np.concatenate(src), np.concatenate(dst))
-    return _EDGES[key]
-
-
-_EDGES: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-
-
 def most_likely_path(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
                      lattice: Lattice, *, max_steps: int = 300) -> list[np.ndarray]:
     """The lattice path from start to goal of highest probability under the policy, per scene.
@@ -415,42 +392,32 @@ def most_likely_path(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.
     reward. A scene whose start cannot reach its goal gets the start state alone; a path
     longer than ``max_steps`` actions is cut there.
     """
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import dijkstra
-
     lp = log_policy.detach().to("cpu", torch.float64).numpy()
     b, m, na, h, w = lp.shape
-    flat, src, dst = _state_edges(lattice, h, w)
+    act, src, dst = moves(lattice, h, w)
+    flat = (act * h * w) + src % (h * w)  # index into the (M * N, H, W) policy
+    cost = -lp.reshape(b, -1)[:, flat]
+    return _plans(cost, src, dst, start, goal, m, h, w, max_steps)
+
+
+def _plans(cost: np.ndarray, src: np.ndarray, dst: np.ndarray, start, goal, m: int, h: int,
+           w: int, max_steps: int | None = None) -> list[np.ndarray]:
+    """Per scene the cheapest lattice path with step costs ``cost[b]`` (+inf: no move)."""
     start = torch.as_tensor(start, dtype=torch.long).cpu().numpy()
     goal = torch.as_tensor(goal, dtype=torch.long).cpu().numpy()
-    n_states = m * h * w
     paths = []
-    for k in range(b):
-        cost = -lp[k].ravel()[flat]
-        ok = np.isfinite(cost)
+    for k in range(len(cost)):
+        ok = np.isfinite(cost[k])
         goals = (np.arange(m) * h + goal[k, 0]) * w + goal[k, 1]
-        keep = ok & ~np.isin(src, goals)  # the goal absorbs
-        sink = n_states
-        graph = csr_matrix((np.concatenate([np.maximum(cost[keep], 0.0) + 1e-12,
-                                            np.full(m, 1e-12)]),
-                            (np.concatenate([src[keep], goals]),
-                             np.concatenate([dst[keep], np.full(m, sink)]))),
-                           shape=(n_states + 1, n_states + 1))
-        s0 = (start[k, 2] * h + start[k, 0]) * w + start[k, 1]
-        if tuple(start[k, :2]) == tuple(goal[k]):
+        s0 = int((start[k, 2] * h + start[k, 0]) * w + start[k, 1])
+        got = (None if tuple(start[k, :2]) == tuple(goal[k]) else
+               shortest_path(m * h * w, src[ok], dst[ok], np.maximum(cost[k][ok], 0.0) + 1e-12,
+                             s0, goals))
+        if got is None:  # at the goal already, or it cannot reach it
             paths.append(start[k:k + 1].astype(np.int64))
             continue
-        dist, pred = dijkstra(graph, indices=s0, return_predecessors=True)
-        if not np.isfinite(dist[sink]):
-            paths.append(start[k:k + 1].astype(np.int64))
-            continue
-        node, out = int(pred[sink]), []
-        while node >= 0:
-            out.append((node // w % h, node % w, node // (h * w)))
-            if node == s0:
-                break
-            node = int(pred[node])
-        paths.append(np.array(out[::-1], np.int64)[:max_steps + 1])
+        path = decode(got[0], h, w)
+        paths.append(path if max_steps is None else path[:max_steps + 1])
     return paths
 
 
@@ -468,43 +435,12 @@ def best_path(reward: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
     likelier; with K and T shorter than needed to converge on a 100 x 100 grid that pull is
     strong, so evaluation and figures use this path.
     """
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import dijkstra
-
     rew = reward.detach().to("cpu", torch.float64).numpy()
     b, h, w = rew.shape
-    m = lattice.n_orientations
-    _, src, dst = _state_edges(lattice, h, w)
-    start = torch.as_tensor(start, dtype=torch.long).cpu().numpy()
-    goal = torch.as_tensor(goal, dtype=torch.long).cpu().numpy()
     if np.nanmax(np.where(np.isfinite(rew), rew, -1.0)) >= 0:
         raise PlanningError("best_path needs a negative reward (a positive cost) in every cell")
-    n_states = m * h * w
-    cell = src % (h * w)
-    paths = []
-    for k in range(b):
-        step = -rew[k].ravel()[cell]
-        goals = (np.arange(m) * h + goal[k, 0]) * w + goal[k, 1]
-        keep = np.isfinite(step) & np.isfinite(-rew[k].ravel()[dst % (h * w)]) \
-            & ~np.isin(src, goals)
-        sink = n_states
-        graph = csr_matrix((np.concatenate([step[keep], np.full(m, 1e-12)]),
-                            (np.concatenate([src[keep], goals]),
-                             np.concatenate([dst[keep], np.full(m, sink)]))),
-                           shape=(n_states + 1, n_states + 1))
-        s0 = int((start[k, 2] * h + start[k, 0]) * w + start[k, 1])
-        if tuple(start[k, :2]) == tuple(goal[k]):
-            paths.append(start[k:k + 1].astype(np.int64))
-            continue
-        dist, pred = dijkstra(graph, indices=s0, return_predecessors=True)
-        if not np.isfinite(dist[sink]):
-            paths.append(start[k:k + 1].astype(np.int64))
-            continue
-        node, out = int(pred[sink]), []
-        while node >= 0:
-            out.append((node // w % h, node % w, node // (h * w)))
-            if node == s0:
-                break
-            node = int(pred[node])
-        paths.append(np.array(out[::-1], np.int64))
-    return paths
+    _, src, dst = moves(lattice, h, w)
+    cells = rew.reshape(b, -1)
+    # a step costs -R of the cell it leaves; no step enters an impassable cell
+    cost = np.where(np.isfinite(cells[:, dst % (h * w)]), -cells[:, src % (h * w)], np.inf)
+    return _plans(cost, src, dst, start, goal, lattice.n_orientations, h, w)
