@@ -20,8 +20,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 CHILD = """
 import json, resource, sys, tempfile, time, pathlib
-from offroad_data.build import build_dataset
-from offroad_data.baginfo import bag_info
+from offroad_data.dataset.build import build_dataset
+from offroad_data.ingest.baginfo import bag_info
 bag = sys.argv[1]
 seconds = bag_info(bag, scan_points=False).duration_s
 with tempfile.TemporaryDirectory() as d:

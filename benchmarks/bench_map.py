@@ -26,7 +26,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 CHILD = """
 import json, resource, sys, time
-from offroad_data.mapping import build_map
+from offroad_data.mapping.chain import build_map
 t = time.perf_counter()
 res = build_map([sys.argv[1]])
 wall = time.perf_counter() - t
@@ -44,8 +44,8 @@ def map_in_child(bag: Path) -> dict:
 
 def decode_rates(bag: Path, n: int = 100) -> tuple[float, float]:
     """Clouds per second: (decode of in-memory messages, read from the bag plus decode)."""
-    from offroad_data.ingest import decode_scan, open_bag
-    from offroad_data.ingest import messages as topic_messages
+    from offroad_data.ingest.bags import decode_scan, open_bag
+    from offroad_data.ingest.bags import messages as topic_messages
 
     with open_bag([bag]) as reader:
         conn = next(c for c in reader.connections if c.msgtype.endswith("PointCloud2"))

@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from offroad_data.build import build_dataset
+from offroad_data.dataset.build import build_dataset
+from offroad_data.dataset.shards import read_info, read_rows
+from offroad_data.demos.synth import plan_path, synthesize
 from offroad_data.lattice import Lattice
-from offroad_data.shards import read_info, read_rows
-from offroad_data.synth import plan_path, synthesize
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -100,8 +100,8 @@ def map_command(bags: tuple[Path, ...], out: Path, lidar_topic: str | None,
                 calib: Path | None, datum: str | None, no_register: bool, no_deskew: bool,
                 overwrite: bool, quiet: bool) -> None:
     """Registered poses (TUM) and a height map from a bag."""
-    from offroad_data.mapping import MapConfig, build_map, write_map
-    from offroad_data.register import RegisterConfig
+    from offroad_data.mapping.chain import MapConfig, build_map, write_map
+    from offroad_data.mapping.register import RegisterConfig
 
     config = MapConfig(lidar_topic=lidar_topic, gnss_topic=gnss_topic, imu_topic=imu_topic,
                        odom_topic=odom_topic, calib=str(calib) if calib else None,
@@ -140,11 +140,11 @@ def build(bags: tuple[Path, ...], out: Path, map_mode: str, spacing: float, no_r
     """Scene windows with the expert's demonstrations, as Parquet shards."""
     import glob
 
-    from offroad_data.build import BuildConfig, build_dataset
-    from offroad_data.mapping import MapConfig
-    from offroad_data.register import RegisterConfig
-    from offroad_data.scenes import SceneConfig
-    from offroad_data.windows import WindowConfig
+    from offroad_data.dataset.build import BuildConfig, build_dataset
+    from offroad_data.dataset.scenes import SceneConfig
+    from offroad_data.dataset.windows import WindowConfig
+    from offroad_data.mapping.chain import MapConfig
+    from offroad_data.mapping.register import RegisterConfig
 
     expanded: list[Path] = []
     for b in bags:  # a quoted glob ('runs/*.bag') as well as plain paths
@@ -175,7 +175,7 @@ def build(bags: tuple[Path, ...], out: Path, map_mode: str, spacing: float, no_r
 @click.argument("folder", type=click.Path(path_type=Path))
 def validate(folder: Path) -> None:
     """Check a dataset whole: info.json, every shard's schema, lattice and checksums."""
-    from offroad_data.datasetinfo import validate_dataset
+    from offroad_data.dataset.inspect import validate_dataset
 
     try:
         report = validate_dataset(folder)
@@ -200,7 +200,7 @@ def validate(folder: Path) -> None:
 def synth(src: Path, behavior: str, dst: Path, labels: str, config_file: Path | None,
           overwrite: bool, quiet: bool) -> None:
     """Re-demonstrate SRC's negative-obstacle scenes with another behaviour."""
-    from offroad_data.experiments import format_synth_summary, load_synth_config, synth_dataset
+    from offroad_data.demos.split import format_synth_summary, load_synth_config, synth_dataset
 
     try:
         summary = synth_dataset(src, dst, behavior, labels=labels,
@@ -232,7 +232,7 @@ def split(data: tuple[Path, ...], out: Path, seed: int | None, test_fraction: fl
     """Build the experiment datasets E1-E4 of the paper's Table I from built datasets."""
     from dataclasses import replace
 
-    from offroad_data.experiments import (
+    from offroad_data.demos.split import (
         format_split_report,
         load_split_config,
         load_synth_config,
@@ -263,7 +263,7 @@ def render(folders: tuple[Path, ...], out: Path, scene_id: str | None, grid: str
     With --scene and more than one dataset (say shards/ and its synth outputs), the scene's
     demonstrations of every behaviour are drawn on its one height map.
     """
-    from offroad_data.render import render_behaviors, render_dataset
+    from offroad_data.dataset.pictures import render_behaviors, render_dataset
 
     try:
         rows, cols = (int(v) for v in grid.lower().split("x"))
@@ -295,10 +295,10 @@ def inspect(paths: tuple[Path, ...], as_json: bool, png: Path | None,
     With --scene (and one or more datasets, say shards/ and its synth outputs): that scene's
     demonstrations side by side, one line per behaviour.
     """
-    from offroad_data.baginfo import bag_info, format_bag_info
+    from offroad_data.ingest.baginfo import bag_info, format_bag_info
 
     if scene_id is not None:
-        from offroad_data.datasetinfo import behaviour_summary, format_behaviour_summary
+        from offroad_data.dataset.inspect import behaviour_summary, format_behaviour_summary
 
         try:
             recs = behaviour_summary(list(paths), scene_id)
@@ -311,7 +311,7 @@ def inspect(paths: tuple[Path, ...], as_json: bool, png: Path | None,
     path = paths[0]
 
     if (path / "info.json").exists() or (path.is_dir() and (path / "data").is_dir()):
-        from offroad_data.datasetinfo import dataset_summary, format_dataset_summary
+        from offroad_data.dataset.inspect import dataset_summary, format_dataset_summary
 
         try:
             summary = dataset_summary(path)
@@ -322,7 +322,7 @@ def inspect(paths: tuple[Path, ...], as_json: bool, png: Path | None,
     try:
         info = bag_info(path)
         if png is not None:
-            from offroad_data.render import render_drive
+            from offroad_data.dataset.pictures import render_drive
 
             render_drive(path, png)
     except OffroadDataError as err:

@@ -123,7 +123,7 @@ def plan(run: Path, data: tuple[Path, ...], scene_id: str | None, png: Path, sam
 @click.option("--quick", is_flag=True, help="The [quick] profile: a smoke test of every stage.")
 def experiment(config_file: Path, out: Path, quick: bool) -> None:
     """Run (or resume) the paper's study: drives, E1-E4, training, evaluation, results.md."""
-    from offroad_irl.experiment import run_study
+    from offroad_irl.study import run_study
 
     try:
         md = run_study(config_file, out, quick=quick)

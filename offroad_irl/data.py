@@ -9,9 +9,9 @@ from typing import Any
 
 import numpy as np
 
+from offroad_data.dataset.shards import FORMAT, STATS, VERSION, read_info, read_scenes
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
-from offroad_data.shards import FORMAT, STATS, VERSION, read_info, read_scenes
 from offroad_irl.errors import OffroadIrlError
 
 

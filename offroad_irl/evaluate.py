@@ -231,7 +231,7 @@ def plan_figure(run: str | Path, data: list[str | Path], scene_id: str | None, p
     side by side (the paper's Fig. 7)."""
     import cv2
 
-    from offroad_data.render import scene_image
+    from offroad_data.dataset.pictures import scene_image
 
     got = scene_products(run, data, scene_id, device=device, samples=samples, seed=seed)
     one, scene_id = got["scene"], got["scene_id"]

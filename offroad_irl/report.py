@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from offroad_irl.experiment import EXPERIMENTS
+from offroad_irl.study import EXPERIMENTS
 
 PAPER_HD = {"E1": (6.8803, 4.2696), "E2": (7.2213, 4.2000), "E3": (5.1404, 4.6698),
             "E4": (9.3647, 2.2606)}  # (Wulfmeier et al., ours), cells
@@ -104,7 +104,7 @@ def scene_figure(runs: dict[str, Path], data: Path, scene_id: str, png: Path,
     (top) and its visitation map (bottom): the paper's Figs. 7 and 8 for one scene."""
     import cv2
 
-    from offroad_data.render import scene_image
+    from offroad_data.dataset.pictures import scene_image
     from offroad_irl.evaluate import draw_path, heat_panel, panel_title, scene_products
 
     top, bottom = [], []
@@ -243,7 +243,7 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
     L += ["## Figures", "", f"![training curves](figures/{curves.name})", ""]
     e2 = exp / "E2"
     if e2.exists():
-        from offroad_data.shards import read_scenes
+        from offroad_data.dataset.shards import read_scenes
 
         table = read_scenes(e2)
         ids = [i for i, s in zip(table.column("scene_id").to_pylist(),

@@ -28,7 +28,7 @@ for behavior in avoid cross-blocking cross-all; do
   offroad-data synth out/sample_shards --behavior "$behavior" --out "out/sample_$behavior" \
     --overwrite --quiet
 done
-scene=$("${PYTHON:-python3}" -c "from offroad_data.shards import read_scenes; \
+scene=$("${PYTHON:-python3}" -c "from offroad_data.dataset.shards import read_scenes; \
 print(read_scenes('out/sample_shards').column('scene_id')[1])")
 offroad-data inspect out/sample_shards out/sample_avoid out/sample_cross-blocking \
   out/sample_cross-all --scene "$scene"

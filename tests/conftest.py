@@ -11,8 +11,8 @@ import pandas as pd
 import pytest
 from rosbags.highlevel import AnyReader
 
-from offroad_data.pointcloud import cloud_to_array
-from offroad_data.rostypes import typestore
+from offroad_data.ingest.pointcloud import cloud_to_array
+from offroad_data.ingest.rostypes import typestore
 from offroad_data.sim.config import SimConfig
 from offroad_data.sim.simulate import simulate
 

@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
+from offroad_data.dataset.scenes import CHANNELS
+from offroad_data.dataset.shards import SceneRow, write_dataset
 from offroad_data.lattice import Lattice
-from offroad_data.scenes import CHANNELS
-from offroad_data.shards import SceneRow, write_dataset
 
 LABELS = ["negative_obstacle"]
 

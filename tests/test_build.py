@@ -12,9 +12,9 @@ from click.testing import CliRunner
 from trajectory_metrics import read_tum, truth_at, umeyama
 
 from cli.data import main
+from offroad_data.dataset.shards import read_scenes
+from offroad_data.dataset.windows import grid_to_world, world_to_grid
 from offroad_data.lattice import Lattice
-from offroad_data.shards import read_scenes
-from offroad_data.windows import grid_to_world, world_to_grid
 
 
 @pytest.fixture(scope="session")

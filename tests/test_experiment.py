@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from offroad_irl.errors import OffroadIrlError
-from offroad_irl.experiment import load_study
+from offroad_irl.study import load_study
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER = REPO / "experiments" / "paper.toml"

@@ -12,9 +12,9 @@ from click.testing import CliRunner
 from irl_scenes import block_scene, true_cost, write_block_dataset
 
 from cli.irl import main as irl_cli
+from offroad_data.dataset.scenes import CHANNELS
+from offroad_data.dataset.shards import write_dataset
 from offroad_data.lattice import Lattice
-from offroad_data.scenes import CHANNELS
-from offroad_data.shards import write_dataset
 from offroad_irl.errors import OffroadIrlError
 from offroad_irl.evaluate import evaluate
 from offroad_irl.train import TrainConfig, load_checkpoint, train

@@ -7,9 +7,9 @@ import heapq
 import numpy as np
 import pytest
 
-from offroad_data.demos import distance_to_polyline, project_to_lattice
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
+from offroad_data.projection import distance_to_polyline, project_to_lattice
 
 
 def test_kinematic_lattice_follows_the_design_convention():

@@ -10,8 +10,8 @@ from click.testing import CliRunner
 
 from cli.data import main
 from conftest import SHARED
-from offroad_data.heightmap import HeightMap, HeightMapConfig
-from offroad_data.mapping import MapConfig, build_map
+from offroad_data.mapping.chain import MapConfig, build_map
+from offroad_data.mapping.heightmap import HeightMap, HeightMapConfig
 from offroad_data.sim.bagwrite import BagSink
 from offroad_data.sim.lidar import POINT_DTYPE
 
@@ -277,7 +277,7 @@ KITTI = SHARED / "data" / "kitti_hdl64"
 @pytest.mark.skipif(not KITTI.exists(), reason="../shared/data/kitti_hdl64 is not here")
 def test_real_hdl64_scans_decode_and_map_a_flat_road(tmp_path):
     """Six KITTI scans wrapped with x, y, z, intensity only (point_step 16), no time field."""
-    from offroad_data.ingest import decode_scan, messages, open_bag
+    from offroad_data.ingest.bags import decode_scan, messages, open_bag
 
     path = tmp_path / "kitti.bag"
     sink = BagSink(path, "ros1", "none")

@@ -10,8 +10,8 @@ import pandas as pd
 from scipy import ndimage
 
 from conftest import REPO
-from offroad_data.mapping import MapConfig, build_map
-from offroad_data.negobs import detect_negative_obstacles
+from offroad_data.mapping.chain import MapConfig, build_map
+from offroad_data.mapping.negobs import detect_negative_obstacles
 
 SAMPLE = REPO / "sample_data" / "sample.bag"
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from offroad_data.errors import OffroadDataError
-from offroad_data.pointcloud import cloud_to_array
+from offroad_data.ingest.pointcloud import cloud_to_array
 
 
 def _field(name, offset, datatype, count=1):

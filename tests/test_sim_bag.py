@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
-from offroad_data.rostypes import typestore
+from offroad_data.ingest.rostypes import typestore
 from offroad_data.sim.lidar import hdl64e_calibration
 
 TYPES = {

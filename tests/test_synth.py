@@ -14,9 +14,9 @@ from click.testing import CliRunner
 from scipy import ndimage
 
 from cli.data import main as data_cli
-from offroad_data.build import build_dataset
-from offroad_data.errors import OffroadDataError
-from offroad_data.experiments import (
+from offroad_data.dataset.build import build_dataset
+from offroad_data.dataset.shards import read_info, read_rows
+from offroad_data.demos.split import (
     SplitConfig,
     _overlap,
     footprint,
@@ -24,9 +24,9 @@ from offroad_data.experiments import (
     stretches,
     synth_dataset,
 )
+from offroad_data.demos.synth import SynthConfig, avoid_area, behaviour_masks, synthesize
+from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
-from offroad_data.shards import read_info, read_rows
-from offroad_data.synth import SynthConfig, avoid_area, behaviour_masks, synthesize
 
 REPO = Path(__file__).resolve().parents[1]
 LATTICE = Lattice.kinematic()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from offroad_data.windows import WindowConfig, cut_windows, grid_to_world, window_transform
+from offroad_data.dataset.windows import WindowConfig, cut_windows, grid_to_world, window_transform
 
 
 def _arc(radius=40.0, length=80.0, step=0.01):

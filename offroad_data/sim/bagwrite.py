@@ -18,7 +18,7 @@ from rosbags.rosbag1 import Writer as Writer1
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 
-from offroad_data.rostypes import typestore
+from offroad_data.ingest.rostypes import typestore
 
 POINTFIELD_FLOAT32 = 7
 POINTFIELD_UINT16 = 4

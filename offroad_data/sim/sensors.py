@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from offroad_data.geodesy import enu_to_geodetic
+from offroad_data.mapping.geodesy import enu_to_geodetic
 from offroad_data.sim.config import GnssConfig, ImuConfig
 from offroad_data.sim.vehicle import Trajectory
 

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from offroad_data.dataset.scenes import CHANNELS
+from offroad_data.dataset.shards import SceneRow, write_dataset
 from offroad_data.lattice import Lattice
-from offroad_data.scenes import CHANNELS
-from offroad_data.shards import SceneRow, write_dataset
 
 OUT = Path(__file__).resolve().parent / "scenes-v1"
 LABELS = ["negative_obstacle_truth", "positive_obstacle_truth", "road_truth"]

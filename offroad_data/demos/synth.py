@@ -44,11 +44,11 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
+from offroad_data.dataset.scenes import CHANNELS
+from offroad_data.dataset.shards import SceneRow
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
 from offroad_data.latticegraph import decode, moves, shortest_path
-from offroad_data.scenes import CHANNELS
-from offroad_data.shards import SceneRow
 
 BEHAVIORS = ("avoid", "cross-blocking", "cross-all")
 LABEL_SOURCES = ("detected", "truth")

@@ -18,7 +18,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from offroad_data.errors import OffroadDataError
-from offroad_data.poses import Extrinsic
+from offroad_data.mapping.poses import Extrinsic
 
 if sys.version_info >= (3, 11):
     import tomllib

@@ -9,10 +9,10 @@ from typing import Any
 
 import numpy as np
 
+from offroad_data.dataset.shards import INFO, SceneRow, check_output, read_info, read_rows, write_dataset
+from offroad_data.demos.synth import BEHAVIORS, LABEL_SOURCES, SynthConfig, synth_row, synthesize
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
-from offroad_data.shards import INFO, SceneRow, check_output, read_info, read_rows, write_dataset
-from offroad_data.synth import BEHAVIORS, LABEL_SOURCES, SynthConfig, synth_row, synthesize
 
 try:
     import tomllib

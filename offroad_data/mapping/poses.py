@@ -18,8 +18,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from offroad_data.errors import OffroadDataError
-from offroad_data.geodesy import geodetic_to_enu
-from offroad_data.ingest import IngestReport, stamp_ns
+from offroad_data.ingest.bags import IngestReport, stamp_ns
+from offroad_data.mapping.geodesy import geodetic_to_enu
 
 MAX_SPEED = 40.0  # m/s; a fix implying more than this since the last good one is a jump
 GAP_S = 0.25  # an IMU or GNSS gap longer than this is reported

@@ -22,16 +22,16 @@ from typing import Any
 
 import numpy as np
 
+from offroad_data.dataset.scenes import CHANNELS, Scene, SceneConfig, WindowCutter, assemble_scenes
+from offroad_data.dataset.shards import SceneRow, check_output, write_dataset
+from offroad_data.dataset.windows import cell_centers_world
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
-from offroad_data.mapping import MapConfig, build_map
-from offroad_data.negobs import detect_negative_obstacles
-from offroad_data.scenes import CHANNELS, Scene, SceneConfig, WindowCutter, assemble_scenes
-from offroad_data.shards import SceneRow, check_output, write_dataset
+from offroad_data.mapping.chain import MapConfig, build_map
+from offroad_data.mapping.negobs import detect_negative_obstacles
 from offroad_data.sim.truth import read_truth_info, truth_dir_for
-from offroad_data.windows import cell_centers_world
 
-DETECTED_LABEL = "negative_obstacle"  # from the LiDAR (offroad_data.negobs)
+DETECTED_LABEL = "negative_obstacle"  # from the LiDAR (offroad_data.mapping.negobs)
 TRUTH_LABELS = ("negative_obstacle_truth", "positive_obstacle_truth", "road_truth")
 # Scenes of each finished bag are kept here (by the bag's sha256) until the dataset is
 # written, so an interrupted build resumes where it stopped; the folder is removed at the end.

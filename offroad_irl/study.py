@@ -88,7 +88,7 @@ def _drives(study: StudyConfig) -> list[tuple[str, str, int]]:
 
 def stage_drives(doc: dict[str, Any], work: Path) -> list[Path]:
     """Simulate and build every drive not built yet; returns the datasets."""
-    from offroad_data.build import build_dataset
+    from offroad_data.dataset.build import build_dataset
     from offroad_data.sim.config import SimConfig
     from offroad_data.sim.simulate import simulate
     from offroad_data.sim.truth import truth_dir_for
@@ -116,8 +116,8 @@ def stage_drives(doc: dict[str, Any], work: Path) -> list[Path]:
 
 
 def stage_split(doc: dict[str, Any], datasets: list[Path], work: Path) -> Path:
-    from offroad_data.experiments import SplitConfig, split_experiments
-    from offroad_data.synth import SynthConfig
+    from offroad_data.demos.split import SplitConfig, split_experiments
+    from offroad_data.demos.synth import SynthConfig
 
     exp = work / "experiments"
     if (exp / "split.json").exists():

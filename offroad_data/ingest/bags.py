@@ -18,8 +18,8 @@ import numpy as np
 from rosbags.highlevel import AnyReader, AnyReaderError
 
 from offroad_data.errors import OffroadDataError
-from offroad_data.pointcloud import cloud_to_array
-from offroad_data.rostypes import typestore
+from offroad_data.ingest.pointcloud import cloud_to_array
+from offroad_data.ingest.rostypes import typestore
 
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
 NAVSATFIX = "sensor_msgs/msg/NavSatFix"

@@ -10,10 +10,10 @@ import pandas as pd
 from rosbags.highlevel import AnyReader
 from scipy.spatial.transform import Rotation, Slerp
 
-from offroad_data.baginfo import POINTCLOUD2, bag_format
 from offroad_data.errors import OffroadDataError
-from offroad_data.pointcloud import cloud_to_array
-from offroad_data.rostypes import typestore
+from offroad_data.ingest.baginfo import POINTCLOUD2, bag_format
+from offroad_data.ingest.pointcloud import cloud_to_array
+from offroad_data.ingest.rostypes import typestore
 from offroad_data.sim.truth import read_truth_info, truth_dir_for
 
 MAX_SIDE = 1400  # pixels
@@ -179,7 +179,7 @@ def scene_image(features: np.ndarray, channels: list[str], *, trajectory=None, l
 def render_dataset(folder: str | Path, png: str | Path, *, scene_id: str | None = None,
                    grid: tuple[int, int] | None = None) -> Path:
     """One scene (``scene_id``) or a contact sheet of the first rows x cols scenes."""
-    from offroad_data.shards import read_info, read_scenes
+    from offroad_data.dataset.shards import read_info, read_scenes
 
     info = read_info(Path(folder))
     table = read_scenes(Path(folder))
@@ -224,8 +224,8 @@ def render_behaviors(folders: list[str | Path], png: str | Path, scene_id: str,
                      scale: int = 6) -> Path:
     """One scene's demonstrations of every behaviour found in the datasets, on its height map:
     expert orange, avoid green, cross-blocking cyan, cross-all magenta."""
-    from offroad_data.experiments import behaviours_of
-    from offroad_data.shards import read_info
+    from offroad_data.dataset.shards import read_info
+    from offroad_data.demos.split import behaviours_of
 
     found = behaviours_of(folders, scene_id)
     folder0, base = found[0]

@@ -8,9 +8,9 @@ from typing import Any
 
 import numpy as np
 
+from offroad_data.dataset.shards import read_info, read_scenes
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
-from offroad_data.shards import read_info, read_scenes
 
 
 def dataset_summary(folder: Path) -> dict[str, Any]:
@@ -91,7 +91,7 @@ def validate_dataset(folder: Path) -> str:
 
 def behaviour_summary(folders: list[Path], scene_id: str) -> list[dict[str, Any]]:
     """One scene's demonstrations across datasets: length, steering, obstacle cells crossed."""
-    from offroad_data.experiments import behaviours_of
+    from offroad_data.demos.split import behaviours_of
 
     out = []
     for folder, row in behaviours_of(folders, scene_id):

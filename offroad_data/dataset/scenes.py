@@ -15,18 +15,18 @@ from typing import Any
 
 import numpy as np
 
-from offroad_data.demos import decimate, distance_to_polyline, project_to_lattice
-from offroad_data.errors import OffroadDataError
-from offroad_data.heightmap import HeightMap
-from offroad_data.lattice import Lattice
-from offroad_data.mapping import MapResult, ScanRecord
-from offroad_data.windows import (
+from offroad_data.dataset.windows import (
     WindowConfig,
     cell_centers_world,
     inside_run,
     window_transform,
     world_to_grid,
 )
+from offroad_data.errors import OffroadDataError
+from offroad_data.lattice import Lattice
+from offroad_data.mapping.chain import MapResult, ScanRecord
+from offroad_data.mapping.heightmap import HeightMap
+from offroad_data.projection import decimate, distance_to_polyline, project_to_lattice
 
 # Feature channels of a scene, in order. Heights are relative to the scene's z_ref; cells
 # without returns hold 0 in every channel but `observed`.

@@ -24,11 +24,8 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from offroad_data import __version__
-from offroad_data.deskew import azimuth_times, deskew
 from offroad_data.errors import OffroadDataError
-from offroad_data.extrinsics import resolve_extrinsic
-from offroad_data.heightmap import HeightMap, HeightMapConfig
-from offroad_data.ingest import (
+from offroad_data.ingest.bags import (
     IngestReport,
     decode_scan,
     find_topics,
@@ -37,8 +34,11 @@ from offroad_data.ingest import (
     open_bag,
     read_tf_static,
 )
-from offroad_data.poses import Datum, Extrinsic, PoseStream, read_gnss, read_imu, read_odometry
-from offroad_data.register import RegisterConfig, Registrar
+from offroad_data.ingest.extrinsics import resolve_extrinsic
+from offroad_data.mapping.deskew import azimuth_times, deskew
+from offroad_data.mapping.heightmap import HeightMap, HeightMapConfig
+from offroad_data.mapping.poses import Datum, Extrinsic, PoseStream, read_gnss, read_imu, read_odometry
+from offroad_data.mapping.register import RegisterConfig, Registrar
 
 MAP_FORMAT = "offroad-map"
 MAP_VERSION = 1

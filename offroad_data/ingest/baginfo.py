@@ -10,7 +10,7 @@ import numpy as np
 from rosbags.highlevel import AnyReader, AnyReaderError
 
 from offroad_data.errors import OffroadDataError
-from offroad_data.rostypes import typestore
+from offroad_data.ingest.rostypes import typestore
 
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
 
@@ -42,7 +42,7 @@ class BagInfo:
 
 def bag_format(path: Path) -> str:
     """'ros1' for a .bag file, 'ros2' for a bag folder with metadata.yaml."""
-    from offroad_data.ingest import bag_paths
+    from offroad_data.ingest.bags import bag_paths
 
     return bag_paths([path])[1]
 
