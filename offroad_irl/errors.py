@@ -1,12 +1,14 @@
-"""The one exception type of the learning package."""
+"""The exception root of the learning package, and the planner's error under it."""
 
 from __future__ import annotations
-
-from offroad_irl.planning import PlanningError
 
 
 class OffroadIrlError(Exception):
     """Bad input, configuration or checkpoint; the message names the file, scene or option."""
+
+
+class PlanningError(OffroadIrlError, ValueError):
+    """A start that cannot reach its goal, or states outside the grid; names the scene."""
 
 
 __all__ = ["OffroadIrlError", "PlanningError"]

@@ -28,14 +28,11 @@ import torch.nn.functional as F
 
 from offroad_data.lattice import Lattice
 from offroad_data.latticegraph import decode, moves, shortest_path
+from offroad_irl.errors import PlanningError
 from offroad_irl.tables import Tables, circulant, lattice_tables
 
 NEG = -1e30  # sentinel for "cannot reach the goal" inside the loops
 _UNREACHED = NEG / 2  # anything below this is the sentinel plus rounding
-
-
-class PlanningError(ValueError):
-    """A start that cannot reach its goal, or states outside the grid; names the scene."""
 
 
 def _check_cells(name: str, cells: torch.Tensor, shape: tuple[int, int], batch: int,
