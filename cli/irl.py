@@ -106,7 +106,7 @@ def eval_(run: Path, data: tuple[Path, ...], split: str, samples: int | None, de
 def plan(run: Path, data: tuple[Path, ...], scene_id: str | None, png: Path, samples: int,
          device: str) -> None:
     """Features, cost map, visitation and planned paths of one scene, side by side."""
-    from offroad_irl.evaluate import plan_figure
+    from offroad_irl.figures import plan_figure
 
     try:
         path = plan_figure(run, list(data), scene_id, png, device=device, samples=samples)

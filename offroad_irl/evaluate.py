@@ -1,4 +1,5 @@
-"""Evaluation of a trained cost function on a dataset, and the planning picture of a scene."""
+"""Evaluation of a trained cost function on a dataset, and what one scene's figure shows
+(drawn by ``offroad_irl.figures``)."""
 
 from __future__ import annotations
 
@@ -9,9 +10,10 @@ import numpy as np
 import torch
 
 from offroad_irl.data import SceneSet, load_scenes
-from offroad_irl.errors import OffroadIrlError, PlanningError
+from offroad_irl.errors import OffroadIrlError
 from offroad_irl.metrics import crosses, hausdorff, path_reward
-from offroad_irl.planning import best_path, sample_paths, state_visitation
+from offroad_irl.paths import best_path, sample_paths
+from offroad_irl.planning import state_visitation
 from offroad_irl.train import (
     TrainConfig,
     check_compatible,
@@ -52,10 +54,7 @@ def evaluate(run: str | Path, data: list[str | Path], *, split: str = "test",
     for k0 in range(0, len(scenes), cfg.batch_size):
         idx = list(range(k0, min(k0 + cfg.batch_size, len(scenes))))
         batch = make_batch(scenes, idx, lattice, dev)
-        try:
-            cost, _, log_policy = plan(net, batch, lattice, cfg)
-        except PlanningError as err:
-            raise OffroadIrlError(str(err)) from err
+        cost, _, log_policy = plan(net, batch, lattice, cfg)
         reward = (-cost).cpu().numpy()
         sampled = sample_paths(log_policy, batch.start, batch.goal, lattice, n=n,
                                max_steps=cfg.n_steps, generator=gen)
@@ -90,6 +89,7 @@ def evaluate(run: str | Path, data: list[str | Path], *, split: str = "test",
 
 
 def format_evaluation(result: dict[str, Any]) -> str:
+    """The result of ``evaluate`` as a text table: one line per scene, then the means."""
     s = result["summary"]
     cross_keys = sorted({k for r in result["scenes"] for k in r if k.startswith("crosses_")})
     head = f"{'scene':<28}{'HD cells':>10}{'HD m':>8}{'reached':>9}{'R expert':>10}{'R policy':>10}"
@@ -114,18 +114,6 @@ def format_evaluation(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _heat(values: np.ndarray, colormap: int, log: bool = False,
-          robust: bool = False) -> np.ndarray:
-    """Colours from the minimum to the maximum (``robust``: the 1st to 99th percentile)."""
-    import cv2
-
-    v = np.log1p(values) if log else values
-    lo, hi = ((float(np.percentile(v, 1)), float(np.percentile(v, 99))) if robust
-              else (float(v.min()), float(v.max())))
-    t = np.clip((v - lo) / max(hi - lo, 1e-9), 0, 1)
-    return cv2.applyColorMap((t * 255).astype(np.uint8), colormap)
-
-
 @torch.no_grad()
 def scene_products(run: str | Path, data: list[str | Path], scene_id: str | None, *,
                    device: str = "auto", samples: int = 30, seed: int = 0) -> dict[str, Any]:
@@ -137,40 +125,13 @@ def scene_products(run: str | Path, data: list[str | Path], scene_id: str | None
                               f" {', '.join(scenes.ids[:5])})")
     one: SceneSet = scenes.subset([scenes.ids.index(scene_id)])
     batch = make_batch(one, [0], lattice, dev)
-    try:
-        cost, _, log_policy = plan(net, batch, lattice, cfg)
-        mu = state_visitation(log_policy, batch.start, batch.goal, lattice, n_steps=cfg.n_steps)
-    except PlanningError as err:
-        raise OffroadIrlError(str(err)) from err
+    cost, _, log_policy = plan(net, batch, lattice, cfg)
+    mu = state_visitation(log_policy, batch.start, batch.goal, lattice, n_steps=cfg.n_steps)
     sampled = sample_paths(log_policy, batch.start, batch.goal, lattice, n=samples,
                            max_steps=cfg.n_steps, generator=torch.Generator().manual_seed(seed))[0]
     best = best_path(-cost, batch.start, batch.goal, lattice)[0]
     return {"scene": one, "scene_id": scene_id, "cost": cost[0].cpu().numpy(),
             "visitation": mu[0].cpu().numpy(), "sampled": sampled, "best": best}
-
-
-def draw_path(img: np.ndarray, path: np.ndarray, colour, thick: int, scale: int) -> None:
-    import cv2
-
-    pts = ((np.asarray(path)[:, [1, 0]] + 0.5) * scale).round().astype(np.int32)
-    cv2.polylines(img, [pts.reshape(-1, 1, 2)], False, colour, thick, cv2.LINE_AA)
-
-
-def panel_title(img: np.ndarray, text: str) -> np.ndarray:
-    import cv2
-
-    cv2.putText(img, text, (6, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1,
-                cv2.LINE_AA)
-    return img
-
-
-def heat_panel(values: np.ndarray, colormap: int, scale: int, *, log: bool = False,
-               robust: bool = False) -> np.ndarray:
-    import cv2
-
-    size = values.shape[0]
-    return cv2.resize(_heat(values, colormap, log=log, robust=robust),
-                      (size * scale, size * scale), interpolation=cv2.INTER_NEAREST)
 
 
 @torch.no_grad()
@@ -222,41 +183,3 @@ def obstacle_costs(run: str | Path, data: list[str | Path], *, split: str = "tes
     return {"scenes": len(ob_costs), "mask": source, "obstacle_cost": ob, "road_cost": rd,
             "ratio": ob / rd,
             "ratio_per_scene": float(np.mean(np.array(ob_costs) / np.array(road_costs)))}
-
-
-def plan_figure(run: str | Path, data: list[str | Path], scene_id: str | None, png: str | Path,
-                *, device: str = "auto", samples: int = 30, seed: int = 0,
-                scale: int = 4) -> Path:
-    """Features, cost map, visitation map, and sampled / planned / expert paths of a scene,
-    side by side (the paper's Fig. 7)."""
-    import cv2
-
-    from offroad_data.dataset.pictures import scene_image
-
-    got = scene_products(run, data, scene_id, device=device, samples=samples, seed=seed)
-    one, scene_id = got["scene"], got["scene_id"]
-    features = scene_image(one.features[0], one.channels, lattice_path=one.paths[0],
-                           start=one.start[0], goal=one.goal[0], labels=one.labels[0],
-                           label_names=one.label_names, resolution=one.resolution, scale=scale,
-                           title=f"{scene_id}: max height, expert")
-    c = got["cost"]
-    cost_img = panel_title(heat_panel(c, cv2.COLORMAP_INFERNO, scale, robust=True),
-                           f"cost {c.min():.1f} .. {c.max():.1f} (colours 1-99th pct)")
-    visits = got["visitation"]
-    mu_img = panel_title(heat_panel(visits, cv2.COLORMAP_JET, scale, log=True),
-                         f"visitation (log), sum {visits.sum():.0f}")
-    hmax = one.features[0][one.channels.index("max_height")]
-    paths_img = heat_panel(hmax, cv2.COLORMAP_BONE, scale)
-    for p in got["sampled"]:
-        draw_path(paths_img, p, (230, 200, 120), 1, scale)
-    draw_path(paths_img, one.paths[0], (0, 140, 255), 2, scale)
-    draw_path(paths_img, got["best"], (255, 60, 30), 2, scale)
-    hd = np.mean([hausdorff(one.paths[0], p) for p in got["sampled"]])
-    panel_title(paths_img, f"orange expert, blue planned, light {samples} samples; "
-                           f"HD {hd:.1f}")
-    sheet = np.concatenate([features, cost_img, mu_img, paths_img], axis=1)
-    png = Path(png)
-    png.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(png), sheet):
-        raise OffroadIrlError(f"cannot write picture {png}")
-    return png

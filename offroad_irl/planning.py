@@ -18,16 +18,15 @@ any lattice (the holonomic baseline has one orientation and eight shifted maps).
 
 Unreachable values use a large finite sentinel inside the loop (``-inf`` there costs two to
 three times more and risks NaN); the results carry ``-inf`` where the sentinel stands.
+Sampling paths from the policy and the path of highest reward are in ``offroad_irl.paths``.
 """
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 
 from offroad_data.lattice import Lattice
-from offroad_data.latticegraph import decode, moves, shortest_path
 from offroad_irl.errors import PlanningError
 from offroad_irl.tables import Tables, circulant, lattice_tables
 
@@ -221,18 +220,20 @@ def state_visitation(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.
         raise PlanningError(f"{_scene(k, scene_ids)}: the start state {start[k].tolist()} "
                             "cannot reach the goal (no action has a path to it)")
     t = lattice_tables(lattice)
+    # the structured push needs sources that wrap round the orientations; the general
+    # push is correct for any lattice, so every other lattice takes it
     with torch.no_grad():
-        if t.push_src is not None:
+        if t.push_src is not None and circulant(t.push_src, m) is not None:
             total = _visitation_structured(log_policy, start, goal, t, n_steps)
         else:
             total = _visitation_general(log_policy, start, goal, t, n_steps)
     return total if per_orientation else total.sum(1)
 
 
-def _visitation_structured(log_policy, start, goal, t: Tables, n_steps: int, *,
-                           views: bool = True) -> torch.Tensor:
-    """Each target orientation k takes D shifted maps, slot s of each from orientation J[s, k]:
-    per step one multiply-add per (slot, offset, orientation, cell), then D x M shifted reads."""
+def _visitation_structured(log_policy, start, goal, t: Tables, n_steps: int) -> torch.Tensor:
+    """Each target orientation k takes D shifted maps, slot s of each from orientation
+    J[s, k] = k + c[s] (mod M; a lattice whose ``circulant`` is not None): per step one
+    multiply-add per (slot, offset, orientation, cell), then D x M shifted reads."""
     b, m, n, h, w = log_policy.shape
     p = t.pad
     dev = log_policy.device
@@ -246,9 +247,7 @@ def _visitation_structured(log_policy, start, goal, t: Tables, n_steps: int, *,
     jj = src[:, None, :].expand(n_slots, n_off, m)
     ii = torch.where(act < 0, n, act)
     pol = pol[:, jj, ii]  # indexed as [b, slot, offset, orientation, row, col]
-    shift = circulant(src, m) if views else None
-    if shift is None:
-        return _structured_loop(pol, start, goal, t, n_steps, src)
+    shift = circulant(src, m)
     # Orientation wraps around: d lives in two ping-pong buffers padded by q orientations
     # on each side (copies of the far end), so slot s reads orientation k + shift[s] as a
     # view. The pushed mass is gathered instead: D'[k](s) = sum_d A[d, k](s - offset(d, k)),
@@ -284,31 +283,6 @@ def _visitation_structured(log_policy, start, goal, t: Tables, n_steps: int, *,
     return total
 
 
-def _structured_loop(pol, start, goal, t: Tables, n_steps: int, src) -> torch.Tensor:
-    """The structured push for lattices whose sources do not wrap round: gathered copies."""
-    b, n_slots, n_off, m, h, w = pol.shape
-    p = t.pad
-    bi = torch.arange(b, device=pol.device)
-    d = pol.new_zeros(b, m, h, w)
-    d[bi, start[:, 2], start[:, 0], start[:, 1]] = 1.0
-    total = d.clone()
-    acc = pol.new_empty(b, n_off, m, h, w)
-    out = pol.new_zeros(b, m, h + 2 * p, w + 2 * p)
-    inner = out[:, :, p:p + h, p:p + w]
-    for _ in range(n_steps):
-        d[bi, :, goal[:, 0], goal[:, 1]] = 0.0
-        torch.mul(pol[:, 0], d.index_select(1, src[0]).unsqueeze(1), out=acc)
-        for s in range(1, n_slots):
-            acc.addcmul_(pol[:, s], d.index_select(1, src[s]).unsqueeze(1))
-        out.zero_()
-        for dd in range(n_off):
-            for k, (dr, dc) in enumerate(t.push_offset[dd]):
-                out[:, k, p + dr:p + dr + h, p + dc:p + dc + w] += acc[:, dd, k]
-        d.copy_(inner)
-        total += d
-    return total
-
-
 def _visitation_general(log_policy, start, goal, t: Tables, n_steps: int) -> torch.Tensor:
     """Any lattice: the policy regrouped by landing (orientation, offset)."""
     b, m, n, h, w = log_policy.shape
@@ -336,108 +310,3 @@ def _visitation_general(log_policy, start, goal, t: Tables, n_steps: int) -> tor
         d = out[:, :, p:p + h, p:p + w].clone()
         total += d
     return total
-
-
-def sample_paths(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
-                 lattice: Lattice, *, n: int, max_steps: int,
-                 generator: torch.Generator | None = None) -> list[list[np.ndarray]]:
-    """``n`` lattice paths per scene drawn from the policy, each (L, 3) [row, col, orientation].
-
-    A path ends on reaching the goal cell, after ``max_steps`` actions, or in a state with no
-    allowed action. Sampling runs on the CPU with ``generator`` (a CPU generator), so the
-    same seed gives the same paths on every device.
-    """
-    pol = torch.exp(log_policy.detach().to("cpu", torch.float64))
-    b, m, na, h, w = pol.shape
-    start = torch.as_tensor(start, dtype=torch.long).cpu()
-    goal = torch.as_tensor(goal, dtype=torch.long).cpu()
-    off = torch.as_tensor(lattice.offsets)
-    nxt = torch.as_tensor(lattice.next_orientation)
-    state = start[:, None, :].expand(b, n, 3).clone()  # indexed as [b, path, (row, col, o)]
-    bi = torch.arange(b)[:, None].expand(b, n)
-    alive = ~((state[..., 0] == goal[:, None, 0]) & (state[..., 1] == goal[:, None, 1]))
-    steps = [state.clone()]
-    lengths = torch.ones(b, n, dtype=torch.long)
-    for _ in range(max_steps):
-        if not alive.any():
-            break
-        probs = pol[bi, state[..., 2], :, state[..., 0], state[..., 1]]  # (b, n, N)
-        cdf = probs.cumsum(-1)
-        total = cdf[..., -1]
-        alive &= total > 0.5  # a state with no allowed action: the path ends there
-        u = torch.rand(b, n, generator=generator, dtype=torch.float64) * total
-        a = torch.searchsorted(cdf, u.unsqueeze(-1)).squeeze(-1).clamp(max=na - 1)
-        o = state[..., 2]
-        new = torch.stack([state[..., 0] + off[o, a, 0], state[..., 1] + off[o, a, 1],
-                           nxt[o, a]], -1)
-        state = torch.where(alive.unsqueeze(-1), new, state)
-        lengths += alive.long()
-        steps.append(state.clone())
-        alive &= ~((state[..., 0] == goal[:, None, 0]) & (state[..., 1] == goal[:, None, 1]))
-    seq = torch.stack(steps, 2).numpy()  # (b, n, L, 3)
-    return [[seq[k, j, :int(lengths[k, j])].astype(np.int64) for j in range(n)]
-            for k in range(b)]
-
-
-def most_likely_path(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
-                     lattice: Lattice, *, max_steps: int = 300) -> list[np.ndarray]:
-    """The lattice path from start to goal of highest probability under the policy, per scene.
-
-    A shortest path with step cost -log pi (Dijkstra over the lattice states, scipy). For
-    the soft-optimal policy of a converged value iteration with discount 1 the product of
-    the policy telescopes to exp(R(path) - V(start)), so this is also the path of highest
-    reward. A scene whose start cannot reach its goal gets the start state alone; a path
-    longer than ``max_steps`` actions is cut there.
-    """
-    lp = log_policy.detach().to("cpu", torch.float64).numpy()
-    b, m, na, h, w = lp.shape
-    act, src, dst = moves(lattice, h, w)
-    flat = (act * h * w) + src % (h * w)  # index into the (M * N, H, W) policy
-    cost = -lp.reshape(b, -1)[:, flat]
-    return _plans(cost, src, dst, start, goal, m, h, w, max_steps)
-
-
-def _plans(cost: np.ndarray, src: np.ndarray, dst: np.ndarray, start, goal, m: int, h: int,
-           w: int, max_steps: int | None = None) -> list[np.ndarray]:
-    """Per scene the cheapest lattice path with step costs ``cost[b]`` (+inf: no move)."""
-    start = torch.as_tensor(start, dtype=torch.long).cpu().numpy()
-    goal = torch.as_tensor(goal, dtype=torch.long).cpu().numpy()
-    paths = []
-    for k in range(len(cost)):
-        ok = np.isfinite(cost[k])
-        goals = (np.arange(m) * h + goal[k, 0]) * w + goal[k, 1]
-        s0 = int((start[k, 2] * h + start[k, 0]) * w + start[k, 1])
-        got = (None if tuple(start[k, :2]) == tuple(goal[k]) else
-               shortest_path(m * h * w, src[ok], dst[ok], np.maximum(cost[k][ok], 0.0) + 1e-12,
-                             s0, goals))
-        if got is None:  # at the goal already, or it cannot reach it
-            paths.append(start[k:k + 1].astype(np.int64))
-            continue
-        path = decode(got[0], h, w)
-        paths.append(path if max_steps is None else path[:max_steps + 1])
-    return paths
-
-
-def best_path(reward: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
-              lattice: Lattice) -> list[np.ndarray]:
-    """The lattice path of highest reward from start to goal, per scene: the plan a planner
-    makes with the learned cost, and the mode of the MaxEnt distribution over paths
-    (P(path) proportional to exp R(path)). A shortest path (Dijkstra over lattice states,
-    scipy) where each step costs -R of the cell it leaves; ``reward`` (B, H, W) must be
-    negative where finite (-inf: impassable). A start that cannot reach its goal gets the
-    start state alone.
-
-    Unlike ``most_likely_path`` (the product of the policy's action probabilities) it has
-    no pull towards the grid's edges, where fewer actions are allowed and so each one is
-    likelier; with K and T shorter than needed to converge on a 100 x 100 grid that pull is
-    strong, so evaluation and figures use this path.
-    """
-    rew = reward.detach().to("cpu", torch.float64).numpy()
-    b, h, w = rew.shape
-    if np.nanmax(np.where(np.isfinite(rew), rew, -1.0)) >= 0:
-        raise PlanningError("best_path needs a negative reward (a positive cost) in every cell")
-    _, src, dst = moves(lattice, h, w)
-    cells = rew.reshape(b, -1)
-    # a step costs -R of the cell it leaves; no step enters an impassable cell
-    cost = np.where(np.isfinite(cells[:, dst % (h * w)]), -cells[:, src % (h * w)], np.inf)
-    return _plans(cost, src, dst, start, goal, lattice.n_orientations, h, w)

@@ -1,5 +1,5 @@
 """results.md of a study: Table II (Hausdorff), the Fig. 8 claims, Table III (stage times),
-training curves and scene figures."""
+and the training curves and scene figures (drawn by ``offroad_irl.figures``)."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from offroad_irl.figures import scene_figure, training_curves
 from offroad_irl.study import EXPERIMENTS
 
 PAPER_HD = {"E1": (6.8803, 4.2696), "E2": (7.2213, 4.2000), "E3": (5.1404, 4.6698),
@@ -65,73 +66,6 @@ def _hd_of(ev: dict[str, Any], name: str) -> tuple[float, int, str]:
         if flat:
             return float(np.mean([r["hd_cells"] for r in flat])), len(flat), "flat-road"
     return float(np.mean([r["hd_cells"] for r in rows])), len(rows), "all"
-
-
-def training_curves(runs: dict[str, Path], png: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    colours = {"E1": "tab:blue", "E2": "tab:green", "E3": "tab:orange", "E4": "tab:red"}
-    for key, run in runs.items():
-        name, model = key.split("-", 1)
-        path = run / "metrics.jsonl"
-        if not path.exists():
-            continue
-        recs = [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
-        step = [r["step"] for r in recs]
-        style = "-" if model == "kinematic" else ":"
-        label = f"{EXPERIMENTS[name]} ({model})"
-        for ax, k in zip(axes, ("loss", "expert_reward", "policy_reward"), strict=True):
-            ax.plot(step, [r[k] for r in recs], style, color=colours[name], lw=1.2, label=label)
-    for ax, title in zip(axes, ("loss (NLL per scene)", "expert's reward (Eq. 1)",
-                                "policy's reward (Eq. 1, 30 samples)"), strict=True):
-        ax.set_title(title, fontsize=10)
-        ax.set_xlabel("step")
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=6.5)
-    fig.tight_layout()
-    fig.savefig(png, dpi=90)
-    plt.close(fig)
-    return png
-
-
-def scene_figure(runs: dict[str, Path], data: Path, scene_id: str, png: Path,
-                 scale: int = 3) -> Path:
-    """Height map and expert path; per cost function its cost map with the planned path
-    (top) and its visitation map (bottom): the paper's Figs. 7 and 8 for one scene."""
-    import cv2
-
-    from offroad_data.dataset.pictures import scene_image
-    from offroad_irl.evaluate import draw_path, heat_panel, panel_title, scene_products
-
-    top, bottom = [], []
-    base = None
-    for name in EXPERIMENTS:
-        key = f"{name}-kinematic"
-        if key not in runs:
-            continue
-        got = scene_products(runs[key], [data], scene_id, device="cpu", samples=10)
-        one = got["scene"]
-        if base is None:
-            base = scene_image(one.features[0], one.channels, lattice_path=one.paths[0],
-                               start=one.start[0], goal=one.goal[0], labels=one.labels[0],
-                               label_names=one.label_names, resolution=one.resolution,
-                               scale=scale, title=f"{scene_id[-24:]}")
-        c = heat_panel(got["cost"], cv2.COLORMAP_INFERNO, scale, robust=True)
-        draw_path(c, got["best"], (255, 200, 0), 2, scale)
-        top.append(panel_title(c, f"{EXPERIMENTS[name]} cost {got['cost'].min():.1f}-"
-                                  f"{got['cost'].max():.1f}, planned path"))
-        bottom.append(panel_title(heat_panel(got["visitation"], cv2.COLORMAP_JET, scale,
-                                             log=True), f"{EXPERIMENTS[name]} visitation"))
-    assert base is not None
-    blank = np.zeros_like(base)
-    sheet = np.concatenate([np.concatenate([base] + top, axis=1),
-                            np.concatenate([blank] + bottom, axis=1)], axis=0)
-    cv2.imwrite(str(png), sheet, [cv2.IMWRITE_PNG_COMPRESSION, 9])
-    return png
 
 
 def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Path],

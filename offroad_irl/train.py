@@ -26,12 +26,8 @@ from offroad_irl.data import SceneSet, load_scenes
 from offroad_irl.errors import OffroadIrlError, PlanningError
 from offroad_irl.metrics import expert_visitation, hausdorff, path_reward
 from offroad_irl.model import CostNet
-from offroad_irl.planning import (
-    check_reachable,
-    sample_paths,
-    soft_value_iteration,
-    state_visitation,
-)
+from offroad_irl.paths import sample_paths
+from offroad_irl.planning import check_reachable, soft_value_iteration, state_visitation
 
 try:
     import tomllib

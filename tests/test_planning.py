@@ -7,15 +7,9 @@ import pytest
 import torch
 
 from offroad_data.lattice import Lattice
-from offroad_irl.planning import (
-    PlanningError,
-    best_path,
-    check_reachable,
-    most_likely_path,
-    sample_paths,
-    soft_value_iteration,
-    state_visitation,
-)
+from offroad_irl.errors import PlanningError
+from offroad_irl.paths import best_path, sample_paths
+from offroad_irl.planning import check_reachable, soft_value_iteration, state_visitation
 
 
 def odd_lattice() -> Lattice:
@@ -150,9 +144,28 @@ def test_every_code_path_agrees():
     tab = tables.lattice_tables(lattice)
     mu = planning._visitation_structured(lp, start, goal, tab, 30)
     mu_general = planning._visitation_general(lp, start, goal, tab, 30)
-    mu_gather = planning._visitation_structured(lp, start, goal, tab, 30, views=False)
     torch.testing.assert_close(mu, mu_general, atol=1e-12, rtol=0)
-    torch.testing.assert_close(mu_gather, mu_general, atol=1e-12, rtol=0)
+
+
+def test_structured_lattice_whose_sources_do_not_wrap_round():
+    """Each orientation turns into a fixed other one (not k + c mod M): visitation takes the
+    general push and still matches the brute force."""
+    from offroad_irl import tables
+
+    offsets = np.array([[[1, 0], [0, 1]], [[-1, 0], [1, 1]], [[0, -1], [-1, -1]]])
+    lattice = Lattice("swap", offsets, np.array([[1, 1], [0, 0], [2, 2]]), ("a", "b"))
+    tab = tables.lattice_tables(lattice)
+    assert tab.push_src is not None and tables.circulant(tab.push_src, 3) is None
+    rng = np.random.default_rng(6)
+    reward = torch.tensor(rng.uniform(-2.0, -0.5, (1, 7, 7)))
+    goal = torch.tensor([[3, 3]])
+    v, _, lp = soft_value_iteration(reward, goal, lattice, n_iter=40)
+    o, r, c = (int(x) for x in torch.nonzero(torch.isfinite(v[0]))[0])
+    start = torch.tensor([[r, c, o]])
+    mu = state_visitation(lp, start, goal, lattice, n_steps=20, per_orientation=True)
+    ref = brute_visitation(lp[0].numpy(), (r, c, o), (3, 3), lattice, 20)
+    np.testing.assert_allclose(mu[0].numpy(), ref, atol=1e-9, rtol=0)
+    assert mu.sum() > 1.0
 
 
 @pytest.mark.parametrize("name", sorted(LATTICES))
@@ -291,9 +304,8 @@ def test_sampled_paths_are_feasible_and_follow_the_policy():
         assert abs(counts.sum() - float(mu[k].sum())) < 0.1 * float(mu[k].sum())
 
 
-def test_most_likely_path_is_the_best_path():
-    """Converged, discount 1: the most likely path is the one of highest reward (Dijkstra),
-    and so is best_path, which plans on the reward directly."""
+def test_best_path_is_the_path_of_highest_reward():
+    """best_path, which plans on the reward directly, matches a brute-force Dijkstra."""
     import heapq
 
     lattice = LATTICES["kinematic"]
@@ -301,10 +313,6 @@ def test_most_likely_path_is_the_best_path():
     h, w = 9, 9
     rew = rng.uniform(-5.0, -2.5, (h, w))
     goal, start = (1, 7), (7, 1, 2)
-    _, _, lp = soft_value_iteration(torch.tensor(rew[None]), torch.tensor([goal]), lattice,
-                                    n_iter=120)
-    path = most_likely_path(lp, torch.tensor([start]), torch.tensor([goal]), lattice)[0]
-    assert lattice.is_feasible(path) and tuple(path[-1, :2]) == goal
     plan = best_path(torch.tensor(rew[None]), torch.tensor([start]), torch.tensor([goal]),
                      lattice)[0]
     assert lattice.is_feasible(plan) and tuple(plan[-1, :2]) == goal
@@ -326,8 +334,6 @@ def test_most_likely_path_is_the_best_path():
                 if nd < dist.get((r2, c2, o2), np.inf):
                     dist[(r2, c2, o2)] = nd
                     heapq.heappush(heap, (nd, (r2, c2, o2)))
-    got = -sum(rew[r, c] for r, c, _ in path[:-1])
-    assert got == pytest.approx(best, abs=1e-9)
     assert -sum(rew[r, c] for r, c, _ in plan[:-1]) == pytest.approx(best, abs=1e-9)
 
 
