@@ -1,7 +1,11 @@
 """The lattice's state graph on a grid, and shortest paths over it (scipy's Dijkstra).
 
-States are numbered (orientation * H + row) * W + col. Used by the synthesized
-demonstrations (``synth``) and by the IRL side's planned and most likely paths.
+States are numbered (orientation * H + row) * W + col. One graph serves every search of the
+toolkit: the projection of a trajectory onto the lattice (``offroad_data.projection``), the
+synthesized demonstrations (``demos.synth``) and the IRL side's planned paths
+(``offroad_irl.paths``). A lattice may have two actions that join the same pair of states
+(``Lattice`` accepts any table); the search keeps the cheaper of such parallel edges, since
+a sparse matrix built from them would add their costs.
 """
 
 from __future__ import annotations
@@ -15,38 +19,63 @@ from offroad_data.lattice import Lattice
 _MOVES: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
 
+def state_moves(lattice: Lattice, h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every move that stays on an h x w grid: (action j * N + i, source state, next state),
+    in the order (j, i, row, col)."""
+    m, n = lattice.next_orientation.shape
+    rr, cc = np.mgrid[0:h, 0:w]
+    act, src, dst = [], [], []
+    for j in range(m):
+        for i in range(n):
+            dr, dc = (int(x) for x in lattice.offsets[j, i])
+            g = int(lattice.next_orientation[j, i])
+            r2, c2 = rr + dr, cc + dc
+            ok = (r2 >= 0) & (r2 < h) & (c2 >= 0) & (c2 < w)
+            act.append(np.full(int(ok.sum()), j * n + i))
+            src.append((j * h + rr[ok]) * w + cc[ok])
+            dst.append((g * h + r2[ok]) * w + c2[ok])
+    return np.concatenate(act), np.concatenate(src), np.concatenate(dst)
+
+
 def moves(lattice: Lattice, h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every move that stays on the grid: (action j * N + i, source state, next state),
-    in the order (j, i, row, col). Cached per lattice and grid size."""
+    """``state_moves``, cached per lattice and grid size (for the scene grid searched again
+    and again; a one-off box is better built with ``state_moves``)."""
     key = (lattice.offsets.tobytes(), lattice.next_orientation.tobytes(), h, w)
     if key not in _MOVES:
-        m, n = lattice.next_orientation.shape
-        rr, cc = np.mgrid[0:h, 0:w]
-        act, src, dst = [], [], []
-        for j in range(m):
-            for i in range(n):
-                dr, dc = (int(x) for x in lattice.offsets[j, i])
-                g = int(lattice.next_orientation[j, i])
-                r2, c2 = rr + dr, cc + dc
-                ok = (r2 >= 0) & (r2 < h) & (c2 >= 0) & (c2 < w)
-                act.append(np.full(int(ok.sum()), j * n + i))
-                src.append((j * h + rr[ok]) * w + cc[ok])
-                dst.append((g * h + r2[ok]) * w + c2[ok])
-        _MOVES[key] = (np.concatenate(act), np.concatenate(src), np.concatenate(dst))
+        _MOVES[key] = state_moves(lattice, h, w)
     return _MOVES[key]
 
 
+def has_parallel_moves(lattice: Lattice) -> bool:
+    """Whether two actions of one orientation join the same pair of states."""
+    m, n = lattice.next_orientation.shape
+    unique = {(j, int(lattice.next_orientation[j, i]), *map(int, lattice.offsets[j, i]))
+              for j in range(m) for i in range(n)}
+    return len(unique) < m * n
+
+
 def shortest_path(n_states: int, src: np.ndarray, dst: np.ndarray, weight: np.ndarray,
-                  start: int, goals: np.ndarray) -> tuple[list[int], float] | None:
+                  start: int, goals: np.ndarray, *, parallel: bool = True
+                  ) -> tuple[list[int], float] | None:
     """The states from ``start`` to the nearest of ``goals`` and the path's cost, or None.
 
-    Edges (src, dst, weight >= 0); the goals absorb (no edge leaves one).
+    Edges (src, dst, weight >= 0); the goals absorb (no edge leaves one). Of parallel edges
+    (the same src and dst) the cheapest counts; ``parallel=False`` promises there are none
+    (``has_parallel_moves`` of the lattice is False) and skips that pass.
     """
     sink = n_states
     keep = ~np.isin(src, goals)
-    graph = csr_matrix((np.concatenate([weight[keep], np.full(len(goals), 1e-9)]),
-                        (np.concatenate([src[keep], goals]),
-                         np.concatenate([dst[keep], np.full(len(goals), sink)]))),
+    src, dst, weight = src[keep], dst[keep], weight[keep]
+    if parallel and len(src):
+        order = np.lexsort((weight, dst, src))
+        src, dst, weight = src[order], dst[order], weight[order]
+        first = np.ones(len(src), bool)
+        first[1:] = (src[1:] != src[:-1]) | (dst[1:] != dst[:-1])
+        src, dst, weight = src[first], dst[first], weight[first]
+    # csgraph reads an explicit 0 as no edge: the goals reach the sink at 1e-9
+    graph = csr_matrix((np.concatenate([weight, np.full(len(goals), 1e-9)]),
+                        (np.concatenate([src, goals]),
+                         np.concatenate([dst, np.full(len(goals), sink)]))),
                        shape=(n_states + 1, n_states + 1))
     dist, pred = dijkstra(graph, indices=start, return_predecessors=True)
     if not np.isfinite(dist[sink]):

@@ -6,18 +6,17 @@ cell (where it leaves, any orientation). Each step costs its length in cells plu
 ``weight`` times the squared distance (in cells) of the cell it enters from the trajectory,
 and backward steps cost ``backward_penalty`` more, so the path follows the trajectory as
 closely as the lattice allows and is always kinematically feasible. Solved exactly as a
-shortest path (Dijkstra, scipy.sparse.csgraph) over the state graph of the trajectory's
-bounding box plus a margin.
+shortest path over the lattice's state graph (``offroad_data.latticegraph``) of the
+trajectory's bounding box plus a margin.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
+from offroad_data.latticegraph import decode, has_parallel_moves, shortest_path, state_moves
 
 
 def decimate(line: np.ndarray, step: float = 0.25) -> np.ndarray:
@@ -78,56 +77,23 @@ def project_to_lattice(trajectory: np.ndarray, shape: tuple[int, int], lattice: 
     d = distance_to_polyline(np.stack([cc.ravel(), rr.ravel()], 1), decimate(traj, 0.5))
     d = d.reshape(hh, ww)
     cell_cost = weight * d * d
-    m, n = lattice.n_orientations, lattice.n_actions
     step_len = np.hypot(lattice.offsets[..., 0], lattice.offsets[..., 1])
     step_cost = step_len + np.where(lattice.backward[None, :], backward_penalty, 0.0)
-    # The state graph of the box: node (j, r, c) -> j * hh * ww + r * ww + c; one extra node,
-    # the sink, reached at no cost from the goal cell in any orientation.
-    rows, cols = np.meshgrid(np.arange(hh), np.arange(ww), indexing="ij")
-    src, dst, wgt = [], [], []
-    for j in range(m):
-        for i in range(n):
-            dr, dc = lattice.offsets[j, i]
-            g = lattice.next_orientation[j, i]
-            nr, nc = rows + dr, cols + dc
-            ok = (nr >= 0) & (nr < hh) & (nc >= 0) & (nc < ww)
-            src.append(j * hh * ww + rows[ok] * ww + cols[ok])
-            dst.append(g * hh * ww + nr[ok] * ww + nc[ok])
-            wgt.append(cell_cost[nr[ok], nc[ok]] + step_cost[j, i])
-    sink = m * hh * ww
-    gr, gc = goal_cell[0] - r0, goal_cell[1] - c0
-    goal_nodes = np.arange(m) * hh * ww + gr * ww + gc
-    src.append(goal_nodes)
-    dst.append(np.full(m, sink))
-    wgt.append(np.full(m, 1e-9))  # csgraph treats 0 as no edge
-    src_a, dst_a, wgt_a = np.concatenate(src), np.concatenate(dst), np.concatenate(wgt)
-    moves = {(j, int(lattice.next_orientation[j, i]), *map(int, lattice.offsets[j, i]))
-             for j in range(m) for i in range(n)}
-    if len(moves) < m * n:
-        # Two actions join the same pair of states: keep the cheaper (a sparse matrix sums).
-        order = np.lexsort((wgt_a, dst_a, src_a))
-        src_a, dst_a, wgt_a = src_a[order], dst_a[order], wgt_a[order]
-        first = np.ones(len(src_a), bool)
-        first[1:] = (src_a[1:] != src_a[:-1]) | (dst_a[1:] != dst_a[:-1])
-        src_a, dst_a, wgt_a = src_a[first], dst_a[first], wgt_a[first]
-    graph = csr_matrix((wgt_a, (src_a, dst_a)), shape=(sink + 1, sink + 1))
+    # The lattice's state graph of the box: a step costs its length, the backward penalty and
+    # the squared distance of the cell it enters.
+    act, src, dst = state_moves(lattice, hh, ww)
+    n = lattice.n_actions
+    wgt = cell_cost.ravel()[dst % (hh * ww)] + step_cost[act // n, act % n]
     drow, dcol = (traj[min(len(traj) - 1, 3), 1] - traj[0, 1],
                   traj[min(len(traj) - 1, 3), 0] - traj[0, 0])
     j0 = lattice.heading_orientation(drow, dcol)
-    start_node = j0 * hh * ww + (start_cell[0] - r0) * ww + (start_cell[1] - c0)
-    dist, pred = dijkstra(graph, indices=start_node, return_predecessors=True)
-    if not np.isfinite(dist[sink]):
+    start_node = (j0 * hh + start_cell[0] - r0) * ww + (start_cell[1] - c0)
+    goals = (np.arange(lattice.n_orientations) * hh + goal_cell[0] - r0) * ww + goal_cell[1] - c0
+    got = shortest_path(lattice.n_orientations * hh * ww, src, dst, wgt, start_node, goals,
+                        parallel=has_parallel_moves(lattice))
+    if got is None:
         raise OffroadDataError("no lattice path joins the trajectory's start and goal")
-    nodes = []
-    node = int(pred[sink])
-    while node != start_node:
-        nodes.append(node)
-        node = int(pred[node])
-    nodes.append(start_node)
-    nodes = np.array(nodes[::-1])
-    j, rem = np.divmod(nodes, hh * ww)
-    r, c = np.divmod(rem, ww)
-    path = np.stack([r + r0, c + c0, j], axis=1).astype(np.int64)
-    # Reaching the goal cell ends the path (the sink is entered from its first visit).
-    hit = np.flatnonzero((path[:, 0] == goal_cell[0]) & (path[:, 1] == goal_cell[1]))
-    return path[: hit[0] + 1]
+    path = decode(got[0], hh, ww)
+    # the goal absorbs: the path ends where it first reaches the goal cell
+    return path + np.array([r0, c0, 0])
+

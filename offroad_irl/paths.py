@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from offroad_data.lattice import Lattice
-from offroad_data.latticegraph import decode, moves, shortest_path
+from offroad_data.latticegraph import decode, has_parallel_moves, moves, shortest_path
 from offroad_irl.errors import PlanningError
 
 
@@ -79,11 +79,12 @@ def best_path(reward: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
     cells = rew.reshape(b, -1)
     # a step costs -R of the cell it leaves; no step enters an impassable cell
     cost = np.where(np.isfinite(cells[:, dst % (h * w)]), -cells[:, src % (h * w)], np.inf)
-    return _plans(cost, src, dst, start, goal, lattice.n_orientations, h, w)
+    return _plans(cost, src, dst, start, goal, lattice.n_orientations, h, w,
+                  parallel=has_parallel_moves(lattice))
 
 
 def _plans(cost: np.ndarray, src: np.ndarray, dst: np.ndarray, start, goal, m: int, h: int,
-           w: int) -> list[np.ndarray]:
+           w: int, *, parallel: bool = True) -> list[np.ndarray]:
     """Per scene the cheapest lattice path with step costs ``cost[b]`` (+inf: no move)."""
     start = torch.as_tensor(start, dtype=torch.long).cpu().numpy()
     goal = torch.as_tensor(goal, dtype=torch.long).cpu().numpy()
@@ -94,7 +95,7 @@ def _plans(cost: np.ndarray, src: np.ndarray, dst: np.ndarray, start, goal, m: i
         s0 = int((start[k, 2] * h + start[k, 0]) * w + start[k, 1])
         got = (None if tuple(start[k, :2]) == tuple(goal[k]) else
                shortest_path(m * h * w, src[ok], dst[ok], np.maximum(cost[k][ok], 0.0) + 1e-12,
-                             s0, goals))
+                             s0, goals, parallel=parallel))
         if got is None:  # at the goal already, or it cannot reach it
             paths.append(start[k:k + 1].astype(np.int64))
             continue

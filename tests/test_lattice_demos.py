@@ -9,6 +9,7 @@ import pytest
 
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
+from offroad_data.latticegraph import has_parallel_moves, shortest_path
 from offroad_data.projection import distance_to_polyline, project_to_lattice
 
 
@@ -94,11 +95,32 @@ def _path_cost(path, traj, lat, weight=4.0, backward_penalty=20.0):
     return cost
 
 
+def _parallel_lattice() -> Lattice:
+    """The kinematic lattice plus a seventh action that joins the same states as driving
+    straight on, but counts as backward (so it costs the backward penalty more)."""
+    k = Lattice.kinematic()
+    straight = k.action_names.index("forward_straight")
+    return Lattice("parallel", np.concatenate([k.offsets, k.offsets[:, [straight]]], 1),
+                   np.concatenate([k.next_orientation, k.next_orientation[:, [straight]]], 1),
+                   (*k.action_names, "straight_again"),
+                   backward=np.append(k.backward, True))
+
+
+def test_parallel_edges_count_at_their_cheapest():
+    assert has_parallel_moves(_parallel_lattice())
+    assert not has_parallel_moves(Lattice.kinematic())
+    assert not has_parallel_moves(Lattice.holonomic())
+    # 0 -> 1 by two parallel edges (5 and 1), 1 -> 2 by one (2): a summing graph says 8
+    src, dst, w = np.array([0, 0, 1]), np.array([1, 1, 2]), np.array([5.0, 1.0, 2.0])
+    states, cost = shortest_path(3, src, dst, w, 0, np.array([2]))
+    assert states == [0, 1, 2] and cost == pytest.approx(3.0)
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
-@pytest.mark.parametrize("kind", ["kinematic", "holonomic"])
+@pytest.mark.parametrize("kind", ["kinematic", "holonomic", "parallel"])
 def test_projection_is_the_optimal_lattice_path(seed, kind):
     rng = np.random.default_rng(seed)
-    lat = getattr(Lattice, kind)()
+    lat = _parallel_lattice() if kind == "parallel" else getattr(Lattice, kind)()
     rows = np.linspace(17.5, 0.5, 40)
     cols = 9 + rng.uniform(1, 4) * np.sin(rows / rng.uniform(3, 6) + rng.uniform(0, 3))
     traj = np.stack([cols, rows], 1)
