@@ -11,6 +11,7 @@ A calibration file (``--calib FILE``, TOML) overrides /tf_static frame by frame:
 from __future__ import annotations
 
 import sys
+from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
@@ -18,12 +19,29 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from offroad_data.errors import OffroadDataError
-from offroad_data.mapping.poses import Extrinsic
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
+
+@dataclass(frozen=True)
+class Extrinsic:
+    """Pose of a sensor frame in base_link: x_base = R x_sensor + t."""
+
+    t: np.ndarray  # (3,)
+    r: Rotation
+
+    @classmethod
+    def identity(cls) -> Extrinsic:
+        return cls(np.zeros(3), Rotation.identity())
+
+    def matrix(self) -> np.ndarray:
+        m = np.eye(4)
+        m[:3, :3] = self.r.as_matrix()
+        m[:3, 3] = self.t
+        return m
+
 
 BASE = "base_link"
 Edges = dict[str, tuple[str, np.ndarray, np.ndarray]]

@@ -10,8 +10,6 @@ scan, so a caller can read the map as it was at that moment (windows "as seen on
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -24,6 +22,7 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from offroad_data import __version__
+from offroad_data.atomic import staged
 from offroad_data.errors import OffroadDataError
 from offroad_data.ingest.bags import (
     IngestReport,
@@ -34,10 +33,17 @@ from offroad_data.ingest.bags import (
     open_bag,
     read_tf_static,
 )
-from offroad_data.ingest.extrinsics import resolve_extrinsic
+from offroad_data.ingest.extrinsics import Extrinsic, resolve_extrinsic
 from offroad_data.mapping.deskew import azimuth_times, deskew
 from offroad_data.mapping.heightmap import HeightMap, HeightMapConfig
-from offroad_data.mapping.poses import Datum, Extrinsic, PoseStream, read_gnss, read_imu, read_odometry
+from offroad_data.mapping.poses import (
+    Datum,
+    PoseStream,
+    format_tum,
+    read_gnss,
+    read_imu,
+    read_odometry,
+)
 from offroad_data.mapping.register import RegisterConfig, Registrar
 
 MAP_FORMAT = "offroad-map"
@@ -204,15 +210,10 @@ def _first_frame(reader: Any, topic: str) -> str:
 
 
 def _tum_lines(records: list[ScanRecord], attr: str) -> str:
-    lines = []
-    for r in records:
-        m = getattr(r, attr)
-        q = Rotation.from_matrix(m[:3, :3]).as_quat()
-        p = m[:3, 3]
-        lines.append(f"{r.stamp_ns // 1_000_000_000}.{r.stamp_ns % 1_000_000_000:09d} "
-                     f"{p[0]:.6f} {p[1]:.6f} {p[2]:.6f} {q[0]:.9f} {q[1]:.9f} {q[2]:.9f} "
-                     f"{q[3]:.9f}")
-    return "\n".join(lines) + "\n"
+    poses = np.array([getattr(r, attr) for r in records]).reshape(-1, 4, 4)
+    return format_tum(np.array([r.stamp_ns for r in records], np.int64), poses[:, :3, 3],
+                      Rotation.from_matrix(poses[:, :3, :3]).as_quat() if len(poses)
+                      else np.zeros((0, 4)))
 
 
 def write_map(result: MapResult, out: Path, config: MapConfig, *, sources: list[str],
@@ -223,8 +224,8 @@ def write_map(result: MapResult, out: Path, config: MapConfig, *, sources: list[
         raise OffroadDataError(f"{out} already exists; pass --overwrite to replace it")
     if not out.parent.exists():
         raise OffroadDataError(f"output folder {out.parent} does not exist")
-    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    with staged([out]) as (staging,):
+        staging.mkdir()
         recs = result.records
         (staging / "poses.tum").write_text(_tum_lines(recs, "pose"))
         (staging / "poses_gnss_imu.tum").write_text(_tum_lines(recs, "prior"))
@@ -257,11 +258,5 @@ def write_map(result: MapResult, out: Path, config: MapConfig, *, sources: list[
             "sources": sources,
         }
         (staging / "map.json").write_text(json.dumps(info, indent=2) + "\n")
-        if out.exists():
-            shutil.rmtree(out)
-        staging.rename(out)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     return out
 

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from offroad_data.mapping.poses import Extrinsic, PoseStream
+from offroad_data.ingest.extrinsics import Extrinsic
+from offroad_data.mapping.poses import PoseStream
 
 TIME_QUANTUM = 1e-4  # seconds; points within 0.1 ms share one motion (0.5 mm at 5 m/s)
 

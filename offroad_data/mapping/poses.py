@@ -19,6 +19,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from offroad_data.errors import OffroadDataError
 from offroad_data.ingest.bags import IngestReport, stamp_ns
+from offroad_data.ingest.extrinsics import Extrinsic
 from offroad_data.mapping.geodesy import geodetic_to_enu
 
 MAX_SPEED = 40.0  # m/s; a fix implying more than this since the last good one is a jump
@@ -30,24 +31,6 @@ class Datum:
     lat: float
     lon: float
     alt: float
-
-
-@dataclass(frozen=True)
-class Extrinsic:
-    """Pose of a sensor frame in base_link: x_base = R x_sensor + t."""
-
-    t: np.ndarray  # (3,)
-    r: Rotation
-
-    @classmethod
-    def identity(cls) -> Extrinsic:
-        return cls(np.zeros(3), Rotation.identity())
-
-    def matrix(self) -> np.ndarray:
-        m = np.eye(4)
-        m[:3, :3] = self.r.as_matrix()
-        m[:3, 3] = self.t
-        return m
 
 
 @dataclass(frozen=True)
@@ -239,3 +222,11 @@ def _smoothed_velocity(t_ns: np.ndarray, p: np.ndarray, window_s: float) -> np.n
         if den > 0:
             v[k] = (tt[:, None] * (p[a:b] - p[a:b].mean(0))).sum(0) / den
     return v
+
+
+def format_tum(t_ns: np.ndarray, xyz: np.ndarray, quat_xyzw: np.ndarray) -> str:
+    """Poses as TUM text (evo's format): one line ``seconds x y z qx qy qz qw`` per pose."""
+    return "".join(
+        f"{int(t) // 1_000_000_000}.{int(t) % 1_000_000_000:09d} "
+        f"{p[0]:.6f} {p[1]:.6f} {p[2]:.6f} {q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}\n"
+        for t, p, q in zip(t_ns, xyz, quat_xyzw, strict=True))

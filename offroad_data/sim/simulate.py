@@ -10,8 +10,6 @@ never leaves a half-written bag under the requested name.
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,13 +18,15 @@ import numpy as np
 from tqdm import tqdm
 
 from offroad_data import __version__
+from offroad_data.atomic import staged
 from offroad_data.errors import OffroadDataError
 from offroad_data.sim.bagwrite import BagSink
 from offroad_data.sim.config import SimConfig
 from offroad_data.sim.lidar import Hdl64e
 from offroad_data.sim.mesh import SceneCache
 from offroad_data.sim.sensors import gnss_fixes, imu_samples
-from offroad_data.sim.truth import truth_dir_for, write_truth
+from offroad_data.sim.truth import write_truth
+from offroad_data.sim.truthfile import truth_dir_for
 from offroad_data.sim.vehicle import drive
 from offroad_data.sim.world import World
 
@@ -76,16 +76,8 @@ def simulate(config: SimConfig, out: str | Path, *, overwrite: bool = False,
         raise OffroadDataError(
             f"duration {config.duration} s is shorter than one sweep ({1 / config.lidar.rotation_hz} s)"
         )
-    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        summary = _simulate_into(config, staging / out.name, staging / truth.name, progress)
-        for target in (out, truth):
-            if target.exists():
-                shutil.rmtree(target) if target.is_dir() else target.unlink()
-        (staging / out.name).rename(out)
-        (staging / truth.name).rename(truth)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+    with staged([out, truth]) as (bag_tmp, truth_tmp):
+        summary = _simulate_into(config, bag_tmp, truth_tmp, progress)
     return SimSummary(bag=out, truth=truth, wall_s=time.perf_counter() - wall0,
                       bag_bytes=_tree_size(out), **summary)
 

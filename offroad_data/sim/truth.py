@@ -1,26 +1,6 @@
 """Ground truth of a simulated drive, written beside the bag in open formats.
 
-Layout of ``<bag stem>.truth/`` (format version in ``truth.json``):
-
-    truth.json         version, frames and extrinsics, datum, grid geometry, summary, files
-    config.json        the effective simulation config
-    poses.parquet      true base_link poses at the IMU rate: t_ns, x, y, z, qx, qy, qz, qw,
-                       speed, steer, s (road arc length); world = ENU at the datum
-    poses.tum          the same poses in TUM format (seconds, x y z qx qy qz qw) for evo
-    path.parquet       the driven path every 0.25 m of travel: distance, t_ns, x, y, z, yaw
-    road.parquet       road centreline: s, x, y, heading, half_width
-    pits.parquet       negative obstacles: kind, x, y, yaw, half_length, half_width, depth,
-                       s, d, wall
-    obstacles.parquet  positive obstacles: kind, x, y, z, radius, height, crown_radius
-    gnss.parquet       per fix: t_ns, true antenna e/n/u, bias e/n/u
-    scans.parquet      per published sweep: index, stamp_ns, n_points
-    grid.npz           world grid (row 0 = north edge, col 0 = west edge, cells of
-                       `resolution` metres): terrain (float32 height incl. pits, without
-                       positive obstacles), negative_obstacles, positive_obstacles, road
-                       (uint8 masks)
-
-The grid's ``T_world_grid`` maps continuous grid coordinates (col, row, 1) to world (x, y, 1);
-cell [r, c] covers col in [c, c + 1) and row in [r, r + 1).
+The layout, the names and the readers are in ``offroad_data.sim.truthfile``.
 """
 
 from __future__ import annotations
@@ -33,20 +13,12 @@ import numpy as np
 import pandas as pd
 
 import schemas
-from offroad_data.errors import OffroadDataError
+from offroad_data.mapping.poses import format_tum
 from offroad_data.sim.mesh import TILE
 from offroad_data.sim.sensors import GnssFixes
+from offroad_data.sim.truthfile import GRID, TRUTH_FORMAT, TRUTH_VERSION
 from offroad_data.sim.vehicle import Trajectory
 from offroad_data.sim.world import World
-
-TRUTH_FORMAT = "offroad-sim-truth"
-TRUTH_VERSION = 1
-
-
-def truth_dir_for(bag: Path) -> Path:
-    """``run.bag`` -> ``run.truth``; a ROS2 bag folder ``run`` -> ``run.truth``."""
-    name = bag.name[: -len(".bag")] if bag.name.endswith(".bag") else bag.name
-    return bag.with_name(name + ".truth")
 
 
 def grid_geometry(xy: np.ndarray, margin: float, res: float) -> dict[str, Any]:
@@ -105,12 +77,7 @@ def write_truth(out: Path, *, world: World, traj: Trajectory, gnss: GnssFixes,
         "z": traj.position[:, 2], "qx": q[:, 0], "qy": q[:, 1], "qz": q[:, 2], "qw": q[:, 3],
         "speed": traj.speed, "steer": traj.steer, "s": traj.s,
     }), out / "poses.parquet")
-    with open(out / "poses.tum", "w") as f:
-        for k in range(len(t_ns)):
-            p = traj.position[k]
-            f.write(f"{t_ns[k] // 1_000_000_000}.{t_ns[k] % 1_000_000_000:09d} "
-                    f"{p[0]:.6f} {p[1]:.6f} {p[2]:.6f} "
-                    f"{q[k, 0]:.9f} {q[k, 1]:.9f} {q[k, 2]:.9f} {q[k, 3]:.9f}\n")
+    (out / "poses.tum").write_text(format_tum(t_ns, traj.position, q))
     step = np.hypot(*np.diff(traj.position[:, :2], axis=0).T)
     dist = np.concatenate([[0.0], np.cumsum(step)])
     grid_d = np.arange(0.0, dist[-1], 0.25)
@@ -148,7 +115,7 @@ def write_truth(out: Path, *, world: World, traj: Trajectory, gnss: GnssFixes,
     }), out / "gnss.parquet")
     _parquet(pd.DataFrame(scans, columns=["stamp_ns", "n_points"]).rename_axis("index")
              .reset_index(), out / "scans.parquet")
-    write_grid(world, geom, out / "grid.npz")
+    write_grid(world, geom, out / GRID)
     (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
     info = {
         "format": TRUTH_FORMAT,
@@ -171,16 +138,3 @@ def write_truth(out: Path, *, world: World, traj: Trajectory, gnss: GnssFixes,
     }
     schemas.check("sim_truth", info, str(out / "truth.json"))
     (out / "truth.json").write_text(json.dumps(info, indent=2) + "\n")
-
-
-def read_truth_info(folder: Path) -> dict[str, Any]:
-    """truth.json of a truth folder, checked against the schema."""
-    path = folder / "truth.json"
-    try:
-        info = json.loads(path.read_text())
-        schemas.check("sim_truth", info, str(path))
-    except FileNotFoundError as err:
-        raise OffroadDataError(f"no ground truth: {path} does not exist") from err
-    except (ValueError, json.JSONDecodeError) as err:
-        raise OffroadDataError(f"bad ground truth {path}: {err}") from err
-    return info

@@ -1,0 +1,96 @@
+"""Scene labels: obstacle masks detected in the LiDAR map, and the simulator's true masks.
+
+``negative_obstacle`` comes from the negative-obstacle detector on the drive's height map;
+where a bag has simulator ground truth beside it, ``negative_obstacle_truth``,
+``positive_obstacle_truth`` and ``road_truth`` are the truth's world grids read at each
+scene's cell centres, moved by the offset between the true and the estimated pose (the map
+sits where GNSS put it, a slowly drifting bias away from the truth).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from offroad_data.dataset.windows import cell_centers_world
+from offroad_data.sim.truthfile import (
+    has_truth,
+    read_truth_grids,
+    read_truth_info,
+    read_truth_poses,
+    truth_dir_for,
+)
+
+DETECTED_LABEL = "negative_obstacle"  # from the LiDAR (offroad_data.mapping.negobs)
+TRUTH_LABELS = ("negative_obstacle_truth", "positive_obstacle_truth", "road_truth")
+
+
+def truth_offset(bag: Path, result: Any):
+    """t_ns -> (dx, dy): true minus estimated base_link position, interpolated in time.
+
+    The estimated map sits where GNSS put it, a slowly drifting bias away from the truth;
+    truth labels are moved by this offset so that they land on the mapped features.
+    """
+    poses = read_truth_poses(truth_dir_for(bag))
+    t = np.array([r.stamp_ns for r in result.records], dtype=np.float64)
+    est = np.array([r.pose[:2, 3] for r in result.records])
+    tt = poses["t_ns"].to_numpy(dtype=np.float64)
+    true = np.stack([np.interp(t, tt, poses["x"]), np.interp(t, tt, poses["y"])], 1)
+    diff = true - est
+
+    def at(t_ns: float) -> np.ndarray:
+        return np.array([np.interp(t_ns, t, diff[:, 0]), np.interp(t_ns, t, diff[:, 1])])
+
+    return at
+
+
+def load_truth_grid(bag: Path) -> tuple[np.ndarray, list[np.ndarray]]:
+    """T_world_grid and the mask grids (negative, positive, road) of a bag's truth, once."""
+    folder = truth_dir_for(bag)
+    info = read_truth_info(folder)
+    g = read_truth_grids(folder)
+    grids = [g["negative_obstacles"], g["positive_obstacles"], g["road"]]
+    return np.asarray(info["grid"]["T_world_grid"]), grids
+
+
+def truth_labels(truth: tuple[np.ndarray, list[np.ndarray]], T: np.ndarray, size: int,
+                 offset: np.ndarray) -> np.ndarray:
+    """The truth masks sampled at the window's cell centres (moved by ``offset``)."""
+    tt, grids = truth
+    return np.stack([sample_mask(g, tt, T, size, offset) for g in grids])
+
+
+def truth_datum(bag: Path) -> tuple[float, float, float] | None:
+    """The simulator's datum (lat, lon, alt) of a bag with truth, else None."""
+    if not has_truth(bag):
+        return None
+    d = read_truth_info(truth_dir_for(bag))["datum"]
+    return d["lat"], d["lon"], d["alt"]
+
+
+def sample_mask(mask: np.ndarray, T_mask: np.ndarray, T: np.ndarray, size: int,
+                offset: np.ndarray | None = None) -> np.ndarray:
+    """A world-grid mask read at a window's cell centres (nearest cell), (size, size) uint8."""
+    xy = cell_centers_world(T, size)
+    if offset is not None:
+        xy = xy + offset
+    col = np.floor((xy[:, 0] - T_mask[0, 2]) / T_mask[0, 0]).astype(int)
+    row = np.floor((xy[:, 1] - T_mask[1, 2]) / T_mask[1, 1]).astype(int)
+    h, w = mask.shape
+    ok = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    out = np.zeros(size * size, np.uint8)
+    out[ok] = mask[row[ok], col[ok]]
+    return out.reshape(size, size)
+
+
+def scene_labels(T: np.ndarray, size: int, t_enter_ns: int, detected: tuple[np.ndarray, np.ndarray],
+                 truth: Any) -> np.ndarray:
+    """The label masks (L, size, size) uint8 of a scene: the detected mask, then the truth's
+    (``truth`` is ``(load_truth_grid(bag), truth_offset(bag, result))`` or None)."""
+    layers = [sample_mask(detected[0], detected[1], T, size)]
+    if truth is not None:
+        grid, offset = truth
+        layers += list(truth_labels(grid, T, size, offset(t_enter_ns)))
+    return np.stack(layers).astype(np.uint8)
