@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from offroad_data.atomic import atomic_write
 from offroad_irl.figures import scene_figure, training_curves
 from offroad_irl.study import EXPERIMENTS
 
@@ -51,7 +52,7 @@ def stage_timing(work: Path, *, quick: bool = False) -> dict[str, float]:
         out[f"{name}_rl_s"] = min(rl) / 5
         out[f"{name}_svf_s"] = min(svf) / 5
     out["threads"] = torch.get_num_threads()
-    path.write_text(json.dumps(out, indent=2) + "\n")
+    atomic_write(path, json.dumps(out, indent=2) + "\n")
     return out
 
 
@@ -68,6 +69,12 @@ def _hd_of(ev: dict[str, Any], name: str) -> tuple[float, int, str]:
     return float(np.mean([r["hd_cells"] for r in rows])), len(rows), "all"
 
 
+def _changed(cfg: Any) -> dict[str, Any]:
+    """The keys of a config that differ from their defaults (the rest are the paper's)."""
+    default = type(cfg)().to_dict()
+    return {k: v for k, v in cfg.to_dict().items() if v != default[k]}
+
+
 def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Path],
                  results: dict[str, Any], timing: dict[str, float]) -> Path:
     """Write work/results.md and work/figures/*.png."""
@@ -80,7 +87,7 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
           f"({len(study.flat_seeds)} flat-road and {len(study.negative_seeds)} "
           f"negative-obstacle drives of {study.duration:g} s at {study.scan_rate:g} sweeps/s; "
           f"obstacle masks for synth: {study.labels}; training: "
-          f"{doc.get('train', {})}).", ""]
+          f"{_changed(doc['train'])}).", ""]
     L += ["## Datasets", "", "| experiment | cost function | train scenes | test scenes |",
           "| --- | --- | --- | --- |"]
     short = []
@@ -192,5 +199,5 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
               "1st to the 99th percentile) with its planned path (highest reward), and below it its "
               "visitation map (log scale).", ""]
     md = work / "results.md"
-    md.write_text("\n".join(L) + "\n")
+    atomic_write(md, "\n".join(L) + "\n")
     return md

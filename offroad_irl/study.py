@@ -18,16 +18,16 @@ from __future__ import annotations
 import json
 import shutil
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from offroad_data.atomic import atomic_write
+from offroad_data.choices import LABEL_SOURCES
+from offroad_data.config import check_sections, from_dict, read_toml, to_dict
+from offroad_data.errors import OffroadDataError
+from offroad_irl.choices import MODELS
 from offroad_irl.errors import OffroadIrlError
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib
 
 EXPERIMENTS = {"E1": "F_onroad", "E2": "F_avoid-obs", "E3": "F_cross-obs1",
                "E4": "F_cross-obs2"}
@@ -46,6 +46,30 @@ class StudyConfig:
     min_train_scenes: int = 300  # reported against; the paper's count
     figure_scenes: int = 3
 
+    def __post_init__(self) -> None:
+        bad = [m for m in self.models if m not in MODELS]
+        if bad or not self.models:
+            raise OffroadIrlError(f"models must be some of {', '.join(MODELS)}, got "
+                                  f"{self.models}")
+        if self.labels not in LABEL_SOURCES:
+            raise OffroadIrlError(f"labels must be one of {', '.join(LABEL_SOURCES)}, got "
+                                  f"{self.labels!r}")
+        if not self.flat_seeds and not self.negative_seeds:
+            raise OffroadIrlError("flat_seeds and negative_seeds are both empty: no drive")
+        if not (self.duration > 0 and self.scan_rate > 0 and self.figure_scenes >= 0):
+            raise OffroadIrlError("duration and scan_rate must be > 0, figure_scenes >= 0")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """The ``[eval]`` section."""
+
+    samples: int = 30  # paths sampled per scene
+
+    def __post_init__(self) -> None:
+        if self.samples < 1:
+            raise OffroadIrlError(f"samples must be at least 1, got {self.samples}")
+
 
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     out = dict(base)
@@ -55,26 +79,40 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 
 def load_study(path: str | Path, quick: bool) -> dict[str, Any]:
-    """The config file with ``[quick]`` merged over it when ``quick``; sections checked."""
-    path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as err:
-        raise OffroadIrlError(f"cannot read config {path}: {err}") from err
+    """Every section of a study file, checked by the one config loader: ``study``,
+    ``split``, ``synth``, ``train`` and ``eval`` as their config records, ``simulate`` as the
+    table each drive's simulator config starts from (checked once here); ``[quick]`` merged
+    over the rest when ``quick``."""
+    from offroad_data.demos.split import SplitConfig
+    from offroad_data.demos.synth import SynthConfig
+    from offroad_data.sim.config import SimConfig
+    from offroad_irl.train import TrainConfig
+
+    doc = read_toml(path, error=OffroadIrlError)
+    check_sections(doc, str(path), error=OffroadIrlError)
     quick_part = doc.pop("quick", {})
     if quick:
+        check_sections(quick_part, f"{path} [quick]", error=OffroadIrlError)
         doc = _merge(doc, quick_part)
-    known = {"study", "simulate", "split", "synth", "train", "eval"}
-    unknown = set(doc) - known
-    if unknown:
-        raise OffroadIrlError(f"{path}: unknown section(s) {sorted(unknown)}; known: "
-                              f"{sorted(known)} and [quick]")
-    study = doc.get("study", {})
-    bad = set(study) - set(StudyConfig.__dataclass_fields__)
-    if bad:
-        raise OffroadIrlError(f"{path}: unknown study option(s) {sorted(bad)}")
-    doc["study"] = StudyConfig(**study)
-    return doc
+    sections = {"study": StudyConfig, "split": SplitConfig, "synth": SynthConfig,
+                "train": TrainConfig, "eval": EvalConfig}
+    out: dict[str, Any] = {name: from_dict(cls, doc.get(name, {}), where=str(path),
+                                           section=name, error=OffroadIrlError)
+                           for name, cls in sections.items()}
+    out["simulate"] = dict(doc.get("simulate", {}))
+    try:
+        SimConfig.from_dict(out["simulate"], where=f"{path} [simulate]")
+    except OffroadDataError as err:
+        raise OffroadIrlError(str(err)) from err
+    if "build" in doc:
+        raise OffroadIrlError(f"{path}: [build] is not used by the study (its drives are built "
+                              "with the defaults)")
+    return out
+
+
+def study_dict(doc: dict[str, Any]) -> dict[str, Any]:
+    """Plain-JSON form of a loaded study (written into study.json, compared on resume)."""
+    return {k: v if isinstance(v, dict) else to_dict(v) for k, v in doc.items()}
 
 
 def _log(msg: str) -> None:
@@ -91,7 +129,7 @@ def stage_drives(doc: dict[str, Any], work: Path) -> list[Path]:
     from offroad_data.dataset.build import build_dataset
     from offroad_data.sim.config import SimConfig
     from offroad_data.sim.simulate import simulate
-    from offroad_data.sim.truth import truth_dir_for
+    from offroad_data.sim.truthfile import truth_dir_for
 
     study: StudyConfig = doc["study"]
     out = []
@@ -101,7 +139,7 @@ def stage_drives(doc: dict[str, Any], work: Path) -> list[Path]:
         if (ds / "info.json").exists():
             continue
         _log(f"drive {name}: simulate {study.duration:g} s ({scenario}, seed {seed})")
-        cfg = SimConfig.from_dict(_merge(doc.get("simulate", {}), {
+        cfg = SimConfig.from_dict(_merge(doc["simulate"], {
             "seed": seed, "scenario": scenario, "duration": study.duration,
             "scan_rate": study.scan_rate, "format": "ros1", "compression": "none"}))
         bag = work / "bags" / f"{name}.bag"
@@ -116,15 +154,13 @@ def stage_drives(doc: dict[str, Any], work: Path) -> list[Path]:
 
 
 def stage_split(doc: dict[str, Any], datasets: list[Path], work: Path) -> Path:
-    from offroad_data.demos.split import SplitConfig, split_experiments
-    from offroad_data.demos.synth import SynthConfig
+    from offroad_data.demos.split import split_experiments
 
     exp = work / "experiments"
     if (exp / "split.json").exists():
         return exp
     _log("split into E1-E4, synthesize E3 (cross-blocking) and E4 (cross-all)")
-    rep = split_experiments(datasets, exp, split=SplitConfig(**doc.get("split", {})),
-                            synth=SynthConfig.from_dict(doc.get("synth", {})),
+    rep = split_experiments(datasets, exp, split=doc["split"], synth=doc["synth"],
                             labels=doc["study"].labels, overwrite=True)
     for name, c in rep["datasets"].items():
         _log(f"  {name}: train {c['train']}, test {c['test']}")
@@ -132,7 +168,7 @@ def stage_split(doc: dict[str, Any], datasets: list[Path], work: Path) -> Path:
 
 
 def stage_train(doc: dict[str, Any], exp: Path, work: Path) -> dict[str, Path]:
-    from offroad_irl.train import CHECKPOINT, TrainConfig, load_checkpoint, train
+    from offroad_irl.train import CHECKPOINT, load_checkpoint, train
 
     runs = {}
     for name in EXPERIMENTS:
@@ -142,7 +178,7 @@ def stage_train(doc: dict[str, Any], exp: Path, work: Path) -> dict[str, Path]:
         for model in doc["study"].models:
             run = work / "runs" / f"{name}-{model}"
             runs[f"{name}-{model}"] = run
-            cfg = TrainConfig.from_dict({**doc.get("train", {}), "model": model})
+            cfg = replace(doc["train"], model=model)
             resume = (run / CHECKPOINT).exists()
             if resume and load_checkpoint(run)["step"] >= cfg.iterations:
                 continue
@@ -163,7 +199,7 @@ def stage_eval(doc: dict[str, Any], exp: Path, runs: dict[str, Path], work: Path
     path = work / "eval.json"
     if path.exists():
         return json.loads(path.read_text())
-    samples = int(doc.get("eval", {}).get("samples", 30))
+    samples = doc["eval"].samples
     res: dict[str, Any] = {"own": {}, "shared": {}}
     def attempt(what: str, fn):
         try:
@@ -191,9 +227,7 @@ def stage_eval(doc: dict[str, Any], exp: Path, runs: dict[str, Path], work: Path
             runs[k], [exp / "E2"], split="test"))
         if ev is not None and costs is not None:
             res["shared"][key] = {"summary": ev["summary"], "costs": costs}
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(res, indent=2) + "\n")
-    tmp.replace(path)
+    atomic_write(path, json.dumps(res, indent=2) + "\n")
     return res
 
 
@@ -205,13 +239,11 @@ def run_study(config: str | Path, out: str | Path, *, quick: bool = False) -> Pa
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     stamp = out / "study.json"
-    meta = {"config": str(config), "quick": quick,
-            "doc": {k: (v if not isinstance(v, StudyConfig) else v.__dict__)
-                    for k, v in doc.items()}}
+    meta = {"config": str(config), "quick": quick, "doc": study_dict(doc)}
     if stamp.exists() and json.loads(stamp.read_text())["doc"] != meta["doc"]:
         raise OffroadIrlError(f"{out} holds a study run with another config; choose another "
                               "--out or delete it")
-    stamp.write_text(json.dumps(meta, indent=2) + "\n")
+    atomic_write(stamp, json.dumps(meta, indent=2) + "\n")
     t0 = time.perf_counter()
     datasets = stage_drives(doc, out)
     exp = stage_split(doc, datasets, out)
@@ -224,4 +256,4 @@ def run_study(config: str | Path, out: str | Path, *, quick: bool = False) -> Pa
     return md
 
 
-__all__ = ["EXPERIMENTS", "StudyConfig", "load_study", "run_study"]
+__all__ = ["EXPERIMENTS", "EvalConfig", "StudyConfig", "load_study", "run_study"]

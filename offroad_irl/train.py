@@ -12,16 +12,19 @@ from __future__ import annotations
 
 import json
 import math
-import os
-from dataclasses import asdict, dataclass, fields, replace
+import pickle  # for its error type only: checkpoints are read with weights_only=True
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from offroad_data.atomic import atomic_path, atomic_write
+from offroad_data.config import from_dict, load_section
 from offroad_data.lattice import Lattice
 from offroad_irl import __version__
+from offroad_irl.choices import DEVICES, MODELS
 from offroad_irl.data import SceneSet, load_scenes
 from offroad_irl.errors import OffroadIrlError, PlanningError
 from offroad_irl.metrics import expert_visitation, hausdorff, path_reward
@@ -29,17 +32,15 @@ from offroad_irl.model import CostNet
 from offroad_irl.paths import sample_paths
 from offroad_irl.planning import check_reachable, soft_value_iteration, state_visitation
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib
-
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.jsonl"
 CONFIG = "config.json"
 CKPT_FORMAT = "offroad-irl-checkpoint"
 CKPT_VERSION = 2  # 2: the network pads by replication
-MODELS = ("kinematic", "wulfmeier")
+# What torch.load(weights_only=True) raises on a damaged or foreign file (measured on
+# truncated, zeroed, bit-flipped and non-torch files); anything else is a bug.
+CHECKPOINT_ERRORS = (RuntimeError, OSError, EOFError, ValueError, KeyError,
+                     pickle.UnpicklingError)
 
 
 @dataclass(frozen=True)
@@ -68,46 +69,38 @@ class TrainConfig:
         for name in ("iterations", "batch_size", "n_iter", "n_steps", "hidden", "samples",
                      "eval_every", "val_scenes", "checkpoint_every"):
             if int(getattr(self, name)) < 1:
-                raise OffroadIrlError(f"train.{name} must be at least 1, got "
+                raise OffroadIrlError(f"{name} must be at least 1, got "
                                       f"{getattr(self, name)}")
         if not 0 < self.discount <= 1:
-            raise OffroadIrlError(f"train.discount must be in (0, 1], got {self.discount}")
-        if self.lr <= 0 or not 0 < self.lr_decay <= 1:
-            raise OffroadIrlError("train.lr must be > 0 and train.lr_decay in (0, 1]")
+            raise OffroadIrlError(f"discount must be in (0, 1], got {self.discount}")
+        if not self.lr > 0 or not 0 < self.lr_decay <= 1:
+            raise OffroadIrlError(f"lr must be > 0 and lr_decay in (0, 1], got {self.lr} and "
+                                  f"{self.lr_decay}")
+        if not self.init_cost > 0:
+            raise OffroadIrlError(f"init_cost must be > 0 (the cost is positive), got "
+                                  f"{self.init_cost}")
 
     def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON form (written into config.json and the checkpoint)."""
         return asdict(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], *, where: str = "config") -> TrainConfig:
-        known = {f.name: f for f in fields(cls)}
-        unknown = set(data) - set(known)
-        if unknown:
-            raise OffroadIrlError(f"{where}: unknown train option(s) {sorted(unknown)}; known: "
-                                  f"{sorted(known)}")
-        out = {}
-        for k, v in data.items():
-            default = getattr(cls(), k)
-            try:
-                out[k] = type(default)(v)
-            except (TypeError, ValueError) as err:
-                raise OffroadIrlError(f"{where}: train.{k} = {v!r} is not a "
-                                      f"{type(default).__name__}") from err
-        return cls(**out)
+        """Build from a mapping (a ``[train]`` section, a checkpoint's config), strictly."""
+        return from_dict(cls, data, where=where, section="train", error=OffroadIrlError)
 
 
 def load_train_config(path: str | Path | None, **overrides: Any) -> TrainConfig:
     """Defaults, then the file's ``[train]`` section, then the command line's options."""
-    data: dict[str, Any] = {}
-    if path is not None:
-        path = Path(path)
-        try:
-            doc = tomllib.loads(path.read_text())
-        except (OSError, tomllib.TOMLDecodeError) as err:
-            raise OffroadIrlError(f"cannot read config {path}: {err}") from err
-        data = dict(doc.get("train", {}))
-    data.update({k: v for k, v in overrides.items() if v is not None})
-    return TrainConfig.from_dict(data, where=str(path or "options"))
+    return load_section(path, "train", TrainConfig, error=OffroadIrlError, overrides=overrides)
+
+
+def resume_config(run: str | Path, iterations: int | None = None) -> TrainConfig:
+    """The config a run was trained with (its checkpoint's), to go on to ``iterations``."""
+    saved = load_checkpoint(run)["config"]
+    if iterations is not None:
+        saved = {**saved, "iterations": iterations}
+    return TrainConfig.from_dict(saved, where=f"{Path(run)} (checkpoint)")
 
 
 def planning_lattice(model: str, dataset_lattice: Lattice) -> Lattice:
@@ -121,8 +114,8 @@ def resolve_device(device: str) -> torch.device:
     if device == "cuda" and not torch.cuda.is_available():
         raise OffroadIrlError("--device cuda: no CUDA device is available (torch "
                               f"{torch.__version__})")
-    if device not in ("cpu", "cuda"):
-        raise OffroadIrlError(f"--device must be auto, cpu or cuda, got {device!r}")
+    if device not in DEVICES:
+        raise OffroadIrlError(f"--device must be one of {', '.join(DEVICES)}, got {device!r}")
     return torch.device(device)
 
 
@@ -218,9 +211,8 @@ def hausdorff_of(net: CostNet, scenes: SceneSet, lattice: Lattice, cfg: TrainCon
 
 def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
     """Write atomically: a temporary file in the same folder, then rename."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    torch.save(state, tmp)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        torch.save(state, tmp)
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
@@ -232,7 +224,7 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         raise OffroadIrlError(f"{path}: no checkpoint (train a run first)")
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises several types for a damaged or foreign file
+    except CHECKPOINT_ERRORS as err:
         raise OffroadIrlError(f"{path}: not a readable checkpoint: {err}") from err
     if not isinstance(state, dict) or state.get("format") != CKPT_FORMAT:
         raise OffroadIrlError(f"{path}: not an offroad-irl checkpoint")
@@ -332,9 +324,9 @@ def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: 
         optimizer.load_state_dict(state["optimizer"])
         step = int(state["step"])
         _truncate_metrics(out / METRICS, step)
-    (out / CONFIG).write_text(json.dumps({"train": cfg.to_dict(), "data": [str(d) for d in data],
-                                          "device": str(dev), "tool": f"offroad-irl {__version__}"},
-                                         indent=2) + "\n")
+    atomic_write(out / CONFIG, json.dumps({"train": cfg.to_dict(), "data": [str(d) for d in data],
+                                           "device": str(dev), "tool": f"offroad-irl {__version__}"},
+                                          indent=2) + "\n")
     val, val_source = _validation(scenes, cfg)
     per_epoch = math.ceil(len(train_idx) / cfg.batch_size)
 
@@ -362,7 +354,7 @@ def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: 
             try:
                 rec: dict[str, Any] = train_step(net, optimizer, batch, lattice, cfg, gen)
             except PlanningError as err:
-                raise OffroadIrlError(f"{err}; raise train.n_iter / train.n_steps") from err
+                raise PlanningError(f"{err}; raise train.n_iter / train.n_steps") from err
             step += 1
             rec = {"step": step, "epoch": epoch, "lr": optimizer.param_groups[0]["lr"], **rec}
             if step % cfg.eval_every == 0 or step == cfg.iterations:
@@ -393,6 +385,4 @@ def _truncate_metrics(path: Path, step: int) -> None:
         return
     keep = [ln for ln in path.read_text().splitlines() if ln.strip()
             and json.loads(ln)["step"] <= step]
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text("".join(ln + "\n" for ln in keep))
-    tmp.replace(path)
+    atomic_write(path, "".join(ln + "\n" for ln in keep))

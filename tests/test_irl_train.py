@@ -188,7 +188,7 @@ def test_command_line(tiny, tmp_path):
     bad.write_text("[train]\nlearning_rate = 1\n")
     res = runner.invoke(irl_cli, ["train", str(tiny), "--out", str(tmp_path / "r2"),
                                   "--config", str(bad)])
-    assert res.exit_code == 1 and "unknown train option" in res.output
+    assert res.exit_code == 1 and "bad.toml [train]: unknown key(s) learning_rate" in res.output
     res = runner.invoke(irl_cli, ["train", str(tmp_path / "missing"), "--out",
                                   str(tmp_path / "r3")])
     assert res.exit_code == 1 and "is not a dataset" in res.output

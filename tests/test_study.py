@@ -18,9 +18,9 @@ def test_paper_config_and_its_quick_profile():
     quick = load_study(PAPER, quick=True)
     assert len(full["study"].flat_seeds) + len(full["study"].negative_seeds) >= 8
     assert full["study"].models == ["kinematic", "wulfmeier"]
-    assert quick["train"]["iterations"] < full["train"]["iterations"]
+    assert quick["train"].iterations < full["train"].iterations
     assert quick["study"].duration < full["study"].duration
-    assert quick["train"]["lr"] == full["train"]["lr"]  # merged, not replaced
+    assert quick["train"].lr == full["train"].lr  # merged, not replaced
     assert quick["synth"] == full["synth"]
 
 
@@ -30,7 +30,7 @@ def test_bad_study_configs_are_refused(tmp_path):
     with pytest.raises(OffroadIrlError, match="unknown section"):
         load_study(bad, quick=False)
     bad.write_text("[study]\nduraton = 3\n")
-    with pytest.raises(OffroadIrlError, match="unknown study option"):
+    with pytest.raises(OffroadIrlError, match=r"bad.toml \[study\]: unknown key\(s\) duraton"):
         load_study(bad, quick=False)
-    with pytest.raises(OffroadIrlError, match="cannot read config"):
+    with pytest.raises(OffroadIrlError, match="missing.toml does not exist"):
         load_study(tmp_path / "missing.toml", quick=False)

@@ -22,9 +22,9 @@ from offroad_data.demos.split import (
     footprint,
     split_experiments,
     stretches,
-    synth_dataset,
 )
 from offroad_data.demos.synth import SynthConfig, avoid_area, behaviour_masks, synthesize
+from offroad_data.demos.synthio import synth_dataset
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
 
@@ -211,7 +211,7 @@ def test_synth_refusals(designed, tmp_path):
     bad.write_text("[synth]\ndetour = 3\n")
     res = CliRunner().invoke(data_cli, ["synth", str(designed), "--behavior", "avoid",
                                         "--out", str(tmp_path / "b"), "--config", str(bad)])
-    assert res.exit_code == 1 and "unknown synth option" in res.output
+    assert res.exit_code == 1 and "bad.toml [synth]: unknown key(s) detour" in res.output
     flat = synth_scenes.write(tmp_path / "flat", [synth_scenes.scene(0, None)])
     with pytest.raises(OffroadDataError, match="no scene allows cross-all"):
         synth_dataset(flat, tmp_path / "c", "cross-all")

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import pickle
 import shutil
 from collections.abc import Sequence
@@ -22,17 +21,24 @@ from typing import Any
 
 import numpy as np
 
+from offroad_data.atomic import atomic_write
+from offroad_data.config import load_section
+from offroad_data.dataset.labels import (
+    DETECTED_LABEL,
+    TRUTH_LABELS,
+    load_truth_grid,
+    scene_labels,
+    truth_datum,
+    truth_offset,
+)
 from offroad_data.dataset.scenes import CHANNELS, Scene, SceneConfig, WindowCutter, assemble_scenes
 from offroad_data.dataset.shards import SceneRow, check_output, write_dataset
-from offroad_data.dataset.windows import cell_centers_world
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
 from offroad_data.mapping.chain import MapConfig, build_map
 from offroad_data.mapping.negobs import detect_negative_obstacles
-from offroad_data.sim.truth import read_truth_info, truth_dir_for
+from offroad_data.sim.truthfile import has_truth
 
-DETECTED_LABEL = "negative_obstacle"  # from the LiDAR (offroad_data.mapping.negobs)
-TRUTH_LABELS = ("negative_obstacle_truth", "positive_obstacle_truth", "road_truth")
 # Scenes of each finished bag are kept here (by the bag's sha256) until the dataset is
 # written, so an interrupted build resumes where it stopped; the folder is removed at the end.
 CACHE = ".build-cache"
@@ -40,9 +46,33 @@ CACHE = ".build-cache"
 
 @dataclass(frozen=True)
 class BuildConfig:
+    """The ``[build]`` section: ``[build.map]`` (with ``[build.map.register]`` and
+    ``[build.map.heightmap]``), ``[build.scenes]`` (with ``[build.scenes.windows]``)."""
+
     map: MapConfig = field(default_factory=MapConfig)
     scenes: SceneConfig = field(default_factory=SceneConfig)
-    shard_size: int = 64
+    shard_size: int = 64  # scenes per Parquet shard
+
+    def __post_init__(self) -> None:
+        if self.shard_size < 1:
+            raise OffroadDataError(f"shard_size must be at least 1, got {self.shard_size}")
+
+
+def load_build_config(path: str | Path | None, *, map_mode: str | None = None,
+                      spacing: float | None = None, register: bool | None = None
+                      ) -> BuildConfig:
+    """Defaults, then the ``[build]`` section of a TOML file, then the command line's
+    ``--map``, ``--spacing`` and ``--no-register`` (None: not given)."""
+    cfg = load_section(path, "build", BuildConfig)
+    scenes = cfg.scenes
+    if map_mode is not None:
+        scenes = replace(scenes, map_mode=map_mode)
+    if spacing is not None:
+        scenes = replace(scenes, windows=replace(scenes.windows, spacing=spacing))
+    map_cfg = cfg.map
+    if register is not None:
+        map_cfg = replace(map_cfg, register=replace(map_cfg.register, enabled=register))
+    return replace(cfg, map=map_cfg, scenes=scenes)
 
 
 @dataclass
@@ -64,51 +94,6 @@ def sha256_of(path: Path) -> str:
     return h.hexdigest()
 
 
-def _truth_offset(bag: Path, result: Any):
-    """t_ns -> (dx, dy): true minus estimated base_link position, interpolated in time.
-
-    The estimated map sits where GNSS put it, a slowly drifting bias away from the truth;
-    truth labels are moved by this offset so that they land on the mapped features.
-    """
-    import pandas as pd
-
-    poses = pd.read_parquet(truth_dir_for(bag) / "poses.parquet")
-    t = np.array([r.stamp_ns for r in result.records], dtype=np.float64)
-    est = np.array([r.pose[:2, 3] for r in result.records])
-    tt = poses["t_ns"].to_numpy(dtype=np.float64)
-    true = np.stack([np.interp(t, tt, poses["x"]), np.interp(t, tt, poses["y"])], 1)
-    diff = true - est
-
-    def at(t_ns: float) -> np.ndarray:
-        return np.array([np.interp(t_ns, t, diff[:, 0]), np.interp(t_ns, t, diff[:, 1])])
-
-    return at
-
-
-def _load_truth_grid(bag: Path) -> tuple[np.ndarray, list[np.ndarray]]:
-    """T_world_grid and the mask grids (negative, positive, road) of a bag's truth, once."""
-    folder = truth_dir_for(bag)
-    info = read_truth_info(folder)
-    with np.load(folder / "grid.npz") as z:
-        grids = [z["negative_obstacles"], z["positive_obstacles"], z["road"]]
-    return np.asarray(info["grid"]["T_world_grid"]), grids
-
-
-def _truth_labels(truth: tuple[np.ndarray, list[np.ndarray]], T: np.ndarray, size: int,
-                  offset: np.ndarray) -> np.ndarray:
-    """The truth masks sampled at the window's cell centres (moved by ``offset``)."""
-    tt, grids = truth
-    return np.stack([_sample_mask(g, tt, T, size, offset) for g in grids])
-
-
-def _truth_datum(bag: Path) -> tuple[float, float, float] | None:
-    folder = truth_dir_for(bag)
-    if not (folder / "truth.json").exists():
-        return None
-    d = json.loads((folder / "truth.json").read_text())["datum"]
-    return d["lat"], d["lon"], d["alt"]
-
-
 def build_dataset(bags: Sequence[str | Path], out: str | Path, config: BuildConfig | None = None,
                   *, overwrite: bool = False, progress: bool = False,
                   jobs: int = 1) -> BuildSummary:
@@ -120,11 +105,11 @@ def build_dataset(bags: Sequence[str | Path], out: str | Path, config: BuildConf
     out = Path(out)
     lattice = Lattice.kinematic()
     summary = BuildSummary()
-    has_truth = [truth_dir_for(Path(b)).joinpath("truth.json").exists() for b in bags]
-    if any(has_truth) and not all(has_truth):
+    truth = [has_truth(Path(b)) for b in bags]
+    if any(truth) and not all(truth):
         raise OffroadDataError("some bags have simulator ground truth and some do not; build "
                                "them into separate datasets")
-    labels = [DETECTED_LABEL] + (list(TRUTH_LABELS) if has_truth and all(has_truth) else [])
+    labels = [DETECTED_LABEL] + (list(TRUTH_LABELS) if truth and all(truth) else [])
     check_output(out, overwrite)
     cache = out / CACHE
     seen: dict[str, str] = {}
@@ -179,7 +164,7 @@ def build_bag(bag: Path, digest: str, cfg: BuildConfig, labels: list[str], cache
     """Map one bag, cut and assemble its scenes, and keep them in the build cache."""
     lattice = Lattice.kinematic()
     map_cfg = cfg.map
-    datum = _truth_datum(bag)
+    datum = truth_datum(bag)
     if datum is not None and map_cfg.datum is None:
         map_cfg = replace(map_cfg, datum=datum)
     cutter = WindowCutter(cfg.scenes)
@@ -195,38 +180,15 @@ def build_bag(bag: Path, digest: str, cfg: BuildConfig, labels: list[str], cache
     grids, t_map = result.heightmap.to_grid()
     detected = (detect_negative_obstacles(grids, t_map, result.dense_trajectory(0.2)[1][:, :2]),
                 t_map)
-    truth = ((_load_truth_grid(bag), _truth_offset(bag, result))
+    truth = ((load_truth_grid(bag), truth_offset(bag, result))
              if TRUTH_LABELS[0] in labels else None)
     rows = [_row(sc, bag, stem, digest, rmse, detected, truth) for sc in scenes]
-    done = cache / f"{digest}.pkl"
-    tmp = done.with_name(f".{done.name}.tmp-{os.getpid()}")
-    tmp.write_bytes(pickle.dumps((rows, skipped)))
-    tmp.replace(done)
-
-
-def _sample_mask(mask: np.ndarray, T_mask: np.ndarray, T: np.ndarray, size: int,
-                 offset: np.ndarray | None = None) -> np.ndarray:
-    """A world-grid mask read at a window's cell centres (nearest cell), (size, size) uint8."""
-    xy = cell_centers_world(T, size)
-    if offset is not None:
-        xy = xy + offset
-    col = np.floor((xy[:, 0] - T_mask[0, 2]) / T_mask[0, 0]).astype(int)
-    row = np.floor((xy[:, 1] - T_mask[1, 2]) / T_mask[1, 1]).astype(int)
-    h, w = mask.shape
-    ok = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    out = np.zeros(size * size, np.uint8)
-    out[ok] = mask[row[ok], col[ok]]
-    return out.reshape(size, size)
+    atomic_write(cache / f"{digest}.pkl", pickle.dumps((rows, skipped)))
 
 
 def _row(sc: Scene, bag: Path, stem: str, digest: str, rmse: np.ndarray, detected: Any,
          truth: Any) -> SceneRow:
-    size = sc.features.shape[-1]
-    layers = [_sample_mask(detected[0], detected[1], sc.T_world_grid, size)]
-    if truth is not None:
-        grid, offset = truth
-        layers += list(_truth_labels(grid, sc.T_world_grid, size, offset(sc.t_enter_ns)))
-    lab = np.stack(layers).astype(np.uint8)
+    lab = scene_labels(sc.T_world_grid, sc.features.shape[-1], sc.t_enter_ns, detected, truth)
     tags = ["negative-obstacles" if lab[0].any() else "flat-road"]
     finite = rmse[np.isfinite(rmse)]
     quality = {**sc.quality,

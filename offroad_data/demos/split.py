@@ -1,135 +1,21 @@
-"""Datasets of the paper's experiments: synthesized behaviours and the E1-E4 splits."""
+"""The experiment datasets of the paper's Table I (``offroad-data split``): E1-E4 split by
+stretch of drive, E3 and E4 re-demonstrated (``demos.synthio``)."""
 
 from __future__ import annotations
 
-import hashlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from offroad_data.dataset.shards import INFO, SceneRow, check_output, read_info, read_rows, write_dataset
-from offroad_data.demos.synth import BEHAVIORS, LABEL_SOURCES, SynthConfig, synth_row, synthesize
+from offroad_data.atomic import atomic_write
+from offroad_data.config import load_section
+from offroad_data.dataset.shards import SceneRow, check_output, read_info, read_rows, write_dataset
+from offroad_data.demos.synth import SynthConfig
+from offroad_data.demos.synthio import check_labels, synth_rows
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib
-
-
-@dataclass
-class SynthSummary:
-    behavior: str
-    scenes_in: int = 0
-    kept: int = 0
-    crossing: int = 0
-    skipped: dict[str, int] = field(default_factory=dict)
-
-    def skip(self, why: str) -> None:
-        self.skipped[why] = self.skipped.get(why, 0) + 1
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"behavior": self.behavior, "scenes_in": self.scenes_in, "kept": self.kept,
-                "crossing": self.crossing, "skipped": dict(self.skipped)}
-
-
-def load_synth_config(path: str | Path | None) -> SynthConfig:
-    """Defaults, then the ``[synth]`` section of a TOML file."""
-    if path is None:
-        return SynthConfig()
-    path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as err:
-        raise OffroadDataError(f"cannot read config {path}: {err}") from err
-    return SynthConfig.from_dict(dict(doc.get("synth", {})), where=str(path))
-
-
-def _check_labels(info: dict[str, Any], labels: str, where: Path) -> None:
-    if labels not in LABEL_SOURCES:
-        raise OffroadDataError(f"--labels must be one of {', '.join(LABEL_SOURCES)}, got "
-                               f"{labels!r}")
-    need = (["negative_obstacle"] if labels == "detected" else
-            ["negative_obstacle_truth", "positive_obstacle_truth", "road_truth"])
-    missing = [n for n in need if n not in info["labels"]]
-    if missing:
-        raise OffroadDataError(f"{where}: no {', '.join(missing)} label (labels: "
-                               f"{', '.join(info['labels']) or 'none'}); "
-                               + ("build from bags with simulator ground truth for "
-                                  "--labels truth" if labels == "truth" else
-                                  "rebuild it with this toolkit"))
-
-
-def synth_rows(rows: list[SceneRow], info: dict[str, Any], behavior: str, *,
-               labels: str = "detected", cfg: SynthConfig | None = None,
-               progress: bool = False) -> tuple[list[SceneRow], SynthSummary]:
-    """The behaviour's demonstrations for the expert scenes that allow it."""
-    from tqdm import tqdm
-
-    lattice = Lattice.from_dict(info["lattice"])
-    resolution = float(info["grid"]["resolution"])
-    summary = SynthSummary(behavior)
-    out = []
-    for row in tqdm(rows, disable=not progress, unit="scene", desc=behavior):
-        summary.scenes_in += 1
-        if row.behavior != "expert":
-            summary.skip("not an expert demonstration")
-            continue
-        res = synthesize(row, info["labels"], behavior, lattice, resolution, labels=labels,
-                         cfg=cfg)
-        if res.path is None:
-            summary.skip(res.reason or "no path")
-            continue
-        if not lattice.is_feasible(res.path):  # the planner's own invariant
-            raise OffroadDataError(f"scene {row.scene_id}: the planned path is not feasible")
-        summary.kept += 1
-        summary.crossing += int(res.crosses)
-        out.append(synth_row(row, res.path, behavior, resolution))
-    return out, summary
-
-
-def _sha_of_info(folder: Path) -> str:
-    return hashlib.sha256((folder / INFO).read_bytes()).hexdigest()
-
-
-def synth_dataset(src: str | Path, dst: str | Path, behavior: str, *,
-                  labels: str = "detected", cfg: SynthConfig | None = None,
-                  overwrite: bool = False, progress: bool = False) -> SynthSummary:
-    """``offroad-data synth``: DST holds SRC's scenes re-demonstrated with ``behavior``."""
-    src, dst = Path(src), Path(dst)
-    if behavior not in BEHAVIORS:
-        raise OffroadDataError(f"--behavior must be one of {', '.join(BEHAVIORS)}")
-    info = read_info(src)
-    _check_labels(info, labels, src)
-    if dst.resolve() == src.resolve():
-        raise OffroadDataError(f"{dst}: the output must not be the source dataset")
-    check_output(dst, overwrite)
-    cfg = cfg or SynthConfig()
-    rows, summary = synth_rows(read_rows(src), info, behavior, labels=labels, cfg=cfg,
-                               progress=progress)
-    if not rows:
-        raise OffroadDataError(f"{src}: no scene allows {behavior} (skipped: "
-                               f"{summary.skipped or 'none'}); nothing written")
-    write_dataset(dst, rows, channels=info["channels"], labels=info["labels"],
-                  lattice=Lattice.from_dict(info["lattice"]),
-                  resolution=float(info["grid"]["resolution"]), overwrite=overwrite,
-                  provenance={"synth": {"source_dataset": str(src),
-                                        "source_info_sha256": _sha_of_info(src),
-                                        "behavior": behavior, "labels": labels,
-                                        "config": cfg.to_dict(), "summary": summary.to_dict()},
-                              "source_provenance": info["provenance"]})
-    return summary
-
-
-def format_synth_summary(s: SynthSummary, dst: Path) -> str:
-    lines = [f"wrote {s.kept} {s.behavior} scenes of {s.scenes_in} to {dst}"
-             + (f" ({s.crossing} cross a negative obstacle)" if s.behavior != "avoid" else "")]
-    for why, n in sorted(s.skipped.items()):
-        lines.append(f"  skipped, {why}: {n}")
-    return "\n".join(lines)
 
 
 def footprint(row: SceneRow) -> np.ndarray:
@@ -158,6 +44,14 @@ class SplitConfig:
     seed: int = 0
     test_fraction: float = 0.3  # share of the negative-obstacle scenes held out for testing
     stretch_m: float = 60.0  # metres of drive in one stretch (scene anchors 5 m apart)
+
+    def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise OffroadDataError(f"seed must be >= 0, got {self.seed}")
+        if not 0 < self.test_fraction < 1:
+            raise OffroadDataError(f"test_fraction must be in (0, 1), got {self.test_fraction}")
+        if not self.stretch_m > 0:
+            raise OffroadDataError(f"stretch_m must be > 0, got {self.stretch_m}")
 
 
 def stretches(rows: list[SceneRow], stretch_m: float) -> list[list[int]]:
@@ -200,7 +94,7 @@ def split_experiments(folders: list[str | Path], out: str | Path, *,
     info0: dict[str, Any] | None = None
     for folder in map(Path, folders):
         info = read_info(folder)
-        _check_labels(info, labels, folder)
+        check_labels(info, labels, folder)
         if info0 is None:
             info0 = info
         elif (info["channels"], info["labels"], info["grid"]) != (
@@ -290,7 +184,7 @@ def split_experiments(folders: list[str | Path], out: str | Path, *,
                       provenance={"experiment": name, "split": report,
                                   "synth_config": (synth or SynthConfig()).to_dict()})
         report["datasets"][name]["written"] = True
-    (out / "split.json").write_text(json.dumps(report, indent=2) + "\n")
+    atomic_write(out / "split.json", json.dumps(report, indent=2) + "\n")
     return report
 
 
@@ -310,36 +204,6 @@ def format_split_report(rep: dict[str, Any], out: Path) -> str:
     return "\n".join(lines)
 
 
-def load_split_config(path: str | Path | None) -> SplitConfig:
-    """Defaults, then the ``[split]`` section of a TOML file."""
-    if path is None:
-        return SplitConfig()
-    path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as err:
-        raise OffroadDataError(f"cannot read config {path}: {err}") from err
-    data = dict(doc.get("split", {}))
-    unknown = set(data) - set(SplitConfig.__dataclass_fields__)
-    if unknown:
-        raise OffroadDataError(f"{path}: unknown split option(s) {sorted(unknown)}")
-    try:
-        return SplitConfig(**{k: type(getattr(SplitConfig(), k))(v) for k, v in data.items()})
-    except (TypeError, ValueError) as err:
-        raise OffroadDataError(f"{path}: bad [split] value: {err}") from err
-
-
-def behaviours_of(folders: list[str | Path], scene_id: str) -> list[tuple[str, SceneRow]]:
-    """(folder, row) of the scene, the scene it derives from and every scene derived from
-    that one, across the datasets: one source scene's demonstrations of every behaviour."""
-    rows = [(str(f), r) for f in map(Path, folders) for r in read_rows(f)]
-    target = next((r for _, r in rows if r.scene_id == scene_id), None)
-    if target is None:
-        raise OffroadDataError(f"no scene {scene_id!r} in {', '.join(map(str, folders))}")
-    root = target.derived_from or target.scene_id
-    found: dict[str, tuple[str, SceneRow]] = {}
-    for f, r in rows:
-        if root in (r.scene_id, r.derived_from):
-            found.setdefault(r.scene_id, (f, r))
-    order = {"expert": 0, "avoid": 1, "cross-blocking": 2, "cross-all": 3}
-    return sorted(found.values(), key=lambda fr: (order.get(fr[1].behavior, 9), fr[1].scene_id))
+def load_split_config(path: str | Path | None, **options: Any) -> SplitConfig:
+    """Defaults, then the ``[split]`` section of a TOML file, then command-line options."""
+    return load_section(path, "split", SplitConfig, overrides=options)

@@ -44,14 +44,12 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
+from offroad_data.choices import SYNTH_BEHAVIORS
 from offroad_data.dataset.scenes import CHANNELS
 from offroad_data.dataset.shards import SceneRow
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
-from offroad_data.latticegraph import decode, moves, shortest_path
-
-BEHAVIORS = ("avoid", "cross-blocking", "cross-all")
-LABEL_SOURCES = ("detected", "truth")
+from offroad_data.latticegraph import decode, has_parallel_moves, moves, shortest_path
 
 
 @dataclass(frozen=True)
@@ -72,27 +70,14 @@ class SynthConfig:
     turn_cost: float = 0.4  # metres of travel one steering action is worth
     backward_cost: float = 20.0
 
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+    def __post_init__(self) -> None:
+        for name, value in asdict(self).items():
+            if value < 0:
+                raise OffroadDataError(f"{name} must not be negative, got {value!r}")
 
-    @classmethod
-    def from_dict(cls, data: dict[str, Any], *, where: str = "config") -> SynthConfig:
-        known = set(cls.__dataclass_fields__)
-        unknown = set(data) - known
-        if unknown:
-            raise OffroadDataError(f"{where}: unknown synth option(s) {sorted(unknown)}; "
-                                   f"known: {sorted(known)}")
-        out = {}
-        for k, v in data.items():
-            default = getattr(cls(), k)
-            try:
-                out[k] = type(default)(v)
-            except (TypeError, ValueError) as err:
-                raise OffroadDataError(f"{where}: synth.{k} = {v!r} is not a "
-                                       f"{type(default).__name__}") from err
-            if out[k] < 0:
-                raise OffroadDataError(f"{where}: synth.{k} must not be negative")
-        return replace(cls(), **out)
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON form (written into a synthesized dataset's provenance)."""
+        return asdict(self)
 
 
 @dataclass(frozen=True)
@@ -240,16 +225,12 @@ def plan_path(cost: np.ndarray, start: tuple[int, int, int], goal: tuple[int, in
     if stages and stages[0][start[0], start[1]]:
         s0 += per_stage  # the start already lies in the first stage's mask
     got = shortest_path(n_st * per_stage, np.concatenate(src_all), np.concatenate(dst_all),
-                        np.tile(weight, n_st), s0, goals)
+                        np.tile(weight, n_st), s0, goals,
+                        parallel=has_parallel_moves(lattice))
     if got is None:
         return None
     states, total = got
     return decode(np.array(states) % per_stage, h, w), total
-
-
-def path_length_m(path: np.ndarray, resolution: float) -> float:
-    d = np.diff(path[:, :2], axis=0)
-    return float(np.hypot(d[:, 0], d[:, 1]).sum() * resolution)
 
 
 @dataclass(frozen=True)
@@ -265,8 +246,8 @@ def synthesize(row: SceneRow, names: list[str], behavior: str, lattice: Lattice,
                cfg: SynthConfig | None = None) -> SynthResult:
     """The demonstration of ``behavior`` for one scene, or the reason it cannot be made."""
     cfg = cfg or SynthConfig()
-    if behavior not in BEHAVIORS:
-        raise OffroadDataError(f"behaviour must be one of {', '.join(BEHAVIORS)}, got "
+    if behavior not in SYNTH_BEHAVIORS:
+        raise OffroadDataError(f"behaviour must be one of {', '.join(SYNTH_BEHAVIORS)}, got "
                                f"{behavior!r}")
     masks = behaviour_masks(row, names, resolution, labels, cfg)
     if not masks.negative.any():

@@ -1,28 +1,25 @@
 """Configuration of a simulated drive: one frozen section per part, defaults in code.
 
-A config file is TOML with the section names below (``[road]``, ``[lidar]``, ...); any key left
-out keeps its default, an unknown key is an error. The effective config is written next to
-every output (``<bag>.truth/config.json``).
+A config file is TOML with the section names below (``[road]``, ``[lidar]``, ...), read by the
+toolkit's one config loader (``offroad_data.config``): any key left out keeps its default, an
+unknown key or a value of the wrong type is an error naming the file, section and key. The
+effective config is written next to every output (``<bag>.truth/config.json``).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from offroad_data.config import from_dict, read_toml, to_dict
 from offroad_data.errors import OffroadDataError
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 SCENARIOS = ("flat-road", "negative-obstacles", "mixed")
 FORMATS = ("ros1", "ros2")
+COMPRESSIONS = {"ros1": ("none", "lz4", "bz2"), "ros2": ("none", "zstd")}  # by format
+STORAGES = ("sqlite3", "mcap")  # ROS2 storage plugins
 
 
 @dataclass(frozen=True)
@@ -182,12 +179,12 @@ class SimConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON form of the config."""
-        return json.loads(json.dumps(dataclasses.asdict(self)))
+        return to_dict(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], *, where: str = "config") -> SimConfig:
         """Build from a nested mapping; unknown keys and wrong types raise OffroadDataError."""
-        return _build(cls, data, where)
+        return from_dict(cls, data, where=where)
 
     def replace(self, **changes: Any) -> SimConfig:
         """A copy with top-level fields changed (validated again)."""
@@ -195,66 +192,20 @@ class SimConfig:
 
 
 def load_config(path: str | Path | None) -> SimConfig:
-    """Read a TOML config file (or return the defaults for None)."""
+    """Read a simulator TOML file (its sections at the top), or the defaults for None."""
     if path is None:
         return SimConfig()
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError as err:
-        raise OffroadDataError(f"config file {path} does not exist") from err
-    except tomllib.TOMLDecodeError as err:
-        raise OffroadDataError(f"config file {path} is not valid TOML: {err}") from err
-    return SimConfig.from_dict(data, where=str(path))
+    return SimConfig.from_dict(read_toml(path), where=str(path))
 
 
-def _build(cls: type, data: dict[str, Any], where: str) -> Any:
-    if not isinstance(data, dict):
-        raise OffroadDataError(f"{where}: expected a table, got {data!r}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise OffroadDataError(
-            f"{where}: unknown key(s) {', '.join(unknown)}; known: {', '.join(fields)}"
-        )
-    defaults = cls()
-    kwargs: dict[str, Any] = {}
-    for name, value in data.items():
-        default = getattr(defaults, name)
-        if dataclasses.is_dataclass(default):
-            kwargs[name] = _build(type(default), value, f"{where} [{name}]")
-        else:
-            kwargs[name] = _coerce(value, default, f"{where}: {name}")
-    try:
-        return cls(**kwargs)
-    except OffroadDataError:
-        raise
-    except (TypeError, ValueError) as err:
-        raise OffroadDataError(f"{where}: {err}") from err
-
-
-def _coerce(value: Any, default: Any, where: str) -> Any:
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise OffroadDataError(f"{where} must be true or false, got {value!r}")
-        return value
-    if isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise OffroadDataError(f"{where} must be an integer, got {value!r}")
-        return value
-    if isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise OffroadDataError(f"{where} must be a number, got {value!r}")
-        return float(value)
-    if isinstance(default, str):
-        if not isinstance(value, str):
-            raise OffroadDataError(f"{where} must be a string, got {value!r}")
-        return value
-    if isinstance(default, tuple):
-        if not isinstance(value, (list, tuple)) or len(value) != len(default):
-            raise OffroadDataError(f"{where} must be a list of {len(default)} numbers, got {value!r}")
-        return tuple(_coerce(v, d, where) for v, d in zip(value, default, strict=True))
-    return value
+def with_options(config: SimConfig, **options: Any) -> SimConfig:
+    """The config with command-line options (None: not given) on top; a ROS2 bag asked for
+    without a compression gets zstd where the config's is a ROS1 one."""
+    changes = {k: v for k, v in options.items() if v is not None}
+    if (changes.get("format") == "ros2" and "compression" not in changes
+            and config.compression in ("lz4", "bz2")):
+        changes["compression"] = "zstd"
+    return config.replace(**changes)
 
 
 def _positive(where: str, **values: float) -> None:
@@ -268,13 +219,13 @@ def _check(c: SimConfig) -> None:
         raise OffroadDataError(f"scenario must be one of {', '.join(SCENARIOS)}, got {c.scenario!r}")
     if c.format not in FORMATS:
         raise OffroadDataError(f"format must be one of {', '.join(FORMATS)}, got {c.format!r}")
-    allowed = {"ros1": ("none", "lz4", "bz2"), "ros2": ("none", "zstd")}[c.format]
+    allowed = COMPRESSIONS[c.format]
     if c.compression not in allowed:
         raise OffroadDataError(
             f"compression {c.compression!r} does not fit format {c.format}: use {', '.join(allowed)}"
         )
-    if c.storage not in ("sqlite3", "mcap"):
-        raise OffroadDataError(f"storage must be sqlite3 or mcap, got {c.storage!r}")
+    if c.storage not in STORAGES:
+        raise OffroadDataError(f"storage must be one of {', '.join(STORAGES)}, got {c.storage!r}")
     if not 0 < c.duration <= 3600:
         raise OffroadDataError(f"duration must be in (0, 3600] seconds, got {c.duration!r}")
     if not 0 < c.scan_rate <= c.lidar.rotation_hz:
