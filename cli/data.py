@@ -1,19 +1,20 @@
-"""``offroad-data``: simulate drives, inspect bags (and, later, build and inspect datasets)."""
+"""``offroad-data``: simulate drives, map and build bags into scene datasets, synthesize and
+split them, inspect and draw bags and datasets. Each command parses its options, calls one
+library function and turns the package's error into ``ERROR: ...`` and exit code 1."""
 
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import click
 
+from cli.common import config_option, fail, labels_option, overwrite_option, quiet_option
 from offroad_data import OffroadDataError, __version__
+from offroad_data.choices import MAP_MODES, SYNTH_BEHAVIORS
+from offroad_data.sim.config import COMPRESSIONS, FORMATS, SCENARIOS, STORAGES
 
-
-def _fail(err: Exception) -> None:
-    click.echo(f"ERROR: {err}", err=True)
-    sys.exit(1)
+ALL_COMPRESSIONS = sorted({c for cs in COMPRESSIONS.values() for c in cs})
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -26,41 +27,34 @@ def main() -> None:
 @click.option("--out", "out", required=True, type=click.Path(path_type=Path),
               help="Bag to write: a .bag file (ros1) or a bag folder (ros2).")
 @click.option("--seed", type=click.IntRange(min=0), default=None, help="World and noise seed.")
-@click.option("--scenario", type=click.Choice(["flat-road", "negative-obstacles", "mixed"]),
+@click.option("--scenario", type=click.Choice(SCENARIOS),
               default=None, help="Road without pits, with pits, or alternating stretches.")
 @click.option("--duration", type=float, default=None, help="Seconds of driving.")
-@click.option("--format", "fmt", type=click.Choice(["ros1", "ros2"]), default=None,
+@click.option("--format", "fmt", type=click.Choice(FORMATS), default=None,
               help="ROS1 .bag or ROS2 bag folder (sqlite3).")
 @click.option("--scan-rate", type=float, default=None,
               help="Published LiDAR sweeps per second (at most the 10 Hz rotation rate).")
-@click.option("--compression", type=click.Choice(["none", "lz4", "bz2", "zstd"]), default=None,
+@click.option("--compression", type=click.Choice(ALL_COMPRESSIONS), default=None,
               help="Chunk compression: lz4 or bz2 for ros1, zstd for ros2.")
-@click.option("--storage", type=click.Choice(["sqlite3", "mcap"]), default=None,
+@click.option("--storage", type=click.Choice(STORAGES), default=None,
               help="ROS2 storage plugin (default sqlite3).")
-@click.option("--config", "config_file", type=click.Path(path_type=Path), default=None,
-              help="TOML file with [terrain], [road], [lidar], ... sections.")
-@click.option("--overwrite", is_flag=True, help="Replace an existing bag and truth folder.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@config_option("[terrain], [road], [lidar], ... sections")
+@overwrite_option("an existing bag and truth folder")
+@quiet_option
 def simulate(out: Path, seed: int | None, scenario: str | None, duration: float | None,
              fmt: str | None, scan_rate: float | None, compression: str | None,
              storage: str | None, config_file: Path | None, overwrite: bool, quiet: bool) -> None:
     """Simulate an off-road drive: a bag with HDL-64E clouds, GNSS, IMU, and ground truth."""
-    from offroad_data.sim.config import load_config
+    from offroad_data.sim.config import load_config, with_options
     from offroad_data.sim.simulate import simulate as run
 
     try:
-        config = load_config(config_file)
-        changes = {k: v for k, v in (("seed", seed), ("scenario", scenario),
-                                     ("duration", duration), ("scan_rate", scan_rate),
-                                     ("format", fmt), ("storage", storage)) if v is not None}
-        if fmt == "ros2" and compression is None and config.compression in ("lz4", "bz2"):
-            changes["compression"] = "zstd"
-        if compression is not None:
-            changes["compression"] = compression
-        config = config.replace(**changes)
+        config = with_options(load_config(config_file), seed=seed, scenario=scenario,
+                              duration=duration, scan_rate=scan_rate, format=fmt,
+                              storage=storage, compression=compression)
         summary = run(config, out, overwrite=overwrite, progress=not quiet)
     except OffroadDataError as err:
-        _fail(err)
+        fail(err)
     click.echo(
         f"wrote {summary.bag} ({summary.bag_bytes / 1e6:.1f} MB): {summary.scans} scans, "
         f"{summary.points} points, {summary.gnss} GNSS fixes, {summary.imu} IMU samples, "
@@ -93,8 +87,8 @@ def _datum(value: str | None) -> tuple[float, float, float] | None:
 @click.option("--datum", default=None, help="LAT,LON,ALT of the world origin (default: first fix).")
 @click.option("--no-register", is_flag=True, help="Keep the GNSS/IMU poses (no ICP).")
 @click.option("--no-deskew", is_flag=True, help="Use the clouds as they are (no motion correction).")
-@click.option("--overwrite", is_flag=True, help="Replace an existing output folder.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@overwrite_option("an existing output folder")
+@quiet_option
 def map_command(bags: tuple[Path, ...], out: Path, lidar_topic: str | None,
                 gnss_topic: str | None, imu_topic: str | None, odom_topic: str | None,
                 calib: Path | None, datum: str | None, no_register: bool, no_deskew: bool,
@@ -113,7 +107,7 @@ def map_command(bags: tuple[Path, ...], out: Path, lidar_topic: str | None,
         result = build_map(list(bags), config, progress=not quiet)
         write_map(result, out, config, sources=[str(b) for b in bags], overwrite=overwrite)
     except OffroadDataError as err:
-        _fail(err)
+        fail(err)
     recs = result.records
     used = sum(r.used_icp for r in recs)
     click.echo(f"mapped {len(recs)} scans ({used} refined by ICP) of {result.bag_seconds:.1f} s "
@@ -126,44 +120,31 @@ def map_command(bags: tuple[Path, ...], out: Path, lidar_topic: str | None,
 @click.option("--bag", "bags", required=True, multiple=True, type=click.Path(path_type=Path),
               help="A ROS1 .bag or a ROS2 bag folder; repeat for several drives.")
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="Dataset folder.")
-@click.option("--map", "map_mode", type=click.Choice(["online", "full"]), default="online",
-              help="Window content as seen on entering (online) or from the whole drive.")
-@click.option("--spacing", type=click.FloatRange(min=0.5), default=5.0,
-              help="Metres of travel between windows.")
+@click.option("--map", "map_mode", type=click.Choice(MAP_MODES), default=None,
+              help="Window content as seen on entering (online, the default) or from the whole "
+                   "drive.")
+@click.option("--spacing", type=click.FloatRange(min=0.5), default=None,
+              help="Metres of travel between windows (default 5).")
+@config_option("a [build] section (see docs/dataset.md)")
 @click.option("--no-register", is_flag=True, help="Keep the GNSS/IMU poses (no ICP).")
 @click.option("--jobs", type=click.IntRange(min=1), default=1,
               help="Bags mapped at once, in separate processes.")
-@click.option("--overwrite", is_flag=True, help="Replace an existing dataset.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
-def build(bags: tuple[Path, ...], out: Path, map_mode: str, spacing: float, no_register: bool,
-          jobs: int, overwrite: bool, quiet: bool) -> None:
+@overwrite_option("an existing dataset")
+@quiet_option
+def build(bags: tuple[Path, ...], out: Path, map_mode: str | None, spacing: float | None,
+          config_file: Path | None, no_register: bool, jobs: int, overwrite: bool,
+          quiet: bool) -> None:
     """Scene windows with the expert's demonstrations, as Parquet shards."""
-    import glob
+    from offroad_data.dataset.build import build_dataset, load_build_config
+    from offroad_data.ingest.bags import expand_bags
 
-    from offroad_data.dataset.build import BuildConfig, build_dataset
-    from offroad_data.dataset.scenes import SceneConfig
-    from offroad_data.dataset.windows import WindowConfig
-    from offroad_data.mapping.chain import MapConfig
-    from offroad_data.mapping.register import RegisterConfig
-
-    expanded: list[Path] = []
-    for b in bags:  # a quoted glob ('runs/*.bag') as well as plain paths
-        if any(ch in str(b) for ch in "*?[") and not b.exists():
-            hits = sorted(glob.glob(str(b)))
-            if not hits:
-                _fail(OffroadDataError(f"--bag {b}: no bag matches"))
-            expanded += [Path(h) for h in hits]
-        else:
-            expanded.append(b)
-    bags = tuple(expanded)
-    cfg = BuildConfig(map=MapConfig(register=RegisterConfig(enabled=not no_register)),
-                      scenes=SceneConfig(windows=WindowConfig(spacing=spacing),
-                                         map_mode=map_mode))
     try:
-        summary = build_dataset(list(bags), out, cfg, overwrite=overwrite, progress=not quiet,
-                                jobs=jobs)
+        cfg = load_build_config(config_file, map_mode=map_mode, spacing=spacing,
+                                register=False if no_register else None)
+        summary = build_dataset(expand_bags(bags), out, cfg, overwrite=overwrite,
+                                progress=not quiet, jobs=jobs)
     except OffroadDataError as err:
-        _fail(err)
+        fail(err)
     tags = ", ".join(f"{k} {v}" for k, v in sorted(summary.by_tag.items())) or "none"
     click.echo(f"wrote {summary.scenes} scenes from {len(summary.bags)} bag(s) to {out} "
                f"(tags: {tags})")
@@ -180,34 +161,31 @@ def validate(folder: Path) -> None:
     try:
         report = validate_dataset(folder)
     except OffroadDataError as err:
-        _fail(err)
+        fail(err)
     click.echo(report)
 
 
 @main.command()
 @click.argument("src", type=click.Path(path_type=Path))
-@click.option("--behavior", required=True, type=click.Choice(["avoid", "cross-blocking",
-                                                                "cross-all"]),
+@click.option("--behavior", required=True, type=click.Choice(SYNTH_BEHAVIORS),
               help="The demonstration to synthesize (see docs/dataset.md).")
 @click.option("--out", "dst", required=True, type=click.Path(path_type=Path),
               help="Dataset folder to write (SRC is never modified).")
-@click.option("--labels", type=click.Choice(["detected", "truth"]), default="detected",
-              show_default=True, help="Obstacle masks: detected, or the simulator's truth.")
-@click.option("--config", "config_file", type=click.Path(path_type=Path), default=None,
-              help="TOML file with a [synth] section.")
-@click.option("--overwrite", is_flag=True, help="Replace a dataset already in --out.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@labels_option("of the behaviour")
+@config_option("a [synth] section")
+@overwrite_option("a dataset already in --out")
+@quiet_option
 def synth(src: Path, behavior: str, dst: Path, labels: str, config_file: Path | None,
           overwrite: bool, quiet: bool) -> None:
     """Re-demonstrate SRC's negative-obstacle scenes with another behaviour."""
-    from offroad_data.demos.split import format_synth_summary, load_synth_config, synth_dataset
+    from offroad_data.demos.synthio import format_synth_summary, load_synth_config, synth_dataset
 
     try:
         summary = synth_dataset(src, dst, behavior, labels=labels,
                                 cfg=load_synth_config(config_file), overwrite=overwrite,
                                 progress=not quiet)
     except OffroadDataError as err:
-        _fail(err)
+        fail(err)
     click.echo(format_synth_summary(summary, dst))
 
 
@@ -220,34 +198,25 @@ def synth(src: Path, behavior: str, dst: Path, labels: str, config_file: Path | 
               help="Share of negative-obstacle scenes held out (default 0.3).")
 @click.option("--stretch-m", type=click.FloatRange(min=1.0), default=None,
               help="Metres of drive in one stretch (default 60).")
-@click.option("--labels", type=click.Choice(["detected", "truth"]), default="detected",
-              show_default=True, help="Obstacle masks for E3 and E4.")
-@click.option("--config", "config_file", type=click.Path(path_type=Path), default=None,
-              help="TOML file with [split] and [synth] sections.")
-@click.option("--overwrite", is_flag=True, help="Replace E1-E4 already in --out.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@labels_option("for E3 and E4")
+@config_option("[split] and [synth] sections")
+@overwrite_option("E1-E4 already in --out")
+@quiet_option
 def split(data: tuple[Path, ...], out: Path, seed: int | None, test_fraction: float | None,
           stretch_m: float | None, labels: str, config_file: Path | None, overwrite: bool,
           quiet: bool) -> None:
     """Build the experiment datasets E1-E4 of the paper's Table I from built datasets."""
-    from dataclasses import replace
-
-    from offroad_data.demos.split import (
-        format_split_report,
-        load_split_config,
-        load_synth_config,
-        split_experiments,
-    )
+    from offroad_data.demos.split import format_split_report, load_split_config, split_experiments
+    from offroad_data.demos.synthio import load_synth_config
 
     try:
-        cfg = load_split_config(config_file)
-        cfg = replace(cfg, **{k: v for k, v in (("seed", seed), ("test_fraction", test_fraction),
-                                                ("stretch_m", stretch_m)) if v is not None})
+        cfg = load_split_config(config_file, seed=seed, test_fraction=test_fraction,
+                                stretch_m=stretch_m)
         report = split_experiments(list(data), out, split=cfg,
                                    synth=load_synth_config(config_file), labels=labels,
                                    overwrite=overwrite, progress=not quiet)
     except OffroadDataError as err:
-        _fail(err)
+        fail(err)
     click.echo(format_split_report(report, out))
 
 
@@ -268,7 +237,7 @@ def render(folders: tuple[Path, ...], out: Path, scene_id: str | None, grid: str
     try:
         rows, cols = (int(v) for v in grid.lower().split("x"))
     except ValueError:
-        _fail(OffroadDataError(f"--grid must look like 4x4, got {grid!r}"))
+        fail(OffroadDataError(f"--grid must look like 4x4, got {grid!r}"))
     try:
         if len(folders) > 1:
             if scene_id is None:
@@ -277,7 +246,7 @@ def render(folders: tuple[Path, ...], out: Path, scene_id: str | None, grid: str
         else:
             render_dataset(folders[0], out, scene_id=scene_id, grid=(rows, cols))
     except OffroadDataError as err:
-        _fail(err)
+        fail(err)
     click.echo(f"picture: {out}")
 
 
@@ -303,30 +272,32 @@ def inspect(paths: tuple[Path, ...], as_json: bool, png: Path | None,
         try:
             recs = behaviour_summary(list(paths), scene_id)
         except OffroadDataError as err:
-            _fail(err)
+            fail(err)
         click.echo(json.dumps(recs, indent=2) if as_json else format_behaviour_summary(recs))
         return
     if len(paths) > 1:
-        _fail(OffroadDataError("several paths need --scene (the scene to compare)"))
+        fail(OffroadDataError("several paths need --scene (the scene to compare)"))
     path = paths[0]
 
-    if (path / "info.json").exists() or (path.is_dir() and (path / "data").is_dir()):
+    from offroad_data.dataset.shards import is_dataset
+
+    if is_dataset(path):
         from offroad_data.dataset.inspect import dataset_summary, format_dataset_summary
 
         try:
             summary = dataset_summary(path)
         except OffroadDataError as err:
-            _fail(err)
+            fail(err)
         click.echo(json.dumps(summary, indent=2) if as_json else format_dataset_summary(summary))
         return
     try:
         info = bag_info(path)
         if png is not None:
-            from offroad_data.dataset.pictures import render_drive
+            from offroad_data.sim.picture import render_drive
 
             render_drive(path, png)
     except OffroadDataError as err:
-        _fail(err)
+        fail(err)
     if as_json:
         click.echo(json.dumps(info.to_dict(), indent=2))
     else:

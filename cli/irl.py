@@ -1,26 +1,23 @@
-"""``offroad-irl``: train, evaluate and plan with deep MaxEnt IRL cost functions."""
+"""``offroad-irl``: train, evaluate and plan with deep MaxEnt IRL cost functions, and run the
+paper's study. Each command parses its options, calls one library function and turns the
+packages' errors into ``ERROR: ...`` and exit code 1."""
 
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import click
 
+from cli.common import config_option, fail, overwrite_option, quiet_option
+from offroad_data.errors import OffroadDataError
 from offroad_irl import __version__
+from offroad_irl.choices import DEVICES, MODELS
+from offroad_irl.errors import OffroadIrlError
 
-
-def _fail(err: Exception) -> None:
-    click.echo(f"ERROR: {err}", err=True)
-    sys.exit(1)
-
-
-def _errors() -> tuple[type[Exception], ...]:
-    from offroad_data.errors import OffroadDataError
-    from offroad_irl.errors import OffroadIrlError, PlanningError
-
-    return OffroadIrlError, OffroadDataError, PlanningError
+# The two packages' exception roots: a bad dataset is the data package's error, a bad run or
+# an unplannable scene the learning package's (PlanningError is one of those).
+ERRORS = (OffroadIrlError, OffroadDataError)
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -33,39 +30,34 @@ def main() -> None:
 @click.argument("data", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--out", "out", required=True, type=click.Path(path_type=Path),
               help="Run folder: checkpoint.pt, metrics.jsonl, config.json.")
-@click.option("--config", "config_file", type=click.Path(path_type=Path), default=None,
-              help="TOML file with a [train] section (see docs/irl.md).")
-@click.option("--model", type=click.Choice(["kinematic", "wulfmeier"]), default=None,
+@config_option("a [train] section (see docs/irl.md)")
+@click.option("--model", type=click.Choice(MODELS), default=None,
               help="Planner on the kinematic lattice (default) or position-only (baseline).")
 @click.option("--iterations", type=click.IntRange(min=1), default=None,
               help="Gradient steps in all (default 300).")
-@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto",
+@click.option("--device", type=click.Choice(DEVICES), default=DEVICES[0],
               show_default=True)
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its checkpoint.")
-@click.option("--overwrite", is_flag=True, help="Replace a run already in --out.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@overwrite_option("a run already in --out")
+@quiet_option
 def train(data: tuple[Path, ...], out: Path, config_file: Path | None, model: str | None,
           iterations: int | None, device: str, resume: bool, overwrite: bool,
           quiet: bool) -> None:
     """Train a cost function on the 'train' scenes of DATA (one or more datasets)."""
-    from offroad_irl.train import load_train_config
+    from offroad_irl.train import load_train_config, resume_config
     from offroad_irl.train import train as run
 
+    if resume and overwrite:
+        raise click.UsageError("--resume and --overwrite exclude each other")
     try:
         if resume and config_file is None and model is None:
-            from offroad_irl.train import TrainConfig, load_checkpoint
-
-            saved = TrainConfig.from_dict(load_checkpoint(out)["config"])
-            cfg = saved if iterations is None else TrainConfig.from_dict(
-                {**saved.to_dict(), "iterations": iterations})
+            cfg = resume_config(out, iterations)
         else:
             cfg = load_train_config(config_file, model=model, iterations=iterations)
-        if resume and overwrite:
-            raise click.UsageError("--resume and --overwrite exclude each other")
         last = run(list(data), out, cfg, device=device, resume=resume, overwrite=overwrite,
                    progress=not quiet)
-    except _errors() as err:
-        _fail(err)
+    except ERRORS as err:
+        fail(err)
     fig = ", ".join(f"{k} {last[k]:.3f}" for k in ("loss", "expert_reward", "policy_reward",
                                                   "val_hd_cells") if k in last)
     click.echo(f"{out}: step {last.get('step', '?')}: {fig}")
@@ -78,7 +70,7 @@ def train(data: tuple[Path, ...], out: Path, config_file: Path | None, model: st
               help="Scenes to evaluate: test, val, train or all.")
 @click.option("--samples", type=click.IntRange(min=1), default=None,
               help="Sampled paths per scene (default: the run's, 30).")
-@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto",
+@click.option("--device", type=click.Choice(DEVICES), default=DEVICES[0],
               show_default=True)
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
 def eval_(run: Path, data: tuple[Path, ...], split: str, samples: int | None, device: str,
@@ -88,8 +80,8 @@ def eval_(run: Path, data: tuple[Path, ...], split: str, samples: int | None, de
 
     try:
         result = evaluate(run, list(data), split=split, device=device, samples=samples)
-    except _errors() as err:
-        _fail(err)
+    except ERRORS as err:
+        fail(err)
     click.echo(json.dumps(result, indent=2) if as_json else format_evaluation(result))
 
 
@@ -101,7 +93,7 @@ def eval_(run: Path, data: tuple[Path, ...], split: str, samples: int | None, de
 @click.option("--out", "png", required=True, type=click.Path(path_type=Path),
               help="PNG to write.")
 @click.option("--samples", type=click.IntRange(min=1), default=30, show_default=True)
-@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto",
+@click.option("--device", type=click.Choice(DEVICES), default=DEVICES[0],
               show_default=True)
 def plan(run: Path, data: tuple[Path, ...], scene_id: str | None, png: Path, samples: int,
          device: str) -> None:
@@ -110,8 +102,8 @@ def plan(run: Path, data: tuple[Path, ...], scene_id: str | None, png: Path, sam
 
     try:
         path = plan_figure(run, list(data), scene_id, png, device=device, samples=samples)
-    except _errors() as err:
-        _fail(err)
+    except ERRORS as err:
+        fail(err)
     click.echo(f"wrote {path} ({scene_id or 'the first scene'})")
 
 
@@ -127,8 +119,8 @@ def experiment(config_file: Path, out: Path, quick: bool) -> None:
 
     try:
         md = run_study(config_file, out, quick=quick)
-    except _errors() as err:
-        _fail(err)
+    except ERRORS as err:
+        fail(err)
     click.echo(f"results: {md}")
 
 

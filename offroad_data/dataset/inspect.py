@@ -1,4 +1,4 @@
-"""Inspect and validate a scene dataset."""
+"""Inspect and validate scene datasets, and find one scene's demonstrations across them."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from offroad_data.dataset.shards import read_info, read_scenes
+from offroad_data.choices import SCENE_BEHAVIORS
+from offroad_data.dataset.shards import SceneRow, read_info, read_rows, read_scenes
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
 
@@ -91,8 +92,6 @@ def validate_dataset(folder: Path) -> str:
 
 def behaviour_summary(folders: list[Path], scene_id: str) -> list[dict[str, Any]]:
     """One scene's demonstrations across datasets: length, steering, obstacle cells crossed."""
-    from offroad_data.demos.split import behaviours_of
-
     out = []
     for folder, row in behaviours_of(folders, scene_id):
         info = read_info(Path(folder))
@@ -122,3 +121,20 @@ def format_behaviour_summary(recs: list[dict[str, Any]]) -> str:
     lines.append("steers: steering actions on the lattice path; last columns: path cells inside "
                  "each negative-obstacle mask")
     return "\n".join(lines)
+
+
+def behaviours_of(folders: list[str | Path], scene_id: str) -> list[tuple[str, SceneRow]]:
+    """(folder, row) of the scene, the scene it derives from and every scene derived from
+    that one, across the datasets: one source scene's demonstrations of every behaviour."""
+    rows = [(str(f), r) for f in map(Path, folders) for r in read_rows(f)]
+    target = next((r for _, r in rows if r.scene_id == scene_id), None)
+    if target is None:
+        raise OffroadDataError(f"no scene {scene_id!r} in {', '.join(map(str, folders))}")
+    root = target.derived_from or target.scene_id
+    found: dict[str, tuple[str, SceneRow]] = {}
+    for f, r in rows:
+        if root in (r.scene_id, r.derived_from):
+            found.setdefault(r.scene_id, (f, r))
+    order = {b: k for k, b in enumerate(SCENE_BEHAVIORS)}
+    return sorted(found.values(), key=lambda fr: (order.get(fr[1].behavior, len(order)),
+                                                  fr[1].scene_id))

@@ -11,10 +11,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from offroad_data.choices import MAP_MODES
 from offroad_data.dataset.windows import (
     WindowConfig,
     cell_centers_world,
@@ -24,7 +25,6 @@ from offroad_data.dataset.windows import (
 )
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
-from offroad_data.mapping.chain import MapResult, ScanRecord
 from offroad_data.mapping.heightmap import HeightMap
 from offroad_data.projection import decimate, distance_to_polyline, project_to_lattice
 
@@ -34,14 +34,20 @@ CHANNELS = ("max_height", "min_height", "mean_height", "roughness", "log_density
             "free_space")
 
 
+if TYPE_CHECKING:  # the mapping chain (open3d) is not needed to describe a scene
+    from offroad_data.mapping.chain import MapResult, ScanRecord
+
+
+
 @dataclass(frozen=True)
 class SceneConfig:
     windows: WindowConfig = field(default_factory=WindowConfig)
-    map_mode: str = "online"  # online | full
+    map_mode: str = "online"  # one of MAP_MODES
 
     def __post_init__(self) -> None:
-        if self.map_mode not in ("online", "full"):
-            raise OffroadDataError(f"map mode must be online or full, got {self.map_mode!r}")
+        if self.map_mode not in MAP_MODES:
+            raise OffroadDataError(f"map_mode must be one of {', '.join(MAP_MODES)}, got "
+                                   f"{self.map_mode!r}")
 
 
 @dataclass
@@ -156,8 +162,3 @@ def assemble_scenes(result: MapResult, cutter: WindowCutter, lattice: Lattice,
 def _skip(on_skip: Callable[[str], None] | None, why: str) -> None:
     if on_skip is not None:
         on_skip(why)
-
-
-def scene_summary(scene: Scene) -> dict[str, Any]:
-    return {"index": scene.index, "start": scene.start, "goal": scene.goal,
-            "points": len(scene.trajectory), **scene.quality}

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ import pyarrow.parquet as pq
 
 import schemas
 from offroad_data import __version__
+from offroad_data.atomic import atomic_path, atomic_write
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
 
@@ -111,12 +111,6 @@ def _table(rows: list[SceneRow], schema: pa.Schema) -> pa.Table:
     return pa.Table.from_arrays(arrays, schema=schema)
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_bytes(data)
-    tmp.replace(path)
-
-
 def check_output(out: Path, overwrite: bool) -> None:
     """Refuse an output folder that holds another dataset (without overwrite) or other files."""
     out = Path(out)
@@ -146,9 +140,8 @@ def write_dataset(out: Path, rows: list[SceneRow], *, channels: list[str], label
     for k in range(0, len(rows), shard_size):
         table = _table(rows[k:k + shard_size], schema)
         path = out / DATA / SHARD.format(k // shard_size)
-        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        pq.write_table(table, tmp, compression="zstd")
-        tmp.replace(path)
+        with atomic_path(path) as tmp:
+            pq.write_table(table, tmp, compression="zstd")
         shards.append({"file": f"{DATA}/{path.name}", "rows": table.num_rows,
                        "sha256": hashlib.sha256(path.read_bytes()).hexdigest()})
     train = [r for r in rows if r.split == "train"] or rows
@@ -157,7 +150,7 @@ def write_dataset(out: Path, rows: list[SceneRow], *, channels: list[str], label
              "scenes": len(train),
              "channels": {c: {"mean": float(feats[:, i].mean()), "std": float(feats[:, i].std())}
                           for i, c in enumerate(channels)}}
-    _atomic_write_bytes(out / STATS, (json.dumps(stats, indent=2) + "\n").encode())
+    atomic_write(out / STATS, json.dumps(stats, indent=2) + "\n")
     counts: dict[str, Any] = {"scenes": len(rows), "by_behavior": {}, "by_tag": {},
                               "by_split": {}}
     for r in rows:
@@ -172,8 +165,14 @@ def write_dataset(out: Path, rows: list[SceneRow], *, channels: list[str], label
         "counts": counts, "shards": shards, "provenance": provenance,
     }
     schemas.check("dataset", info, str(out / INFO))
-    _atomic_write_bytes(out / INFO, (json.dumps(info, indent=2) + "\n").encode())
+    atomic_write(out / INFO, json.dumps(info, indent=2) + "\n")
     return info
+
+
+def is_dataset(path: Path) -> bool:
+    """Whether ``path`` is a dataset folder (or an unfinished one: ``data/`` without info)."""
+    path = Path(path)
+    return (path / INFO).exists() or (path.is_dir() and (path / DATA).is_dir())
 
 
 def read_info(folder: Path) -> dict[str, Any]:

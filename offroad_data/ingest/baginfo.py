@@ -7,10 +7,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.highlevel import AnyReader
 
 from offroad_data.errors import OffroadDataError
+from offroad_data.ingest.bags import BAG_ERRORS, bag_paths
 from offroad_data.ingest.rostypes import typestore
+from offroad_data.sim.truthfile import read_truth_info, truth_dir_for
 
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
 
@@ -42,8 +44,6 @@ class BagInfo:
 
 def bag_format(path: Path) -> str:
     """'ros1' for a .bag file, 'ros2' for a bag folder with metadata.yaml."""
-    from offroad_data.ingest.bags import bag_paths
-
     return bag_paths([path])[1]
 
 
@@ -66,8 +66,8 @@ def bag_info(path: str | Path, *, scan_points: bool = True) -> BagInfo:
                     info.points = _cloud_layout(reader, conn)
                 topics.append(info)
             start, end = reader.start_time, reader.end_time
-    except AnyReaderError as err:
-        raise OffroadDataError(f"cannot read bag {path}: {err}") from err
+    except BAG_ERRORS as err:
+        raise OffroadDataError(f"cannot read bag {path}: {type(err).__name__}: {err}") from err
     truth = _truth_summary(path)
     return BagInfo(path=str(path), format=fmt, start_ns=start, end_ns=end,
                    duration_s=(end - start) * 1e-9, topics=topics, truth=truth)
@@ -92,8 +92,6 @@ def _cloud_layout(reader: AnyReader, conn: Any) -> dict[str, Any]:
 
 
 def _truth_summary(path: Path) -> dict[str, Any] | None:
-    from offroad_data.sim.truth import read_truth_info, truth_dir_for
-
     folder = truth_dir_for(path)
     if not (folder / "truth.json").exists():
         return None

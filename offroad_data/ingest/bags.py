@@ -8,14 +8,22 @@ at a time; NaN and infinite points are dropped and counted.
 
 from __future__ import annotations
 
+import glob
+import sqlite3
+import struct
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import apsw
 import numpy as np
 from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.rosbag1 import ReaderError as Rosbag1Error
+from rosbags.rosbag2 import ReaderError as Rosbag2Error
+from rosbags.serde import SerdeError
+from ruamel.yaml import YAMLError
 
 from offroad_data.errors import OffroadDataError
 from offroad_data.ingest.pointcloud import cloud_to_array
@@ -26,6 +34,25 @@ NAVSATFIX = "sensor_msgs/msg/NavSatFix"
 IMU = "sensor_msgs/msg/Imu"
 ODOMETRY = "nav_msgs/msg/Odometry"
 TFMESSAGE = "tf2_msgs/msg/TFMessage"
+
+
+def _zstd_error() -> type[Exception]:
+    try:  # the zstd module rosbags decompresses with (Python 3.14 has it built in)
+        from compression import zstd
+    except ImportError:
+        from backports import zstd
+    return zstd.ZstdError
+
+
+# What reading a damaged bag raises, measured by truncating, zeroing and flipping bytes of
+# bags of every format, storage and compression: rosbags' own errors, the decompressors'
+# (bz2: OSError, lz4: RuntimeError, zstd: ZstdError), sqlite's (apsw, sqlite3), YAML's (a
+# garbled metadata.yaml) and the plain decoding errors of a byte stream. Anything else is a
+# bug, not a damaged bag, and is not relabelled as one.
+BAG_ERRORS: tuple[type[Exception], ...] = (
+    AnyReaderError, Rosbag1Error, Rosbag2Error, SerdeError, YAMLError, apsw.Error,
+    sqlite3.DatabaseError, _zstd_error(), OSError, EOFError, RuntimeError, ValueError,
+    struct.error, KeyError, IndexError)
 
 
 @dataclass(frozen=True)
@@ -65,6 +92,20 @@ class IngestReport:
         return [f"{what}: {n}" for what, n in sorted(self.counts.items()) if n]
 
 
+def expand_bags(paths: Sequence[str | Path]) -> list[Path]:
+    """The bags named, with quoted globs (``'runs/*.bag'``) expanded in name order."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if any(ch in str(p) for ch in "*?[") and not p.exists():
+            hits = sorted(glob.glob(str(p)))
+            if not hits:
+                raise OffroadDataError(f"--bag {p}: no bag matches")
+            out += [Path(h) for h in hits]
+        else:
+            out.append(p)
+    return out
+
+
 def bag_paths(paths: Sequence[str | Path]) -> tuple[list[Path], str]:
     """Check the inputs: ROS1 .bag files (several: a split bag) or one ROS2 bag folder."""
     out = [Path(p) for p in paths]
@@ -96,7 +137,7 @@ def open_bag(paths: Sequence[str | Path]) -> Iterator[AnyReader]:
             f"cannot open bag {names}: {err} (a truncated ROS1 bag can be repaired with "
             "'rosbag reindex')"
         ) from err
-    except Exception as err:  # rosbags raises plain errors on some corrupt files
+    except BAG_ERRORS as err:  # on a damaged file
         raise OffroadDataError(f"cannot open bag {names}: {type(err).__name__}: {err}") from err
     try:
         yield reader
@@ -166,14 +207,12 @@ def messages_of(reader: AnyReader, topics: Sequence[str]
             index[topic] += 1
             try:
                 msg = reader.deserialize(raw, conn.msgtype)
-            except Exception as err:
+            except BAG_ERRORS as err:
                 raise OffroadDataError(
                     f"{topic} message {index[topic]}: cannot be decoded as {conn.msgtype} ({err})"
                 ) from err
             yield topic, index[topic], t, msg
-    except OffroadDataError:
-        raise
-    except Exception as err:
+    except BAG_ERRORS as err:
         raise OffroadDataError(
             f"{topic}: the bag breaks off after message {index.get(topic)} "
             f"({type(err).__name__}: {err}); it is truncated or corrupt"
