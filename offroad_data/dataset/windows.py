@@ -1,7 +1,8 @@
 """Scene windows: heading-up 100 x 100 grids at 0.25 m cut along the driven trajectory.
 
-Every ``spacing`` metres of travel a window is anchored where the vehicle is: it faces the
-vehicle's heading (up on the picture), the vehicle enters it ``entry_margin`` metres above the
+Every ``spacing`` metres of travel a window is anchored where the vehicle is (the cutter of
+``offroad_data.dataset.scenes`` does this while the bag is mapped): it faces the vehicle's
+heading (up on the picture), the vehicle enters it ``entry_margin`` metres above the
 middle of its bottom edge, and it reaches ``size * resolution`` metres ahead. The trajectory
 piece is the run of the path inside the grid that holds the anchor: from where it enters
 (through the bottom edge, just behind the anchor) to where it first leaves; the start is its
@@ -16,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from offroad_data.errors import OffroadDataError
+
 
 @dataclass(frozen=True)
 class WindowConfig:
@@ -23,18 +26,15 @@ class WindowConfig:
     resolution: float = 0.25  # metres a cell
     spacing: float = 5.0  # metres of travel between window anchors
     entry_margin: float = 1.0  # metres between the entry point and the bottom edge
-    heading_ahead: float = 3.0  # metres of path over which the entry heading is measured
     min_length: float = 5.0  # metres of path a window needs inside it
 
-
-@dataclass(frozen=True)
-class WindowGeometry:
-    index: int
-    t_enter_ns: int
-    T_world_grid: np.ndarray  # (3, 3)
-    trajectory: np.ndarray  # (K, 2) continuous grid coordinates (col, row)
-    t_ns: np.ndarray  # (K,) times of the trajectory points
-    heading: float  # world heading at entry, radians counter-clockwise from east
+    def __post_init__(self) -> None:
+        if self.size < 2 or not (self.resolution > 0 and self.spacing > 0):
+            raise OffroadDataError(f"windows need size >= 2 and resolution, spacing > 0, got "
+                                   f"{self.size}, {self.resolution}, {self.spacing}")
+        if not 0 <= self.entry_margin < self.size * self.resolution or self.min_length < 0:
+            raise OffroadDataError("entry_margin must lie inside the window and min_length "
+                                   "must be >= 0")
 
 
 def window_transform(entry_xy: np.ndarray, heading: float, cfg: WindowConfig) -> np.ndarray:
@@ -57,6 +57,7 @@ def world_to_grid(T: np.ndarray, xy: np.ndarray) -> np.ndarray:
 
 
 def grid_to_world(T: np.ndarray, colrow: np.ndarray) -> np.ndarray:
+    """Continuous grid (N, 2) as (col, row) -> world (N, 2)."""
     colrow = np.asarray(colrow, dtype=np.float64)
     return colrow @ T[:2, :2].T + T[:2, 2]
 
@@ -79,31 +80,3 @@ def inside_run(grid_xy: np.ndarray, k: int, size: int) -> tuple[int, int] | None
     first = int(before[-1]) + 1 if len(before) else 0
     last = int(after[0]) - 1 if len(after) else len(inside) - 1
     return first, last
-
-
-def cut_windows(t_ns: np.ndarray, xy: np.ndarray, cfg: WindowConfig | None = None
-                ) -> list[WindowGeometry]:
-    """Windows along a densely sampled path (t_ns (K,), xy (K, 2) in the world)."""
-    cfg = cfg or WindowConfig()
-    step = np.hypot(*np.diff(xy, axis=0).T)
-    dist = np.concatenate([[0.0], np.cumsum(step)])
-    out: list[WindowGeometry] = []
-    anchor = cfg.entry_margin  # so that the first window, too, is entered through its edge
-    while anchor + cfg.min_length <= dist[-1]:
-        k = int(np.searchsorted(dist, anchor))
-        ahead = int(np.searchsorted(dist, dist[k] + cfg.heading_ahead))
-        ahead = min(ahead, len(xy) - 1)
-        dv = xy[ahead] - xy[k]
-        if np.hypot(*dv) > 1e-6:
-            heading = float(np.arctan2(dv[1], dv[0]))
-            T = window_transform(xy[k], heading, cfg)
-            g = world_to_grid(T, xy)
-            # The run of path inside the grid that holds the anchor: from where the path
-            # enters (through the bottom edge, just behind the anchor) to where it leaves.
-            run = inside_run(g, k, cfg.size)
-            if run is not None and dist[run[1]] - dist[k] >= cfg.min_length:
-                first, last = run
-                out.append(WindowGeometry(len(out), int(t_ns[first]), T, g[first:last + 1],
-                                          np.asarray(t_ns[first:last + 1]), heading))
-        anchor += cfg.spacing
-    return out

@@ -16,9 +16,6 @@ from dataclasses import dataclass
 import numpy as np
 
 CHUNK = 64
-CHANNELS = ("max", "min", "mean", "std", "count", "observed", "first_seen_ns", "pass_count",
-            "pass_min")
-
 
 @dataclass(frozen=True)
 class HeightMapConfig:
@@ -64,11 +61,6 @@ class HeightMap:
     @property
     def chunks(self) -> int:
         return self._n
-
-    @property
-    def nbytes(self) -> int:
-        return sum(getattr(self, "_" + k).nbytes for k in
-                   ("zmax", "zmin", "zsum", "zsq", "count", "first", "pass_count", "pass_min"))
 
     def _flat(self, xy: np.ndarray, create: bool) -> np.ndarray:
         """Flat index into the pools for each point (-1 where no chunk and not create)."""
