@@ -12,9 +12,12 @@ from click.testing import CliRunner
 from trajectory_metrics import read_tum, truth_at, umeyama
 
 from cli.data import main
+from conftest import REPO
 from offroad_data.dataset.shards import read_scenes
 from offroad_data.dataset.windows import grid_to_world, world_to_grid
 from offroad_data.lattice import Lattice
+
+SAMPLE = REPO / "sample_data" / "sample.bag"
 
 
 @pytest.fixture(scope="session")
@@ -123,7 +126,7 @@ def test_same_input_gives_the_same_dataset(dataset, map_drive, tmp_path):
 
 
 def test_existing_dataset_and_non_datasets_are_refused(dataset, tmp_path):
-    r = CliRunner().invoke(main, ["build", "--bag", "sample_data/sample.bag", "--out",
+    r = CliRunner().invoke(main, ["build", "--bag", str(SAMPLE), "--out",
                                   str(dataset), "--quiet"])
     assert r.exit_code == 1 and "already holds a dataset; pass --overwrite" in r.output
     (tmp_path / "data").mkdir()
@@ -160,7 +163,7 @@ def test_a_killed_build_resumes_to_the_same_dataset(second_drive, tmp_path):
     import sys
     import time
 
-    bags = ["--bag", "sample_data/sample.bag", "--bag", str(second_drive)]
+    bags = ["--bag", str(SAMPLE), "--bag", str(second_drive)]
     whole = tmp_path / "whole"  # uninterrupted, and two bags mapped at once
     r = CliRunner().invoke(main, ["build", *bags, "--out", str(whole), "--quiet", "--jobs", "2"])
     assert r.exit_code == 0, r.output
@@ -186,17 +189,17 @@ def test_a_killed_build_resumes_to_the_same_dataset(second_drive, tmp_path):
 
 
 def test_bags_by_glob(tmp_path):
-    r = CliRunner().invoke(main, ["build", "--bag", "sample_data/sam*.bag", "--out",
+    r = CliRunner().invoke(main, ["build", "--bag", str(REPO / "sample_data" / "sam*.bag"), "--out",
                                   str(tmp_path / "g"), "--quiet"])
     assert r.exit_code == 0 and "from 1 bag(s)" in r.output, r.output
-    r = CliRunner().invoke(main, ["build", "--bag", "sample_data/none*.bag", "--out",
+    r = CliRunner().invoke(main, ["build", "--bag", str(REPO / "sample_data" / "none*.bag"), "--out",
                                   str(tmp_path / "h")])
     assert r.exit_code == 1 and "no bag matches" in r.output
 
 
 def test_the_same_bag_twice_is_refused(tmp_path):
-    r = CliRunner().invoke(main, ["build", "--bag", "sample_data/sample.bag", "--bag",
-                                  "sample_data/sample.bag", "--out", str(tmp_path / "x")])
+    r = CliRunner().invoke(main, ["build", "--bag", str(SAMPLE), "--bag",
+                                  str(SAMPLE), "--out", str(tmp_path / "x")])
     assert r.exit_code == 1 and "are the same bag; give it once" in r.output
 
 
@@ -268,7 +271,7 @@ def test_full_map_mode_sees_at_least_what_the_online_view_saw(tmp_path):
     out = {}
     for mode in ("online", "full"):
         folder = tmp_path / mode
-        r = CliRunner().invoke(main, ["build", "--bag", "sample_data/sample.bag", "--out",
+        r = CliRunner().invoke(main, ["build", "--bag", str(SAMPLE), "--out",
                                       str(folder), "--map", mode, "--quiet"])
         assert r.exit_code == 0, r.output
         t = read_scenes(folder)

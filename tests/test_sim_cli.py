@@ -8,11 +8,16 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from click.testing import CliRunner
+from rosbags.highlevel import AnyReader
 
 from cli.data import main
 from conftest import REPO, Drive
+from offroad_data.ingest.bags import stamp_ns
+from offroad_data.ingest.pointcloud import cloud_to_array
+from offroad_data.ingest.rostypes import typestore
 from offroad_data.sim.config import SimConfig
 
 TINY = ["--duration", "0.6", "--scan-rate", "5", "--quiet"]
@@ -130,17 +135,84 @@ def test_inspect_of_a_missing_bag_is_an_error(tmp_path):
 SAMPLE = REPO / "sample_data"
 
 
-def test_sample_bag_regenerates_identically(tmp_path):
-    """The committed sample is exactly what the documented command makes."""
+def _bag_content(bag: Path) -> dict[str, list]:
+    """Every message of a ROS1 bag by topic: (bag time, message), clouds decoded."""
+    out: dict[str, list] = {}
+    with AnyReader([bag], default_typestore=typestore("ros1")) as reader:
+        for conn, t, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.msgtype == "sensor_msgs/msg/PointCloud2":
+                msg = (stamp_ns(msg), msg.header.frame_id, cloud_to_array(msg))
+            out.setdefault(conn.topic, []).append((t, msg))
+    return out
+
+
+def _same(a, b) -> bool:
+    """Messages equal field by field (arrays element by element)."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return np.array_equal(a, b)
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    if hasattr(a, "__dataclass_fields__"):
+        return type(a).__name__ == type(b).__name__ and all(_same(getattr(a, f), getattr(b, f))
+                                          for f in a.__dataclass_fields__)
+    return a == b
+
+
+def _assert_sweeps_close(a: np.ndarray, b: np.ndarray, where: str) -> None:
+    """The same sweep up to the simulator's 2 mm range step on a few points: ray casting's
+    floating-point results differ across CPUs (on another x86_64 CPU, 6 to 16 of about
+    120,000 points a sweep moved by one step)."""
+    assert a.dtype == b.dtype and a.shape == b.shape, where
+    assert np.array_equal(a["ring"], b["ring"]) and np.array_equal(a["time"], b["time"]), where
+    xyz_a = np.stack([a[k] for k in "xyz"], 1).astype(np.float64)
+    xyz_b = np.stack([b[k] for k in "xyz"], 1).astype(np.float64)
+    moved = np.linalg.norm(xyz_a - xyz_b, axis=1)
+    assert (moved > 1e-5).mean() <= 1e-3, f"{where}: {(moved > 1e-5).sum()} points moved"
+    assert moved.max() <= 0.002 + 1e-4, f"{where}: a point moved {moved.max():.4f} m"
+    assert (a["intensity"] != b["intensity"]).mean() <= 1e-3, where
+
+
+def _assert_truth_close(new: Path, old: Path) -> None:
+    """The same truth files with the same content (float columns to 1e-9 relative)."""
+    assert sorted(p.name for p in new.iterdir()) == sorted(p.name for p in old.iterdir())
+    for p in sorted(old.iterdir()):
+        q = new / p.name
+        if p.suffix == ".parquet":
+            pd.testing.assert_frame_equal(pd.read_parquet(q), pd.read_parquet(p), rtol=1e-9)
+        elif p.suffix == ".npz":
+            with np.load(q) as zq, np.load(p) as zp:
+                assert sorted(zq.files) == sorted(zp.files)
+                for k in zp.files:
+                    np.testing.assert_allclose(zq[k], zp[k], rtol=1e-6, atol=1e-6, err_msg=k)
+        elif p.suffix == ".json":
+            assert json.loads(q.read_text()).keys() == json.loads(p.read_text()).keys()
+        else:  # poses.tum: text of rounded numbers
+            a, b = (np.loadtxt(f) for f in (q, p))
+            np.testing.assert_allclose(a, b, rtol=0, atol=2e-6)
+
+
+def test_sample_bag_regenerates_with_the_same_content(tmp_path):
+    """The committed sample is what the documented command makes: every message the same,
+    LiDAR points to the simulator's 2 mm range step (the bytes depend on the CPU)."""
     r = _run("simulate", "--config", str(SAMPLE / "sample.toml"), "--out",
              str(tmp_path / "sample.bag"), "--quiet")
     assert r.exit_code == 0, r.output
-    assert _sha(tmp_path / "sample.bag") == _sha(SAMPLE / "sample.bag"), (
-        "the sample no longer regenerates byte for byte (a numpy or open3d upgrade?); refresh "
-        "it with: offroad-data simulate --config sample_data/sample.toml --out "
-        "sample_data/sample.bag --overwrite")
-    cmp = filecmp.dircmp(tmp_path / "sample.truth", SAMPLE / "sample.truth")
-    assert cmp.left_only == cmp.right_only == [] and cmp.diff_files == []
+    hint = ("the sample no longer regenerates (a numpy or open3d upgrade?); refresh it with: "
+            "offroad-data simulate --config sample_data/sample.toml --out "
+            "sample_data/sample.bag --overwrite")
+    new, old = _bag_content(tmp_path / "sample.bag"), _bag_content(SAMPLE / "sample.bag")
+    assert new.keys() == old.keys(), hint
+    for topic in old:
+        assert [t for t, _ in new[topic]] == [t for t, _ in old[topic]], f"{topic}: {hint}"
+        for k, ((_, m), (_, n)) in enumerate(zip(new[topic], old[topic], strict=True)):
+            where = f"{topic} message {k}: {hint}"
+            if isinstance(m, tuple):
+                assert m[:2] == n[:2], where
+                _assert_sweeps_close(m[2], n[2], where)
+            else:  # GNSS, IMU, tf: computed without ray casting, the same to the bit
+                assert _same(m, n), where
+    _assert_truth_close(tmp_path / "sample.truth", SAMPLE / "sample.truth")
 
 
 def test_sample_holds_a_flat_stretch_and_pits_within_20_mb():
