@@ -9,11 +9,9 @@ bag seconds over wall seconds, registration included. Last line, for the 60 s dr
 
 from __future__ import annotations
 
-import argparse
 import json
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -40,13 +38,10 @@ def build_in_child(bag: Path) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--work", type=Path, default=None, help="folder for the simulated bag")
-    args = ap.parse_args()
-    work = args.work or Path(tempfile.mkdtemp(prefix="bench_build."))
-    work.mkdir(parents=True, exist_ok=True)
     sys.path.insert(0, str(REPO / "benchmarks"))
-    from bench_map import simulate
+    from bench_map import simulate, work_folder
+
+    work = work_folder(__doc__, "bench_build.")
 
     for name, bag in (("sample bag", REPO / "sample_data" / "sample.bag"),
                       ("60 s drive (10 Hz, HDL-64E)", simulate(work, 60.0))):

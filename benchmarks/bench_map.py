@@ -87,12 +87,18 @@ def line(name: str, r: dict) -> str:
             f"rtf {r['bag'] / r['wall']:.2f}, peak {r['peak_mb']:.0f} MB; ms/scan: {stages}")
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def work_folder(doc: str, prefix: str) -> Path:
+    """The ``--work DIR`` of a benchmark's command line (a new temporary folder by default)."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     ap.add_argument("--work", type=Path, default=None, help="folder for the simulated bags")
     args = ap.parse_args()
-    work = args.work or Path(tempfile.mkdtemp(prefix="bench_map."))
+    work = args.work or Path(tempfile.mkdtemp(prefix=prefix))
     work.mkdir(parents=True, exist_ok=True)
+    return work
+
+
+def main() -> None:
+    work = work_folder(__doc__, "bench_map.")
     sample = map_in_child(REPO / "sample_data" / "sample.bag")
     print(line("sample bag (0.68 Hz sweeps, bz2)", sample))
     bags = {s: simulate(work, s) for s in (30.0, 60.0)}
