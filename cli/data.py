@@ -94,7 +94,7 @@ def map_command(bags: tuple[Path, ...], out: Path, lidar_topic: str | None,
                 calib: Path | None, datum: str | None, no_register: bool, no_deskew: bool,
                 overwrite: bool, quiet: bool) -> None:
     """Registered poses (TUM) and a height map from a bag."""
-    from offroad_data.mapping.chain import MapConfig, build_map, write_map
+    from offroad_data.mapping.chain import MapConfig, map_bags
     from offroad_data.mapping.register import RegisterConfig
 
     config = MapConfig(lidar_topic=lidar_topic, gnss_topic=gnss_topic, imu_topic=imu_topic,
@@ -102,10 +102,7 @@ def map_command(bags: tuple[Path, ...], out: Path, lidar_topic: str | None,
                        datum=_datum(datum), deskew=not no_deskew,
                        register=RegisterConfig(enabled=not no_register))
     try:
-        if out.exists() and not overwrite:
-            raise OffroadDataError(f"{out} already exists; pass --overwrite to replace it")
-        result = build_map(list(bags), config, progress=not quiet)
-        write_map(result, out, config, sources=[str(b) for b in bags], overwrite=overwrite)
+        result = map_bags(list(bags), out, config, overwrite=overwrite, progress=not quiet)
     except OffroadDataError as err:
         fail(err)
     recs = result.records

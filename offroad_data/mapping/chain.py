@@ -260,3 +260,15 @@ def write_map(result: MapResult, out: Path, config: MapConfig, *, sources: list[
         (staging / "map.json").write_text(json.dumps(info, indent=2) + "\n")
     return out
 
+
+def map_bags(bags: Sequence[str | Path], out: str | Path, config: MapConfig | None = None, *,
+             overwrite: bool = False, progress: bool = False) -> MapResult:
+    """``offroad-data map``: map the bag(s) and write the result into ``out``; an output that
+    exists without ``overwrite`` is refused before the (long) mapping starts."""
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise OffroadDataError(f"{out} already exists; pass --overwrite to replace it")
+    config = config or MapConfig()
+    result = build_map(bags, config, progress=progress)
+    write_map(result, out, config, sources=[str(b) for b in bags], overwrite=overwrite)
+    return result
