@@ -18,6 +18,8 @@ from offroad_irl.errors import OffroadIrlError
 # The two packages' exception roots: a bad dataset is the data package's error, a bad run or
 # an unplannable scene the learning package's (PlanningError is one of those).
 ERRORS = (OffroadIrlError, OffroadDataError)
+device_option = click.option("--device", type=click.Choice(DEVICES), default=DEVICES[0],
+                             show_default=True, help="Where to plan: auto is cuda if there is one.")
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -35,8 +37,7 @@ def main() -> None:
               help="Planner on the kinematic lattice (default) or position-only (baseline).")
 @click.option("--iterations", type=click.IntRange(min=1), default=None,
               help="Gradient steps in all (default 300).")
-@click.option("--device", type=click.Choice(DEVICES), default=DEVICES[0],
-              show_default=True)
+@device_option
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its checkpoint.")
 @overwrite_option("a run already in --out")
 @quiet_option
@@ -70,8 +71,7 @@ def train(data: tuple[Path, ...], out: Path, config_file: Path | None, model: st
               help="Scenes to evaluate: test, val, train or all.")
 @click.option("--samples", type=click.IntRange(min=1), default=None,
               help="Sampled paths per scene (default: the run's, 30).")
-@click.option("--device", type=click.Choice(DEVICES), default=DEVICES[0],
-              show_default=True)
+@device_option
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
 def eval_(run: Path, data: tuple[Path, ...], split: str, samples: int | None, device: str,
           as_json: bool) -> None:
@@ -93,8 +93,7 @@ def eval_(run: Path, data: tuple[Path, ...], split: str, samples: int | None, de
 @click.option("--out", "png", required=True, type=click.Path(path_type=Path),
               help="PNG to write.")
 @click.option("--samples", type=click.IntRange(min=1), default=30, show_default=True)
-@click.option("--device", type=click.Choice(DEVICES), default=DEVICES[0],
-              show_default=True)
+@device_option
 def plan(run: Path, data: tuple[Path, ...], scene_id: str | None, png: Path, samples: int,
          device: str) -> None:
     """Features, cost map, visitation and planned paths of one scene, side by side."""
