@@ -254,8 +254,11 @@ def render(folders: tuple[Path, ...], out: Path, scene_id: str | None, grid: str
               help="Also draw the drive (ground truth and LiDAR points) to this PNG.")
 @click.option("--scene", "scene_id", default=None,
               help="With datasets: one scene's demonstrations of every behaviour in them.")
+@click.option("--separability", is_flag=True,
+              help="With a dataset with truth labels: each channel's AUC of pit against road "
+                   "cells (and positive obstacles against road).")
 def inspect(paths: tuple[Path, ...], as_json: bool, png: Path | None,
-            scene_id: str | None) -> None:
+            scene_id: str | None, separability: bool) -> None:
     """Summarise a dataset folder, or a bag: topics, rates, point-cloud layout, ground truth.
 
     With --scene (and one or more datasets, say shards/ and its synth outputs): that scene's
@@ -278,6 +281,16 @@ def inspect(paths: tuple[Path, ...], as_json: bool, png: Path | None,
 
     from offroad_data.dataset.shards import is_dataset
 
+    if separability:
+        from offroad_data.dataset.separability import format_separability
+        from offroad_data.dataset.separability import separability as measure
+
+        try:
+            rep = measure(path)
+        except OffroadDataError as err:
+            fail(err)
+        click.echo(json.dumps(rep, indent=2) if as_json else format_separability(rep))
+        return
     if is_dataset(path):
         from offroad_data.dataset.inspect import dataset_summary, format_dataset_summary
 
