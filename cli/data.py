@@ -193,6 +193,9 @@ def synth(src: Path, behavior: str, dst: Path, labels: str, config_file: Path | 
 @click.option("--seed", type=click.IntRange(min=0), default=None, help="Which stretches test.")
 @click.option("--test-fraction", type=click.FloatRange(0.01, 0.9), default=None,
               help="Share of negative-obstacle scenes held out (default 0.3).")
+@click.option("--val-fraction", type=click.FloatRange(0.0, 0.5), default=None,
+              help="Share of scenes held out for validation, where stretches allow (default "
+                   "0.15).")
 @click.option("--stretch-m", type=click.FloatRange(min=1.0), default=None,
               help="Metres of drive in one stretch (default 60).")
 @labels_option("for E3 and E4")
@@ -200,7 +203,7 @@ def synth(src: Path, behavior: str, dst: Path, labels: str, config_file: Path | 
 @overwrite_option("E1-E4 already in --out")
 @quiet_option
 def split(data: tuple[Path, ...], out: Path, seed: int | None, test_fraction: float | None,
-          stretch_m: float | None, labels: str, config_file: Path | None, overwrite: bool,
+          val_fraction: float | None, stretch_m: float | None, labels: str, config_file: Path | None, overwrite: bool,
           quiet: bool) -> None:
     """Build the experiment datasets E1-E4 of the paper's Table I from built datasets."""
     from offroad_data.demos.split import format_split_report, load_split_config, split_experiments
@@ -208,7 +211,7 @@ def split(data: tuple[Path, ...], out: Path, seed: int | None, test_fraction: fl
 
     try:
         cfg = load_split_config(config_file, seed=seed, test_fraction=test_fraction,
-                                stretch_m=stretch_m)
+                                val_fraction=val_fraction, stretch_m=stretch_m)
         report = split_experiments(list(data), out, split=cfg,
                                    synth=load_synth_config(config_file), labels=labels,
                                    overwrite=overwrite, progress=not quiet)

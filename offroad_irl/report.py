@@ -89,11 +89,11 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
           f"obstacle masks for synth: {study.labels}; training: "
           f"{_changed(doc['train'])}).", ""]
     L += ["## Datasets", "", "| experiment | cost function | train scenes | test scenes |",
-          "| --- | --- | --- | --- |"]
+          "| --- | --- | --- | --- | --- |"]
     short = []
     for name, fn in EXPERIMENTS.items():
         c = split["datasets"][name]
-        L.append(f"| {name} | {fn} | {c['train']} | {c['test']} |")
+        L.append(f"| {name} | {fn} | {c['train']} | {c.get('val', 0)} | {c['test']} |")
         if c["train"] < study.min_train_scenes:
             short.append(f"{name} ({c['train']})")
     L.append("")
@@ -101,8 +101,9 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
         L += [f"Fewer training scenes than the paper's {study.min_train_scenes}: "
               f"{', '.join(short)}, as configured.", ""]
     L += [f"{split['stretches']} stretches of {split['stretch_m']:g} m, "
-          f"{split['test_stretches']} held out; {split['dropped_overlapping_test']} training "
-          "scenes dropped because their windows overlap a test scene's. Synthesized: "
+          f"{split['test_stretches']} held out for testing, {split['val_stretches']} for "
+          f"validation; {split['dropped_overlapping_held_out']} training scenes dropped because "
+          "their windows overlap a held-out scene's. Synthesized: "
           + "; ".join(f"{b} kept {s['kept']} of {s['scenes_in']} ({s['crossing']} crossing), "
                       f"skipped {s['skipped'] or 'none'}" for b, s in split["synth"].items())
           + ".", ""]

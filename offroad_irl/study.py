@@ -163,7 +163,7 @@ def stage_split(doc: dict[str, Any], datasets: list[Path], work: Path) -> Path:
     rep = split_experiments(datasets, exp, split=doc["split"], synth=doc["synth"],
                             labels=doc["study"].labels, overwrite=True)
     for name, c in rep["datasets"].items():
-        _log(f"  {name}: train {c['train']}, test {c['test']}")
+        _log(f"  {name}: train {c['train']}, val {c['val']}, test {c['test']}")
     return exp
 
 

@@ -272,12 +272,13 @@ def _order(seed: int, epoch: int, n: int) -> np.ndarray:
     return np.random.default_rng([seed, epoch]).permutation(n)
 
 
-def _validation(scenes: SceneSet, cfg: TrainConfig) -> tuple[SceneSet, str]:
-    if "val" in scenes.split:
-        val = scenes.select_split("val")
-        return val.subset(range(min(cfg.val_scenes, len(val)))), "val"
-    train = [k for k, s in enumerate(scenes.split) if s == "train"] or list(range(len(scenes)))
-    return scenes.subset(train[:cfg.val_scenes]), "train (no val split)"
+def _validation(scenes: SceneSet, cfg: TrainConfig) -> SceneSet | None:
+    """The first ``val_scenes`` scenes of the data's ``val`` split; None without one (then no
+    validation figures are reported: training scenes are never reported as validation)."""
+    if "val" not in scenes.split:
+        return None
+    val = scenes.select_split("val")
+    return val.subset(range(min(cfg.val_scenes, len(val))))
 
 
 def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: str = "auto",
@@ -327,7 +328,7 @@ def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: 
     atomic_write(out / CONFIG, json.dumps({"train": cfg.to_dict(), "data": [str(d) for d in data],
                                            "device": str(dev), "tool": f"offroad-irl {__version__}"},
                                           indent=2) + "\n")
-    val, val_source = _validation(scenes, cfg)
+    val = _validation(scenes, cfg)
     per_epoch = math.ceil(len(train_idx) / cfg.batch_size)
 
     def checkpoint() -> None:
@@ -357,13 +358,12 @@ def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: 
                 raise PlanningError(f"{err}; raise train.n_iter / train.n_steps") from err
             step += 1
             rec = {"step": step, "epoch": epoch, "lr": optimizer.param_groups[0]["lr"], **rec}
-            if step % cfg.eval_every == 0 or step == cfg.iterations:
+            if val is not None and (step % cfg.eval_every == 0 or step == cfg.iterations):
                 hd = hausdorff_of(net, val, lattice, cfg, dev,
                                   torch.Generator().manual_seed(cfg.seed))
                 rec["val_hd_cells"] = float(np.mean(hd["hd_cells"]))
                 rec["val_hd_m"] = rec["val_hd_cells"] * scenes.resolution
                 rec["val_reached"] = float(np.mean(hd["reached"]))
-                rec["val_source"] = val_source
             log.write(json.dumps(rec) + "\n")
             log.flush()
             last = rec

@@ -112,13 +112,13 @@ def lane_scene(rng: np.random.Generator, k: int, size: int, split: str,
         quality={"observed_fraction": 1.0})
 
 
-def write_block_dataset(out: Path, *, n_train: int, n_test: int, size: int = 32,
-                        seed: int = 0, kind: str = "block") -> Path:
+def write_block_dataset(out: Path, *, n_train: int, n_test: int, n_val: int = 0,
+                        size: int = 32, seed: int = 0, kind: str = "block") -> Path:
     lattice = Lattice.kinematic()
     rng = np.random.default_rng(seed)
     make = {"block": block_scene, "lane": lane_scene}[kind]
-    rows = [make(rng, k, size, "train" if k < n_train else "test", lattice)
-            for k in range(n_train + n_test)]
+    splits = ["train"] * n_train + ["test"] * n_test + ["val"] * n_val  # val last: the same
+    rows = [make(rng, k, size, s, lattice) for k, s in enumerate(splits)]  # train and test
     write_dataset(out, rows, channels=list(CHANNELS), labels=LABELS, lattice=lattice,
                   resolution=0.25, provenance={"made_by": "tests/irl_scenes.py"})
     return out

@@ -32,7 +32,7 @@ def blocks(tmp_path_factory):
 @pytest.fixture(scope="module")
 def lanes(tmp_path_factory):
     return write_block_dataset(tmp_path_factory.mktemp("irl") / "lanes", n_train=30,
-                               n_test=10, kind="lane")
+                               n_test=10, n_val=4, kind="lane")
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +82,8 @@ def test_training_learns_a_known_cost(lanes, tmp_path):
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in lines] == list(range(1, 151))
     assert lines[-1]["loss"] < lines[0]["loss"]
-    assert "val_hd_cells" in lines[-1]
+    assert "val_hd_cells" in lines[-1]  # the lanes have a val split
+    assert lines[-1]["val_hd_cells"] < 1.5 * max(after["hd_cells"], 1.0)  # held out, like test
 
 
 def test_training_learns_to_avoid_pits(blocks, tmp_path):
@@ -168,6 +169,8 @@ def test_command_line(tiny, tmp_path):
     assert res.exit_code == 0, res.output
     assert "step 2" in res.output
     assert json.loads((run / "config.json").read_text())["train"]["batch_size"] == 4
+    metrics = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert not any("val_hd_cells" in m for m in metrics)  # no val split: no validation figure
     res = runner.invoke(irl_cli, ["eval", str(run), str(tiny), "--json"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.output)

@@ -219,7 +219,7 @@ def test_synth_refusals(designed, tmp_path):
 
 
 def test_split_keeps_stretches_apart(tmp_path):
-    data = synth_scenes.drive(tmp_path / "drive")
+    data = synth_scenes.drive(tmp_path / "drive", scenes=60)  # 3 stretches a source
     rep = split_experiments([data], tmp_path / "exp", labels="truth")
     again = split_experiments([data], tmp_path / "exp2", labels="truth")
     rows = read_rows(data)
@@ -234,11 +234,14 @@ def test_split_keeps_stretches_apart(tmp_path):
         base = [r.derived_from or r.scene_id for r in got]
         train = {b for b, r in zip(base, got, strict=True) if r.split == "train"}
         test = {b for b, r in zip(base, got, strict=True) if r.split == "test"}
+        val = {b for b, r in zip(base, got, strict=True) if r.split == "val"}
         assert train and test and not train & test
-        assert not {stretch_of[b] for b in train} & {stretch_of[b] for b in test}
+        assert not val & (train | test)
+        assert not {stretch_of[b] for b in train} & {stretch_of[b] for b in test | val}
+        assert not {stretch_of[b] for b in val} & {stretch_of[b] for b in test}
         by_id = {r.scene_id: r for r in rows}
         for a in train:
-            for b in test:
+            for b in test | val:
                 assert not _overlap(footprint(by_id[a]), footprint(by_id[b]))
         sets[name] = (train, test)
         if name == "E1":
@@ -252,7 +255,8 @@ def test_split_keeps_stretches_apart(tmp_path):
     assert sets["E3"][0] <= sets["E2"][0] and sets["E4"][0] <= sets["E2"][0]
     assert rep == again | {"sources": rep["sources"]}
     report = json.loads((tmp_path / "exp" / "split.json").read_text())
-    assert report["dropped_overlapping_test"] > 0
+    assert report["dropped_overlapping_held_out"] > 0
+    assert report["val_stretches"] >= 1 and report["datasets"]["E2"]["val"] > 0
     other = split_experiments([data], tmp_path / "exp3", labels="truth",
                               split=SplitConfig(seed=5))
     assert other["datasets"]["E2"]["test"] > 0
@@ -265,13 +269,13 @@ def test_overlap_is_judged_within_one_bag(tmp_path):
     rows = read_rows(data)
     e2 = {r.scene_id: r.split for r in read_rows(tmp_path / "exp" / "E2")}
     e1 = {r.scene_id: r.split for r in read_rows(tmp_path / "exp" / "E1")}
-    test_ids = {i for i, s in {**e1, **e2}.items() if s == "test"}
+    test_ids = {i for i, s in {**e1, **e2}.items() if s in ("test", "val")}  # held out
     test_rows = [r for r in rows if r.scene_id in test_ids]
     rest = [r for r in rows if r.scene_id not in test_ids]
     same = sum(any(_overlap(footprint(r), footprint(t)) for t in test_rows
                    if t.source == r.source) for r in rest)
     any_source = sum(any(_overlap(footprint(r), footprint(t)) for t in test_rows) for r in rest)
-    assert rep["dropped_overlapping_test"] == same < any_source
+    assert rep["dropped_overlapping_held_out"] == same < any_source
 
 
 def test_split_refuses_what_it_cannot_split(sample_shards, tmp_path):

@@ -43,6 +43,7 @@ class SplitConfig:
 
     seed: int = 0
     test_fraction: float = 0.3  # share of the negative-obstacle scenes held out for testing
+    val_fraction: float = 0.15  # share held out for validation (when stretches allow)
     stretch_m: float = 60.0  # metres of drive in one stretch (scene anchors 5 m apart)
 
     def __post_init__(self) -> None:
@@ -50,6 +51,9 @@ class SplitConfig:
             raise OffroadDataError(f"seed must be >= 0, got {self.seed}")
         if not 0 < self.test_fraction < 1:
             raise OffroadDataError(f"test_fraction must be in (0, 1), got {self.test_fraction}")
+        if not 0 <= self.val_fraction < 1 - self.test_fraction:
+            raise OffroadDataError(f"val_fraction must be in [0, 1 - test_fraction), got "
+                                   f"{self.val_fraction}")
         if not self.stretch_m > 0:
             raise OffroadDataError(f"stretch_m must be > 0, got {self.stretch_m}")
 
@@ -81,7 +85,9 @@ def split_experiments(folders: list[str | Path], out: str | Path, *,
     E3 and E4 the E2 scenes with cross-blocking and cross-all demonstrations. Their split
     ``test`` is one shared set of negative-obstacle scenes (re-demonstrated in E3, E4), and
     in E1 also held-out flat-road scenes (from stretches without negative obstacles). Train
-    and test are whole stretches of drive; train scenes whose window overlaps a test scene's
+    and test are whole stretches of drive; so is ``val``, held out of the stretches left for
+    training where at least two are left (else the datasets have no val split, and training
+    reports no validation figures). Train scenes whose window overlaps a test or val scene's
     are dropped, so no ground is on both sides. Writes out/E1 .. out/E4 and out/split.json.
     """
     import json
@@ -120,11 +126,13 @@ def split_experiments(folders: list[str | Path], out: str | Path, *,
             "on); give a longer drive or a shorter --stretch-m")
     rng = np.random.default_rng(split.seed)
 
-    def hold_out(candidates: list[list[int]], count) -> set[int]:
-        """Stretches in seeded order while they bring the held-out count nearer the target;
-        at least one stays for training."""
+    def hold_out(candidates: list[list[int]], count, fraction: float) -> set[int]:
+        """Stretches in seeded order while they bring the held-out count nearer ``fraction``
+        of the candidates'; at least one stays for training."""
         chosen: set[int] = set()
-        target = split.test_fraction * sum(count(g) for g in candidates)
+        if fraction <= 0 or len(candidates) < 2:
+            return chosen
+        target = fraction * sum(count(g) for g in candidates)
         for g in rng.permutation(len(candidates))[:-1]:
             have = count(list(chosen))
             more = have + count(candidates[g])
@@ -133,19 +141,28 @@ def split_experiments(folders: list[str | Path], out: str | Path, *,
             chosen.update(candidates[g])
         return chosen
 
-    test = hold_out(neg_groups, lambda idx: sum(negative[k] for k in idx))
+    def count_negative(idx: list[int]) -> int:
+        return sum(negative[k] for k in idx)
+
     flat_groups = [g for g in groups if not any(negative[k] for k in g)]
-    flat_test = hold_out(flat_groups, len) if len(flat_groups) > 1 else set()
+    test = hold_out(neg_groups, count_negative, split.test_fraction)
+    flat_test = hold_out(flat_groups, len, split.test_fraction)
     test |= flat_test
+    # validation: of the stretches left, the share that makes val_fraction of the whole
+    left = 1.0 - split.test_fraction
+    val = hold_out([g for g in neg_groups if g[0] not in test], count_negative,
+                   split.val_fraction / left)
+    val |= hold_out([g for g in flat_groups if g[0] not in test], len, split.val_fraction / left)
+    held = test | val
     # footprints are in each bag's own local frame: compare scenes of the same source only
-    test_prints: dict[str, list[np.ndarray]] = {}
-    for k in sorted(test):
-        test_prints.setdefault(rows[k].source, []).append(footprint(rows[k]))
+    held_prints: dict[str, list[np.ndarray]] = {}
+    for k in sorted(held):
+        held_prints.setdefault(rows[k].source, []).append(footprint(rows[k]))
     train, dropped = [], 0
     for k in range(len(rows)):
-        if k in test:
+        if k in held:
             continue
-        if any(_overlap(footprint(rows[k]), fp) for fp in test_prints.get(rows[k].source, [])):
+        if any(_overlap(footprint(rows[k]), fp) for fp in held_prints.get(rows[k].source, [])):
             dropped += 1
             continue
         train.append(k)
@@ -157,8 +174,10 @@ def split_experiments(folders: list[str | Path], out: str | Path, *,
 
     shared = with_split([k for k in sorted(test) if negative[k]], "test")
     e1 = (with_split([k for k in train if not negative[k]], "train")
+          + with_split([k for k in sorted(val) if not negative[k]], "val")
           + with_split([k for k in sorted(test) if not negative[k]], "test") + shared)
-    e2 = with_split([k for k in train if negative[k]], "train") + shared
+    e2 = (with_split([k for k in train if negative[k]], "train")
+          + with_split([k for k in sorted(val) if negative[k]], "val") + shared)
     made: dict[str, list[SceneRow]] = {"E1": e1, "E2": e2}
     summaries = {}
     for name, behavior in (("E3", "cross-blocking"), ("E4", "cross-all")):
@@ -166,14 +185,16 @@ def split_experiments(folders: list[str | Path], out: str | Path, *,
                                    progress=progress)
         summaries[behavior] = s.to_dict()
     report: dict[str, Any] = {
-        "seed": split.seed, "test_fraction": split.test_fraction, "stretch_m": split.stretch_m,
+        "seed": split.seed, "test_fraction": split.test_fraction,
+        "val_fraction": split.val_fraction, "stretch_m": split.stretch_m,
         "labels": labels, "sources": [str(f) for f in folders], "stretches": len(groups),
         "test_stretches": sum(1 for g in groups if g[0] in test),
+        "val_stretches": sum(1 for g in groups if g[0] in val),
         "flat_test_scenes": len(flat_test), "shared_test_scenes": len(shared),
-        "dropped_overlapping_test": dropped, "synth": summaries, "datasets": {}}
+        "dropped_overlapping_held_out": dropped, "synth": summaries, "datasets": {}}
     lattice = Lattice.from_dict(info0["lattice"])
     for name, dataset_rows in made.items():
-        counts = {s: sum(r.split == s for r in dataset_rows) for s in ("train", "test")}
+        counts = {s: sum(r.split == s for r in dataset_rows) for s in ("train", "val", "test")}
         report["datasets"][name] = counts
         if counts["train"] == 0:
             report["datasets"][name]["written"] = False
@@ -190,14 +211,15 @@ def split_experiments(folders: list[str | Path], out: str | Path, *,
 
 def format_split_report(rep: dict[str, Any], out: Path) -> str:
     lines = [f"{rep['stretches']} stretches of {rep['stretch_m']:g} m, {rep['test_stretches']} "
-             f"held out for testing; {rep['dropped_overlapping_test']} training scenes dropped "
-             "(their windows overlap a test scene's)"]
+             f"held out for testing, {rep['val_stretches']} for validation; "
+             f"{rep['dropped_overlapping_held_out']} training scenes dropped (their windows "
+             "overlap a held-out scene's)"]
     what = {"E1": "flat road, expert", "E2": "negative obstacles, expert (avoiding)",
             "E3": "negative obstacles, cross-blocking", "E4": "negative obstacles, cross-all"}
     for name, c in rep["datasets"].items():
         state = f"{out / name}" if c["written"] else "not written: no training scene"
-        lines.append(f"{name} {what[name]:<38} train {c['train']:>4}  test {c['test']:>4}  "
-                     f"{state}")
+        lines.append(f"{name} {what[name]:<38} train {c['train']:>4}  val {c['val']:>3}  "
+                     f"test {c['test']:>4}  {state}")
     for behavior, s in rep["synth"].items():
         skipped = ", ".join(f"{why}: {n}" for why, n in sorted(s["skipped"].items())) or "none"
         lines.append(f"  {behavior}: kept {s['kept']} of {s['scenes_in']}, skipped {skipped}")
