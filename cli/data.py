@@ -203,8 +203,8 @@ def synth(src: Path, behavior: str, dst: Path, labels: str, config_file: Path | 
 @overwrite_option("E1-E4 already in --out")
 @quiet_option
 def split(data: tuple[Path, ...], out: Path, seed: int | None, test_fraction: float | None,
-          val_fraction: float | None, stretch_m: float | None, labels: str, config_file: Path | None, overwrite: bool,
-          quiet: bool) -> None:
+          val_fraction: float | None, stretch_m: float | None, labels: str,
+          config_file: Path | None, overwrite: bool, quiet: bool) -> None:
     """Build the experiment datasets E1-E4 of the paper's Table I from built datasets."""
     from offroad_data.demos.split import format_split_report, load_split_config, split_experiments
     from offroad_data.demos.synthio import load_synth_config

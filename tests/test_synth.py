@@ -283,3 +283,46 @@ def test_split_refuses_what_it_cannot_split(sample_shards, tmp_path):
                                         str(tmp_path / "e")])
     assert res.exit_code == 1
     assert "a split needs at least two" in res.output
+
+
+@pytest.mark.parametrize("wider", ["right", "left"])
+def test_ties_go_to_the_way_nearer_the_road_centre(wider):
+    """A pit right on the expert's line has two equally short ways round; the road is wider
+    on one side, so its centre line lies on that side: the avoiding demonstration takes that
+    way, one path for the scene, and costs what the cheapest path costs (to a millimetre)."""
+    from dataclasses import replace
+
+    from offroad_data.demos.synth import plan_path
+
+    mid, size = synth_scenes.MID, synth_scenes.SIZE
+    row = synth_scenes.scene(0, None)
+    neg = np.zeros((size, size), bool)
+    neg[22:25, mid - 1:mid + 2] = True  # centred on the expert's column
+    road = np.zeros((size, size), bool)
+    if wider == "right":
+        road[:, mid - 6:mid + 11] = True  # centre column mid + 2
+    else:
+        road[:, mid - 10:mid + 7] = True  # centre column mid - 2
+    labels = np.stack([neg, neg, np.zeros_like(neg), road]).astype(np.uint8)
+    row = replace(row, labels=labels, tags=["negative-obstacles"])
+    cfg = SynthConfig(margin_m=0.0)  # no clearance cost: the two ways cost the same
+    res = synthesize(row, synth_scenes.LABELS, "avoid", Lattice.kinematic(), synth_scenes.RES,
+                     labels="truth", cfg=cfg)
+    assert res.path is not None
+    beside = res.path[(res.path[:, 0] >= 22) & (res.path[:, 0] <= 24), 1]  # rows of the pit
+    assert len(beside) > 0
+    if wider == "right":
+        assert (beside > mid + 1).all()
+    else:
+        assert (beside < mid - 1).all()
+    # one path: the cheapest by the primary cost, to a millimetre
+    masks = behaviour_masks(row, synth_scenes.LABELS, synth_scenes.RES, "truth", cfg)
+    area = avoid_area(masks, cfg, synth_scenes.RES, row.start, row.goal)
+    cost = np.where(area, 1.0, np.inf)
+    kw = {"turn_cost": cfg.turn_cost, "backward_cost": cfg.backward_cost}
+    best = plan_path(cost, row.start, row.goal, Lattice.kinematic(), synth_scenes.RES,
+                     tie_break=False, **kw)
+    chosen = plan_path(cost, row.start, row.goal, Lattice.kinematic(), synth_scenes.RES,
+                       centre_offset=masks.centre_offset, **kw)
+    assert np.array_equal(chosen[0], res.path)
+    assert chosen[1] == pytest.approx(best[1], abs=1e-3)

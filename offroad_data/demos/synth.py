@@ -88,6 +88,7 @@ class Masks:
     positive: np.ndarray
     negative: np.ndarray
     obstacles: list[np.ndarray]  # one mask per negative obstacle on the road, in travel order
+    centre_offset: np.ndarray  # (H, W) metres from the road's centre line (the tie-break)
 
     @property
     def drivable(self) -> np.ndarray:
@@ -139,8 +140,12 @@ def behaviour_masks(row: SceneRow, names: list[str], resolution: float, labels: 
         road = _label(row, names, "road_truth") | (near <= 1.0)
         positive = _label(row, names, "positive_obstacle_truth")
         negative = _label(row, names, "negative_obstacle_truth")
+        # the centre line is where the road's edges are farthest
+        edge = ndimage.distance_transform_edt(road) * resolution
+        centre_offset = np.where(road, edge.max() - edge, edge.max() + near)
     else:
         road = near <= cfg.road_half_width_m
+        centre_offset = near  # the road is the band round the expert's line
         f = row.features
         obs = f[CHANNELS.index("observed")] > 0
         mean = f[CHANNELS.index("mean_height")]
@@ -172,7 +177,7 @@ def behaviour_masks(row: SceneRow, names: list[str], resolution: float, labels: 
     if obstacles:
         order = np.argsort(_arc_length(traj, np.array(where)), kind="stable")
         obstacles = [obstacles[k] for k in order]
-    return Masks(road, positive, negative, obstacles)
+    return Masks(road, positive, negative, obstacles, centre_offset)
 
 
 def avoid_area(masks: Masks, cfg: SynthConfig, resolution: float, start, goal) -> np.ndarray:
@@ -187,16 +192,28 @@ def avoid_area(masks: Masks, cfg: SynthConfig, resolution: float, start, goal) -
     return area
 
 
+# Ties between equally cheap lattice paths (a pit with a way round on either side, a swerve
+# made early or late) are broken by a secondary cost too small to change which path is the
+# cheapest by more than about a millimetre: first fewer steering actions, then closeness to
+# the road's centre line; so a scene gives one demonstration of a behaviour, the one a
+# careful driver would choose, not whichever of the equals the search met first.
+TIE_STEER = 1e-4  # metres per steering action
+TIE_CENTRE = 1e-7  # metres per metre of travel and metre off the centre line
+
+
 def plan_path(cost: np.ndarray, start: tuple[int, int, int], goal: tuple[int, int],
               lattice: Lattice, resolution: float, *, turn_cost: float = 0.0,
-              backward_cost: float = 0.0, stages: list[np.ndarray] | None = None
+              backward_cost: float = 0.0, stages: list[np.ndarray] | None = None,
+              centre_offset: np.ndarray | None = None, tie_break: bool = True
               ) -> tuple[np.ndarray, float] | None:
     """Cheapest lattice path and its cost, or None when the goal cannot be reached.
 
     A step from cell a to b costs its length in metres times (cost[a] + cost[b]) / 2, plus
     ``turn_cost`` when it steers and ``backward_cost`` when it drives backward; cells of
     infinite cost are never entered. With ``stages`` (masks), the path must enter
-    stages[0], then stages[1], ... before the goal.
+    stages[0], then stages[1], ... before the goal. With ``tie_break``, the secondary cost
+    above (``centre_offset``: metres from the road's centre line of each cell) is added, and
+    included in the cost returned.
     """
     h, w = cost.shape
     m, n = lattice.next_orientation.shape
@@ -210,9 +227,14 @@ def plan_path(cost: np.ndarray, start: tuple[int, int, int], goal: tuple[int, in
     fin = np.isfinite(step)
     j, i, src, dst, b_cell, step = j[fin], i[fin], src[fin], dst[fin], b_cell[fin], step[fin]
     off = lattice.offsets[j, i]
-    weight = (np.hypot(off[:, 0], off[:, 1]) * resolution * step
-              + np.where(lattice.next_orientation[j, i] != j, turn_cost, 0.0)
+    length = np.hypot(off[:, 0], off[:, 1]) * resolution
+    steers = lattice.next_orientation[j, i] != j
+    weight = (length * step + np.where(steers, turn_cost, 0.0)
               + np.where(lattice.backward[i], backward_cost, 0.0))
+    if tie_break:
+        weight = weight + TIE_STEER * steers
+        if centre_offset is not None:
+            weight = weight + TIE_CENTRE * length * centre_offset.ravel()[b_cell]
     src_all, dst_all = [], []
     for s in range(n_st):
         nxt_stage = np.full(len(dst), s)
@@ -255,7 +277,8 @@ def synthesize(row: SceneRow, names: list[str], behavior: str, lattice: Lattice,
     start, goal = tuple(int(x) for x in row.start), tuple(int(x) for x in row.goal)
     if masks.negative[start[:2]] or masks.negative[goal]:
         return SynthResult(None, "the start or the goal lies in a negative obstacle")
-    kw = {"turn_cost": cfg.turn_cost, "backward_cost": cfg.backward_cost}
+    kw = {"turn_cost": cfg.turn_cost, "backward_cost": cfg.backward_cost,
+          "centre_offset": masks.centre_offset}
     free = np.where(masks.road & ~masks.positive, 1.0, np.inf)
     area = avoid_area(masks, cfg, resolution, start, goal)
     avoid_cost = np.where(area, 1.0, np.inf)
@@ -275,7 +298,7 @@ def synthesize(row: SceneRow, names: list[str], behavior: str, lattice: Lattice,
     if behavior == "cross-blocking":
         lengths = {}
         for name, c in (("free", free), ("avoid", np.where(area, 1.0, np.inf))):
-            got = plan_path(c, start, goal, lattice, resolution)
+            got = plan_path(c, start, goal, lattice, resolution, tie_break=False)
             lengths[name] = got[1] if got else np.inf
         if not np.isfinite(lengths["free"]):
             return SynthResult(None, "no path from start to goal on the road")
