@@ -37,8 +37,8 @@ def test_auc_is_the_pairwise_probability(seed):
 
 def test_designed_scenes_give_the_known_separation(tmp_path):
     """Designed pits are 0.5 m deep under 1 cm noise: every height channel puts every pit
-    cell below every road cell (AUC 0); density and observed are constant (0.5); the rock
-    stands 0.6 m up (AUC 1 for positive obstacles against road)."""
+    cell below every road cell (AUC 0), the depth below ground above (1); density and
+    observed are constant (0.5); the rock stands 0.6 m up (AUC 1 against road)."""
     folder = synth_scenes.designed(tmp_path / "d")
     s = separability(folder)
     ch = s["channels"]
@@ -46,6 +46,7 @@ def test_designed_scenes_give_the_known_separation(tmp_path):
         assert ch[name]["pit_vs_road"] == 0.0
         assert ch[name]["positive_vs_road"] == 1.0
     assert ch["log_density"]["pit_vs_road"] == 0.5 and ch["observed"]["pit_vs_road"] == 0.5
+    assert ch["depth_below_ground"]["pit_vs_road"] == 1.0  # 0.5 m in pits, 0 on the road
     assert abs(ch["roughness"]["pit_vs_road"] - 0.5) < 0.1  # |noise| alike in both
     # the counts are those of the designed masks: 4 pit scenes, road 16 cells wide
     pits = sum(synth_scenes.pits(k).sum() for k in ("side", "gap", "blocking", "two"))

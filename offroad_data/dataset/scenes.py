@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy import ndimage
 
 from offroad_data.choices import MAP_MODES
 from offroad_data.dataset.windows import (
@@ -29,9 +30,12 @@ from offroad_data.mapping.heightmap import HeightMap
 from offroad_data.projection import decimate, distance_to_polyline, project_to_lattice
 
 # Feature channels of a scene, in order. Heights are relative to the scene's z_ref; cells
-# without returns hold 0 in every channel but `observed`.
+# without returns hold 0 in every channel but `observed`. The last two show negative
+# obstacles from LiDAR alone (docs/dataset.md): how far the lowest return of a cell lies
+# below the local ground, and how far below it a ray passed over the cell.
 CHANNELS = ("max_height", "min_height", "mean_height", "roughness", "log_density", "observed",
-            "free_space")
+            "free_space", "depth_below_ground", "ray_below_ground")
+GROUND_WINDOW_M = 4.0  # the local ground: median of the window's mean heights over this
 
 
 if TYPE_CHECKING:  # the mapping chain (open3d) is not needed to describe a scene
@@ -75,10 +79,29 @@ def features_from_map(hm: HeightMap, T: np.ndarray, size: int, z_ref: float) -> 
     def rel(a: np.ndarray) -> np.ndarray:
         return np.where(obs, a - z_ref, 0.0)
 
-    free = (s["pass_count"] > 0) & ~obs
+    passed = s["pass_count"] > 0
+    free = passed & ~obs
+    ground = local_ground(s["mean"].reshape(size, size), obs.reshape(size, size),
+                         round(GROUND_WINDOW_M / float(np.hypot(T[0, 0], T[1, 0])))).ravel()
+    depth = np.where(obs, np.maximum(ground - s["min"], 0.0), 0.0)
+    ray = np.where(passed, np.maximum(ground - np.nan_to_num(s["pass_min"], nan=np.inf), 0.0),
+                   0.0)
     chans = [rel(s["max"]), rel(s["min"]), rel(s["mean"]), np.where(obs, s["std"], 0.0),
-             np.log1p(s["count"]), obs.astype(np.float32), free.astype(np.float32)]
+             np.log1p(s["count"]), obs.astype(np.float32), free.astype(np.float32), depth, ray]
     return np.stack([c.reshape(size, size) for c in chans]).astype(np.float32)
+
+
+def local_ground(mean: np.ndarray, observed: np.ndarray, window: int) -> np.ndarray:
+    """The ground height of every cell: the median of the mean heights over ``window``
+    cells, unobserved cells taking their nearest observed cell's (0 where nothing is)."""
+    if not observed.any():
+        return np.zeros(mean.shape)
+    filled = np.where(observed, mean, 0.0)
+    if not observed.all():
+        idx = ndimage.distance_transform_edt(~observed, return_distances=False,
+                                             return_indices=True)
+        filled = filled[idx[0], idx[1]]
+    return ndimage.median_filter(filled, size=max(3, int(window) | 1), mode="nearest")
 
 
 class WindowCutter:
