@@ -250,6 +250,15 @@ def render(folders: tuple[Path, ...], out: Path, scene_id: str | None, grid: str
     click.echo(f"picture: {out}")
 
 
+def _summary(make, fmt, as_json: bool) -> None:
+    """Print what ``make()`` returns, as JSON or through ``fmt``; its error as ERROR."""
+    try:
+        got = make()
+    except OffroadDataError as err:
+        fail(err)
+    click.echo(json.dumps(got, indent=2) if as_json else fmt(got))
+
+
 @main.command()
 @click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
@@ -272,11 +281,8 @@ def inspect(paths: tuple[Path, ...], as_json: bool, png: Path | None,
     if scene_id is not None:
         from offroad_data.dataset.inspect import behaviour_summary, format_behaviour_summary
 
-        try:
-            recs = behaviour_summary(list(paths), scene_id)
-        except OffroadDataError as err:
-            fail(err)
-        click.echo(json.dumps(recs, indent=2) if as_json else format_behaviour_summary(recs))
+        _summary(lambda: behaviour_summary(list(paths), scene_id), format_behaviour_summary,
+                 as_json)
         return
     if len(paths) > 1:
         fail(OffroadDataError("several paths need --scene (the scene to compare)"))
@@ -288,20 +294,12 @@ def inspect(paths: tuple[Path, ...], as_json: bool, png: Path | None,
         from offroad_data.dataset.separability import format_separability
         from offroad_data.dataset.separability import separability as measure
 
-        try:
-            rep = measure(path)
-        except OffroadDataError as err:
-            fail(err)
-        click.echo(json.dumps(rep, indent=2) if as_json else format_separability(rep))
+        _summary(lambda: measure(path), format_separability, as_json)
         return
     if is_dataset(path):
         from offroad_data.dataset.inspect import dataset_summary, format_dataset_summary
 
-        try:
-            summary = dataset_summary(path)
-        except OffroadDataError as err:
-            fail(err)
-        click.echo(json.dumps(summary, indent=2) if as_json else format_dataset_summary(summary))
+        _summary(lambda: dataset_summary(path), format_dataset_summary, as_json)
         return
     try:
         info = bag_info(path)

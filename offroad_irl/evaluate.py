@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from offroad_data.dataset.separability import auc
 from offroad_irl.data import SceneSet, load_scenes
 from offroad_irl.errors import OffroadIrlError
 from offroad_irl.metrics import crosses, hausdorff, path_reward
@@ -138,7 +139,9 @@ def scene_products(run: str | Path, data: list[str | Path], scene_id: str | None
 def obstacle_costs(run: str | Path, data: list[str | Path], *, split: str = "test",
                    device: str = "auto") -> dict[str, Any]:
     """Mean learned cost of negative-obstacle cells and of flat road cells over a split's
-    scenes with obstacles, and their ratio (the paper's Fig. 8 comparison).
+    scenes with obstacles, and their ratio (the paper's Fig. 8 comparison); and how well the
+    learned cost alone tells the two apart: ``auc``, the probability that a pit cell costs
+    more than a flat road cell (0.5: not at all; 1: always dearer; 0: always cheaper).
 
     Obstacles: the truth mask where the data has it, else the detected one. Flat road: the
     truth road (else the cells within 2.5 m of the expert's trajectory) without obstacles of
@@ -157,6 +160,7 @@ def obstacle_costs(run: str | Path, data: list[str | Path], *, split: str = "tes
     size = scenes.features.shape[-1]
     rr, cc = np.mgrid[0:size, 0:size]
     ob_costs, road_costs = [], []
+    ob_cells, road_cells = [], []
     for k0 in range(0, len(scenes), cfg.batch_size):
         idx = list(range(k0, min(k0 + cfg.batch_size, len(scenes))))
         batch = make_batch(scenes, idx, lattice, dev)
@@ -177,9 +181,12 @@ def obstacle_costs(run: str | Path, data: list[str | Path], *, split: str = "tes
                 flat &= ~pos[k]
             ob_costs.append(float(cost[j][neg[k]].mean()))
             road_costs.append(float(cost[j][flat].mean()))
+            ob_cells.append(cost[j][neg[k]])
+            road_cells.append(cost[j][flat])
     if not ob_costs:
         return {"scenes": 0, "mask": source}
     ob, rd = float(np.mean(ob_costs)), float(np.mean(road_costs))
     return {"scenes": len(ob_costs), "mask": source, "obstacle_cost": ob, "road_cost": rd,
             "ratio": ob / rd,
-            "ratio_per_scene": float(np.mean(np.array(ob_costs) / np.array(road_costs)))}
+            "ratio_per_scene": float(np.mean(np.array(ob_costs) / np.array(road_costs))),
+            "auc": auc(np.concatenate(ob_cells), np.concatenate(road_cells))}

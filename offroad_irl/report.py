@@ -69,6 +69,57 @@ def _hd_of(ev: dict[str, Any], name: str) -> tuple[float, int, str]:
     return float(np.mean([r["hd_cells"] for r in rows])), len(rows), "all"
 
 
+def _spread(rec: dict[str, Any], what: str, *, pct: bool = False) -> str:
+    """'mean (min-max)' of a figure over the seeds of a model's record, or '-'."""
+    if not rec or rec.get("mean", {}).get(what) is None:
+        return "-"
+    scale, nd = (100.0, 0) if pct else (1.0, 2)
+    m, lo, hi = (rec[k][what] * scale for k in ("mean", "min", "max"))
+    unit = "%" if pct else ""
+    if len(rec["by_seed"]) == 1:
+        return f"{m:.{nd}f}{unit}"
+    return f"{m:.{nd}f}{unit} ({lo:.{nd}f}-{hi:.{nd}f})"
+
+
+def results_table(doc: dict[str, Any], results: dict[str, Any]) -> dict[str, Any]:
+    """Every figure of results.md per experiment, model and seed, with their mean, min and
+    max over the seeds (written as results.json)."""
+    out: dict[str, Any] = {"seeds": list(doc["study"].seeds), "map_mode": doc["study"].map_mode,
+                           "experiments": {}}
+    for name, fn in EXPERIMENTS.items():
+        models = {}
+        for model in doc["study"].models:
+            per: dict[str, dict[str, Any]] = {}
+            for seed, one in results["by_seed"].items():
+                rec: dict[str, Any] = {}
+                ev = one["own"].get(f"{name}-{model}")
+                if ev is not None and ev["scenes"]:
+                    hd, n, which = _hd_of(ev, name)
+                    rec.update(hd_cells=hd, test_scenes=n, test_scenes_are=which)
+                for prefix, part in (("", "shared"), ("online_", "shared_online")):
+                    sh = one.get(part, {}).get(f"{name}-{model}")
+                    if sh is None:
+                        continue
+                    s = sh["summary"]
+                    mask = ("negative_obstacle_truth"
+                            if s.get("crosses_negative_obstacle_truth") is not None
+                            else "negative_obstacle")
+                    rec.update({f"{prefix}crosses": s.get(f"crosses_{mask}"),
+                                f"{prefix}cost_ratio": sh["costs"].get("ratio"),
+                                f"{prefix}cost_auc": sh["costs"].get("auc"),
+                                f"{prefix}mask": mask})
+                per[seed] = rec
+            keys = {k for r in per.values() for k, v in r.items() if isinstance(v, (int, float))}
+            stats = {}
+            for stat, fun in (("mean", np.mean), ("min", np.min), ("max", np.max)):
+                stats[stat] = {k: float(fun([r[k] for r in per.values() if r.get(k) is not None]))
+                               for k in sorted(keys)
+                               if all(r.get(k) is not None for r in per.values())}
+            models[model] = {"by_seed": per, **stats}
+        out["experiments"][name] = {"cost_function": fn, "models": models}
+    return out
+
+
 def _changed(cfg: Any) -> dict[str, Any]:
     """The keys of a config that differ from their defaults (the rest are the paper's)."""
     default = type(cfg)().to_dict()
@@ -88,7 +139,7 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
           f"negative-obstacle drives of {study.duration:g} s at {study.scan_rate:g} sweeps/s; "
           f"obstacle masks for synth: {study.labels}; training: "
           f"{_changed(doc['train'])}).", ""]
-    L += ["## Datasets", "", "| experiment | cost function | train scenes | test scenes |",
+    L += ["## Datasets", "", "| experiment | cost function | train scenes | val scenes | test scenes |",
           "| --- | --- | --- | --- | --- |"]
     short = []
     for name, fn in EXPERIMENTS.items():
@@ -107,66 +158,84 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
           + "; ".join(f"{b} kept {s['kept']} of {s['scenes_in']} ({s['crossing']} crossing), "
                       f"skipped {s['skipped'] or 'none'}" for b, s in split["synth"].items())
           + ".", ""]
+    table = results_table(doc, results)
+    seeds = ", ".join(map(str, study.seeds))
     # Table II
     L += ["## Table II: Hausdorff distance on the test scenes", "",
           "Mean over test scenes of the mean Hausdorff distance between the expert's path and "
           "30 paths sampled from the learned policy (E1: its flat-road test scenes; E2-E4: "
-          "the shared negative-obstacle test scenes with that experiment's demonstrations).",
+          "the shared negative-obstacle test scenes with that experiment's demonstrations); "
+          f"each figure the mean over the training seeds ({seeds}) with the min-max in "
+          "brackets. Each run is evaluated at the step of its lowest validation figure "
+          "(best.pt) where it has one, else at its last step.",
           "", "| experiment | Wulfmeier (cells) | ours (cells) | ours (m) | ours / Wulfmeier "
           "| paper Wulfmeier | paper ours | target met |", "| --- | --- | --- | --- | --- | --- "
           "| --- | --- |"]
     missed = []
     for name in EXPERIMENTS:
-        k_ev = results["own"].get(f"{name}-kinematic")
-        w_ev = results["own"].get(f"{name}-wulfmeier")
-        if k_ev is None:
+        k = table["experiments"][name]["models"].get("kinematic", {})
+        w = table["experiments"][name]["models"].get("wulfmeier", {})
+        hd_k, hd_w = k.get("mean", {}).get("hd_cells"), w.get("mean", {}).get("hd_cells")
+        if hd_k is None:
             missed.append(name)
             L.append(f"| {name} | - | - | - | - | {PAPER_HD[name][0]:.2f} | "
                      f"{PAPER_HD[name][1]:.2f} | not measured |")
             continue
-        hd_k, n_k, which = _hd_of(k_ev, name)
-        hd_w = _hd_of(w_ev, name)[0] if w_ev else None
         ratio = hd_k / hd_w if hd_w else None
         ok = hd_k <= PAPER_HD[name][1] and (ratio is not None and ratio <= 0.8)
         if not ok:
             missed.append(name)
         res = float(json.loads((exp / name / "info.json").read_text())["grid"]["resolution"])
-        L.append(f"| {name} ({n_k} {which}) | {_fmt(hd_w)} | {_fmt(hd_k)} | {_fmt(hd_k * res)} | "
-                 f"{_fmt(ratio)} | {PAPER_HD[name][0]:.2f} | {PAPER_HD[name][1]:.2f} | "
-                 f"{'yes' if ok else 'no'} |")
+        n = k["by_seed"][next(iter(k["by_seed"]))].get("test_scenes", 0)
+        L.append(f"| {name} ({n} scenes) | {_spread(w, 'hd_cells')} | {_spread(k, 'hd_cells')} | "
+                 f"{_fmt(hd_k * res)} | {_fmt(ratio)} | {PAPER_HD[name][0]:.2f} | "
+                 f"{PAPER_HD[name][1]:.2f} | {'yes' if ok else 'no'} |")
     for what, why in results.get("not_measured", {}).items():
         L.append(f"\nNot measured, {what}: {why}")
     L += ["", "Target: ours at most the paper's figure and at most 0.8 x Wulfmeier's in the same "
-          "run. " + (f"Missed in {', '.join(missed)}." if missed else "Met in every experiment."),
-          ""]
-    # Fig. 8 claims
+          "run (means over seeds). " + (f"Missed in {', '.join(missed)}." if missed else
+                                        "Met in every experiment."), ""]
+    # Fig. 8 claims, and how well each cost function tells pits from road
     L += ["## The four cost functions on the shared negative-obstacle test scenes", "",
-          "| cost function | planned path crosses an obstacle | obstacle cost / flat road "
-          "cost | mask |", "| --- | --- | --- | --- |"]
-    ratios = {}
-    crossing = {}
+          f"Features from the {study.map_mode} map (what training saw); the online columns: "
+          "the same test scenes with the online map (what the vehicle had seen on entering "
+          "the window), for F_avoid-obs and F_cross-obs2. Crosses: share of the scenes with "
+          "an obstacle whose planned path (highest reward) enters one; cost ratio: mean cost "
+          "of pit cells over that of flat road cells; AUC: the probability that a pit cell "
+          "costs more than a flat road cell (the cost recovered: 0.5 = pits not told apart). "
+          f"Means over seeds ({seeds}), min-max in brackets.", "",
+          "| cost function | crosses | cost ratio | AUC | online: crosses | online: cost "
+          "ratio | online: AUC |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    mean = {name: table["experiments"][name]["models"].get("kinematic", {}).get("mean", {})
+            for name in EXPERIMENTS}
     for name in EXPERIMENTS:
-        sh = results["shared"].get(f"{name}-kinematic")
-        if sh is None:
+        k = table["experiments"][name]["models"].get("kinematic")
+        if not k or "crosses" not in k["mean"]:
             continue
-        s = sh["summary"]
-        mask = "negative_obstacle_truth" if s.get("crosses_negative_obstacle_truth") is not None \
-            else "negative_obstacle"
-        crossing[name] = s.get(f"crosses_{mask}")
-        ratios[name] = sh["costs"].get("ratio")
-        L.append(f"| {EXPERIMENTS[name]} ({name}) | {_fmt(crossing[name] and 100 * crossing[name], 0)}"
-                 f"% of {s.get('scenes_with_' + mask, 0)} | {_fmt(ratios[name])} | "
-                 f"{sh['costs'].get('mask', '-')} |")
+        L.append(f"| {EXPERIMENTS[name]} ({name}) | {_spread(k, 'crosses', pct=True)} | "
+                 f"{_spread(k, 'cost_ratio')} | {_spread(k, 'cost_auc')} | "
+                 f"{_spread(k, 'online_crosses', pct=True)} | {_spread(k, 'online_cost_ratio')}"
+                 f" | {_spread(k, 'online_cost_auc')} |")
+
+    def got(name: str, what: str) -> float | None:
+        return mean[name].get(what)
+
     checks = []
-    if {"E2", "E4"} <= set(crossing):
-        checks.append(("F_avoid-obs crosses on at most 10% of the scenes",
-                       crossing["E2"] is not None and crossing["E2"] <= 0.10))
-        checks.append(("F_cross-obs2 crosses on at least 80%",
-                       crossing["E4"] is not None and crossing["E4"] >= 0.80))
-    if set(ratios) == set(EXPERIMENTS) and None not in ratios.values():
-        checks.append(("obstacle cost ordered F_cross-obs2 < F_cross-obs1 < F_onroad",
-                       ratios["E4"] < ratios["E3"] < ratios["E1"]))
-        checks.append(("F_avoid-obs obstacle cost above flat road", ratios["E2"] > 1.0))
+    if all(got(n, "crosses") is not None for n in ("E1", "E2", "E3", "E4")):
+        checks += [("F_avoid-obs crosses on at most 10% of the scenes", got("E2", "crosses") <= 0.1),
+                   ("F_cross-obs2 crosses on at least 80%", got("E4", "crosses") >= 0.8),
+                   ("F_cross-obs1 crosses between them", got("E2", "crosses")
+                    <= got("E3", "crosses") <= got("E4", "crosses")),
+                   ("F_onroad crosses more often than F_avoid-obs",
+                    got("E1", "crosses") > got("E2", "crosses"))]
+    if all(got(n, "cost_ratio") is not None for n in ("E2", "E3", "E4")):
+        checks += [("pit / road cost of F_avoid-obs above 1.5", got("E2", "cost_ratio") > 1.5),
+                   ("pit / road cost of F_cross-obs2 below 1", got("E4", "cost_ratio") < 1.0),
+                   ("pit / road cost ordered F_cross-obs2 < F_cross-obs1 < F_avoid-obs",
+                    got("E4", "cost_ratio") < got("E3", "cost_ratio") < got("E2", "cost_ratio"))]
+    if got("E2", "cost_auc") is not None and got("E4", "cost_auc") is not None:
+        checks += [("pit-vs-road AUC of F_avoid-obs at least 0.9", got("E2", "cost_auc") >= 0.9),
+                   ("pit-vs-road AUC of F_cross-obs2 at most 0.5", got("E4", "cost_auc") <= 0.5)]
     L += [""] + [f"- {what}: {'met' if ok else 'NOT met'}" for what, ok in checks] + [""]
     # Table III
     L += ["## Table III: time per sample of the two stages", "",

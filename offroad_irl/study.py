@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from offroad_data.atomic import atomic_write
-from offroad_data.choices import LABEL_SOURCES
+from offroad_data.choices import LABEL_SOURCES, MAP_MODES
 from offroad_data.config import check_sections, from_dict, read_toml, to_dict
 from offroad_data.errors import OffroadDataError
 from offroad_irl.choices import MODELS
@@ -31,6 +31,7 @@ from offroad_irl.errors import OffroadIrlError
 
 EXPERIMENTS = {"E1": "F_onroad", "E2": "F_avoid-obs", "E3": "F_cross-obs1",
                "E4": "F_cross-obs2"}
+ONLINE_TEST = "E2-online"  # the shared test scenes as an online planner sees them
 
 
 @dataclass(frozen=True)
@@ -43,7 +44,13 @@ class StudyConfig:
     scan_rate: float = 2.0  # LiDAR sweeps a second written to the bags
     models: list[str] = field(default_factory=lambda: ["kinematic", "wulfmeier"])
     labels: str = "detected"  # obstacle masks for synth: detected or truth
-    min_train_scenes: int = 300  # reported against; the paper's count
+    # Training data hold what the expert reacted to: the map of the whole pass through each
+    # window ("full"); "online" (the map on entering) is built besides for the comparison of
+    # the two views on the shared test scenes when online_view is true.
+    map_mode: str = "full"
+    online_view: bool = True
+    seeds: list[int] = field(default_factory=lambda: [0])  # training seeds of every run
+    min_train_scenes: int = 320  # reported against; the paper's count
     figure_scenes: int = 3
 
     def __post_init__(self) -> None:
@@ -54,8 +61,13 @@ class StudyConfig:
         if self.labels not in LABEL_SOURCES:
             raise OffroadIrlError(f"labels must be one of {', '.join(LABEL_SOURCES)}, got "
                                   f"{self.labels!r}")
+        if self.map_mode not in MAP_MODES:
+            raise OffroadIrlError(f"map_mode must be one of {', '.join(MAP_MODES)}, got "
+                                  f"{self.map_mode!r}")
         if not self.flat_seeds and not self.negative_seeds:
             raise OffroadIrlError("flat_seeds and negative_seeds are both empty: no drive")
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+            raise OffroadIrlError(f"seeds must be distinct and at least one, got {self.seeds}")
         if not (self.duration > 0 and self.scan_rate > 0 and self.figure_scenes >= 0):
             raise OffroadIrlError("duration and scan_rate must be > 0, figure_scenes >= 0")
 
@@ -125,8 +137,10 @@ def _drives(study: StudyConfig) -> list[tuple[str, str, int]]:
 
 
 def stage_drives(doc: dict[str, Any], work: Path) -> list[Path]:
-    """Simulate and build every drive not built yet; returns the datasets."""
-    from offroad_data.dataset.build import build_dataset
+    """Simulate and build every drive not built yet (its online view too, where asked);
+    returns the datasets."""
+    from offroad_data.dataset.build import BuildConfig, build_dataset
+    from offroad_data.dataset.scenes import SceneConfig
     from offroad_data.sim.config import SimConfig
     from offroad_data.sim.simulate import simulate
     from offroad_data.sim.truthfile import truth_dir_for
@@ -136,7 +150,11 @@ def stage_drives(doc: dict[str, Any], work: Path) -> list[Path]:
     for name, scenario, seed in _drives(study):
         ds = work / "shards" / name
         out.append(ds)
-        if (ds / "info.json").exists():
+        online = work / "shards-online" / name
+        views = [(ds, study.map_mode)]
+        if study.online_view and study.map_mode != "online":  # (any drive's scenes can be
+            views.append((online, "online"))                  # tagged negative-obstacles)
+        if all((d / "info.json").exists() for d, _ in views):
             continue
         _log(f"drive {name}: simulate {study.duration:g} s ({scenario}, seed {seed})")
         cfg = SimConfig.from_dict(_merge(doc["simulate"], {
@@ -145,62 +163,94 @@ def stage_drives(doc: dict[str, Any], work: Path) -> list[Path]:
         bag = work / "bags" / f"{name}.bag"
         bag.parent.mkdir(parents=True, exist_ok=True)
         simulate(cfg, bag, overwrite=True, progress=False)
-        _log(f"drive {name}: build")
-        summary = build_dataset([bag], ds, overwrite=True)
-        _log(f"drive {name}: {summary.scenes} scenes {summary.by_tag}")
+        for folder, mode in views:
+            _log(f"drive {name}: build ({mode} map)")
+            summary = build_dataset([bag], folder, BuildConfig(scenes=SceneConfig(map_mode=mode)),
+                                    overwrite=True)
+            _log(f"drive {name}: {summary.scenes} scenes {summary.by_tag}")
         bag.unlink()
         shutil.rmtree(truth_dir_for(bag), ignore_errors=True)
     return out
 
 
 def stage_split(doc: dict[str, Any], datasets: list[Path], work: Path) -> Path:
-    from offroad_data.demos.split import split_experiments
+    from offroad_data.dataset.shards import read_rows
+    from offroad_data.demos.split import same_scenes, split_experiments
 
     exp = work / "experiments"
     if (exp / "split.json").exists():
         return exp
     _log("split into E1-E4, synthesize E3 (cross-blocking) and E4 (cross-all)")
+    online = sorted((work / "shards-online").glob("*/info.json"))
+    if online and (exp / "E2" / "info.json").exists():  # a split killed before its end
+        shutil.rmtree(exp / ONLINE_TEST, ignore_errors=True)
     rep = split_experiments(datasets, exp, split=doc["split"], synth=doc["synth"],
                             labels=doc["study"].labels, overwrite=True)
     for name, c in rep["datasets"].items():
         _log(f"  {name}: train {c['train']}, val {c['val']}, test {c['test']}")
+    if online and (exp / "E2" / "info.json").exists():
+        ids = [r.scene_id for r in read_rows(exp / "E2") if r.split == "test"]
+        n = same_scenes(ids, [p.parent for p in online], exp / ONLINE_TEST, overwrite=True,
+                        provenance={"view": "online", "of": "the shared test scenes of E2"})
+        _log(f"  {ONLINE_TEST}: the {n} shared test scenes with the online map")
     return exp
 
 
+def run_key(name: str, model: str, seed: int) -> str:
+    """The run folder's name of one experiment, model and training seed."""
+    return f"{name}-{model}-s{seed}"
+
+
 def stage_train(doc: dict[str, Any], exp: Path, work: Path) -> dict[str, Path]:
+    """Train every experiment's cost function with each model and seed not trained yet;
+    returns the run folders by ``run_key``."""
     from offroad_irl.train import CHECKPOINT, load_checkpoint, train
 
+    study: StudyConfig = doc["study"]
     runs = {}
     for name in EXPERIMENTS:
         if not (exp / name / "info.json").exists():
             _log(f"no {name} dataset (split wrote none: no training scene); not trained")
             continue
-        for model in doc["study"].models:
-            run = work / "runs" / f"{name}-{model}"
-            runs[f"{name}-{model}"] = run
-            cfg = replace(doc["train"], model=model)
-            resume = (run / CHECKPOINT).exists()
-            if resume and load_checkpoint(run)["step"] >= cfg.iterations:
-                continue
-            _log(f"train {EXPERIMENTS[name]} ({name}, {model}): {cfg.iterations} steps"
-                 + (" (resumed)" if resume else ""))
-            t = time.perf_counter()
-            last = train([exp / name], run, cfg, resume=resume, overwrite=not resume,
-                         progress=True, device="cpu")
-            _log(f"  done in {time.perf_counter() - t:.0f} s: loss {last.get('loss', 0):.2f}, "
-                 f"val HD {last.get('val_hd_cells', float('nan')):.2f} cells")
+        for model in study.models:
+            for seed in study.seeds:
+                key = run_key(name, model, seed)
+                run = work / "runs" / key
+                runs[key] = run
+                cfg = replace(doc["train"], model=model, seed=seed)
+                resume = (run / CHECKPOINT).exists()
+                if resume and load_checkpoint(run)["step"] >= cfg.iterations:
+                    continue
+                _log(f"train {EXPERIMENTS[name]} ({name}, {model}, seed {seed}): "
+                     f"{cfg.iterations} steps" + (" (resumed)" if resume else ""))
+                t = time.perf_counter()
+                last = train([exp / name], run, cfg, resume=resume, overwrite=not resume,
+                             progress=True, device="cpu")
+                _log(f"  done in {time.perf_counter() - t:.0f} s: loss "
+                     f"{last.get('loss', 0):.2f}, val HD "
+                     f"{last.get('val_hd_cells', float('nan')):.2f} cells")
     return runs
+
+
+def _chosen(run: Path) -> Path:
+    """The checkpoint to evaluate: the one the validation curve picked, else the last."""
+    from offroad_irl.train import BEST
+
+    return run / BEST if (run / BEST).exists() else run
 
 
 def stage_eval(doc: dict[str, Any], exp: Path, runs: dict[str, Path], work: Path
                ) -> dict[str, Any]:
+    """Every run on its experiment's test split; the kinematic runs also on the shared
+    negative-obstacle test scenes (both map views); by seed (``by_seed``)."""
     from offroad_irl.evaluate import evaluate, obstacle_costs
 
     path = work / "eval.json"
     if path.exists():
         return json.loads(path.read_text())
     samples = doc["eval"].samples
-    res: dict[str, Any] = {"own": {}, "shared": {}}
+    res: dict[str, Any] = {"by_seed": {}}
+
     def attempt(what: str, fn):
         try:
             return fn()
@@ -209,31 +259,47 @@ def stage_eval(doc: dict[str, Any], exp: Path, runs: dict[str, Path], work: Path
             res.setdefault("not_measured", {})[what] = str(err)
             return None
 
-    for key, run in runs.items():
-        name = key.split("-")[0]
-        _log(f"eval {key} on {name}'s test split")
-        got = attempt(key, lambda r=run, n=name: evaluate(r, [exp / n], split="test",
-                                                           samples=samples, device="cpu"))
-        if got is not None:
-            res["own"][key] = got
-    for name in EXPERIMENTS:
-        key = f"{name}-kinematic"
-        if key not in runs or not (exp / "E2" / "info.json").exists():
-            continue
-        _log(f"eval {key} on the shared negative-obstacle test scenes")
-        ev = attempt(f"shared {key}", lambda k=key: evaluate(
-            runs[k], [exp / "E2"], split="test", samples=samples, device="cpu"))
-        costs = attempt(f"costs {key}", lambda k=key: obstacle_costs(
-            runs[k], [exp / "E2"], split="test"))
-        if ev is not None and costs is not None:
-            res["shared"][key] = {"summary": ev["summary"], "costs": costs}
+    def shared(run: Path, data: Path) -> dict[str, Any] | None:
+        ev = attempt(f"shared {run.name} on {data.name}", lambda: evaluate(
+            _chosen(run), [data], split="test", samples=samples, device="cpu"))
+        costs = attempt(f"costs {run.name} on {data.name}", lambda: obstacle_costs(
+            _chosen(run), [data], split="test"))
+        return None if ev is None or costs is None else {"summary": ev["summary"],
+                                                          "costs": costs}
+
+    for seed in doc["study"].seeds:
+        one: dict[str, Any] = {"own": {}, "shared": {}, "shared_online": {}}
+        res["by_seed"][str(seed)] = one
+        for name in EXPERIMENTS:
+            for model in doc["study"].models:
+                key = run_key(name, model, seed)
+                if key not in runs:
+                    continue
+                _log(f"eval {key} on {name}'s test split")
+                got = attempt(key, lambda r=runs[key], n=name: evaluate(
+                    _chosen(r), [exp / n], split="test", samples=samples, device="cpu"))
+                if got is not None:
+                    one["own"][f"{name}-{model}"] = got
+            key = run_key(name, "kinematic", seed)
+            if key not in runs or not (exp / "E2" / "info.json").exists():
+                continue
+            _log(f"eval {key} on the shared negative-obstacle test scenes")
+            got = shared(runs[key], exp / "E2")
+            if got is not None:
+                one["shared"][f"{name}-kinematic"] = got
+            online = exp / ONLINE_TEST
+            if name in ("E2", "E4") and (online / "info.json").exists():
+                _log(f"eval {key} on the shared test scenes, online map")
+                got = shared(runs[key], online)
+                if got is not None:
+                    one["shared_online"][f"{name}-kinematic"] = got
     atomic_write(path, json.dumps(res, indent=2) + "\n")
     return res
 
 
 def run_study(config: str | Path, out: str | Path, *, quick: bool = False) -> Path:
     """Run (or resume) the whole study into ``out``; returns results.md."""
-    from offroad_irl.report import stage_timing, write_report
+    from offroad_irl.report import results_table, stage_timing, write_report
 
     doc = load_study(config, quick)
     out = Path(out)
@@ -249,9 +315,13 @@ def run_study(config: str | Path, out: str | Path, *, quick: bool = False) -> Pa
     exp = stage_split(doc, datasets, out)
     runs = stage_train(doc, exp, out)
     results = stage_eval(doc, exp, runs, out)
+    atomic_write(out / "results.json", json.dumps(results_table(doc, results), indent=2) + "\n")
     timing = stage_timing(out, quick=quick)
     _log("report")
-    md = write_report(out, doc, exp, runs, results, timing)
+    first = doc["study"].seeds[0]  # the figures draw the runs of the first seed
+    shown = {f"{n}-{m}": runs[run_key(n, m, first)] for n in EXPERIMENTS
+             for m in doc["study"].models if run_key(n, m, first) in runs}
+    md = write_report(out, doc, exp, shown, results, timing)
     _log(f"study done in {time.perf_counter() - t0:.0f} s (this call): {md}")
     return md
 

@@ -33,6 +33,7 @@ from offroad_irl.paths import sample_paths
 from offroad_irl.planning import check_reachable, soft_value_iteration, state_visitation
 
 CHECKPOINT = "checkpoint.pt"
+BEST = "best.pt"  # the checkpoint of the lowest validation Hausdorff distance so far
 METRICS = "metrics.jsonl"
 CONFIG = "config.json"
 CKPT_FORMAT = "offroad-irl-checkpoint"
@@ -313,7 +314,7 @@ def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: 
         raise OffroadIrlError(f"{out} already holds a run; pass --resume to continue it, "
                               "--overwrite to replace it, or choose another folder")
     elif overwrite:
-        for name in (CHECKPOINT, METRICS, CONFIG):
+        for name in (CHECKPOINT, BEST, METRICS, CONFIG):
             (out / name).unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
@@ -330,9 +331,12 @@ def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: 
                                           indent=2) + "\n")
     val = _validation(scenes, cfg)
     per_epoch = math.ceil(len(train_idx) / cfg.batch_size)
+    best_hd = min((json.loads(ln).get("val_hd_cells", math.inf)  # a resumed run's best so far
+                   for ln in (out / METRICS).read_text().splitlines() if ln.strip()),
+                  default=math.inf) if (out / METRICS).exists() else math.inf
 
-    def checkpoint() -> None:
-        save_checkpoint(out / CHECKPOINT, {
+    def checkpoint(path: Path | None = None) -> None:
+        save_checkpoint(path or out / CHECKPOINT, {
             "format": CKPT_FORMAT, "version": CKPT_VERSION, "tool": f"offroad-irl {__version__}",
             "model": net.state_dict(), "optimizer": optimizer.state_dict(),
             "config": cfg.to_dict(), "lattice": lattice.to_dict(),
@@ -364,6 +368,9 @@ def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: 
                 rec["val_hd_cells"] = float(np.mean(hd["hd_cells"]))
                 rec["val_hd_m"] = rec["val_hd_cells"] * scenes.resolution
                 rec["val_reached"] = float(np.mean(hd["reached"]))
+                if rec["val_hd_cells"] < best_hd:  # the training length the val curve picks
+                    best_hd = rec["val_hd_cells"]
+                    checkpoint(out / BEST)
             log.write(json.dumps(rec) + "\n")
             log.flush()
             last = rec

@@ -84,6 +84,9 @@ def test_training_learns_a_known_cost(lanes, tmp_path):
     assert lines[-1]["loss"] < lines[0]["loss"]
     assert "val_hd_cells" in lines[-1]  # the lanes have a val split
     assert lines[-1]["val_hd_cells"] < 1.5 * max(after["hd_cells"], 1.0)  # held out, like test
+    # best.pt: the step of the lowest validation figure
+    val = [(r["val_hd_cells"], r["step"]) for r in lines if "val_hd_cells" in r]
+    assert load_checkpoint(run / "best.pt")["step"] == min(val)[1]
 
 
 def test_training_learns_to_avoid_pits(blocks, tmp_path):

@@ -229,3 +229,34 @@ def format_split_report(rep: dict[str, Any], out: Path) -> str:
 def load_split_config(path: str | Path | None, **options: Any) -> SplitConfig:
     """Defaults, then the ``[split]`` section of a TOML file, then command-line options."""
     return load_section(path, "split", SplitConfig, overrides=options)
+
+
+def same_scenes(ids: list[str], folders: list[str | Path], out: str | Path, *,
+                split: str = "test", overwrite: bool = False,
+                provenance: dict[str, Any] | None = None) -> int:
+    """A dataset of the scenes ``ids`` taken from ``folders`` (built from the same bags with
+    another map view, say), all in ``split``; returns how many were found. Scene ids name a
+    bag and a window, so the same id in two builds of a bag is the same window."""
+    from dataclasses import replace
+
+    wanted = set(ids)
+    rows, info0 = [], None
+    for folder in map(Path, folders):
+        info = read_info(folder)
+        info0 = info0 or info
+        if (info["channels"], info["labels"], info["grid"]) != (
+                info0["channels"], info0["labels"], info0["grid"]):
+            raise OffroadDataError(f"{folder}: its grid, channels or labels differ from those "
+                                   f"of {folders[0]}")
+        rows += [replace(r, split=split) for r in read_rows(folder) if r.scene_id in wanted]
+    if not rows:
+        raise OffroadDataError(f"none of the {len(wanted)} scenes is in "
+                               f"{', '.join(map(str, folders))}")
+    assert info0 is not None
+    order = {i: k for k, i in enumerate(ids)}
+    rows.sort(key=lambda r: order[r.scene_id])
+    write_dataset(Path(out), rows, channels=info0["channels"], labels=info0["labels"],
+                  lattice=Lattice.from_dict(info0["lattice"]),
+                  resolution=float(info0["grid"]["resolution"]), overwrite=overwrite,
+                  provenance=provenance or {})
+    return len(rows)
