@@ -101,3 +101,36 @@ def test_config_rejects_inconsistent_values():
         SimConfig.from_dict({"lidar": {"mount_xyz": [1, 2]}})
     c = SimConfig.from_dict({"seed": 2, "lidar": {"max_range": 80}})
     assert SimConfig.from_dict(c.to_dict()) == c
+
+
+def test_blocking_ditches_span_the_road_and_the_driver_crosses_them():
+    """With pits.blocking_share, that share of the negative obstacles are ditches across the
+    whole passable road: no pass offset clears one, the true path goes through each, slower;
+    the other pits are the ones the seed gives without the option."""
+    from offroad_data.sim.hazards import pass_offsets
+    from offroad_data.sim.vehicle import drive
+
+    def world(share: float) -> World:
+        cfg = SimConfig.from_dict({"seed": 4, "scenario": "negative-obstacles",
+                                   "pits": {"blocking_share": share}})
+        return World(cfg, 5.0 * 40 + 150.0)
+
+    plain, half, full = world(0.0), world(0.5), world(1.0)
+    assert all(p.kind == "ditch" for p in full.pits) and len(full.pits) >= 5
+    blocking = [p for p in half.pits if p.d == 0.0 and p.kind == "ditch"
+                and abs(np.cos(p.yaw - float(half.road.at(np.array(p.s))[2]))) < 1e-9]
+    assert 0 < len(blocking) < len(half.pits)
+    others = [p for p in half.pits if p not in blocking]
+    assert all(p in plain.pits for p in others)  # the rest as without the option
+    traj = drive(full, 40.0, 0.01)
+    for pit in full.pits:
+        heading = float(full.road.at(np.array(pit.s))[2])
+        half_road = float(full.road.half_width_at(np.array(pit.s)))
+        assert pass_offsets(full.config, half_road, pit.d, pit.extent_across(heading)) == []
+        if pit.s > traj.s[-1] - 5.0:
+            continue  # beyond the drive's end
+        inside = pit.rho(traj.position[:, 0], traj.position[:, 1]) < 1.0
+        assert inside.any()  # the expert drives through it
+        assert traj.speed[inside].max() <= full.config.vehicle.speed_near_pits + 0.05
+    with pytest.raises(OffroadDataError, match="blocking_share must be in"):
+        SimConfig.from_dict({"pits": {"blocking_share": 1.5}})

@@ -66,6 +66,9 @@ class PitsConfig:
     spacing_min: float = 12.0  # along the road between consecutive pits
     spacing_max: float = 22.0
     stretch_length: float = 40.0  # length of each stretch in the 'mixed' scenario
+    # share of the negative obstacles drawn as ditches across the whole passable road (no
+    # way round: the driver slows down and crosses them)
+    blocking_share: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -244,6 +247,9 @@ def _check(c: SimConfig) -> None:
         raise OffroadDataError("pits: the max of size and depth must be >= their min")
     if c.pits.spacing_max < c.pits.spacing_min:
         raise OffroadDataError("pits.spacing_max must be >= pits.spacing_min")
+    if not 0 <= c.pits.blocking_share <= 1:
+        raise OffroadDataError(f"pits.blocking_share must be in [0, 1], got "
+                               f"{c.pits.blocking_share}")
     v = c.vehicle
     _positive("vehicle", wheelbase=v.wheelbase, track=v.track, width=v.width,
               max_steer_deg=v.max_steer_deg, speed_min=v.speed_min, max_accel=v.max_accel)

@@ -1,5 +1,6 @@
-"""Hazards: negative obstacles on the road (pits, potholes, ditch pieces) and positive ones
-beside it (trees, bushes, rocks), each drawn deterministically from the seed."""
+"""Hazards: negative obstacles on the road (pits, potholes, ditch pieces, and where asked
+ditches across the whole road) and positive ones beside it (trees, bushes, rocks), each
+drawn deterministically from the seed."""
 
 from __future__ import annotations
 
@@ -87,15 +88,20 @@ def pit_stretches(config: SimConfig, length: float) -> list[tuple[float, float]]
 
 
 def make_pits(config: SimConfig, road: Road) -> list[Pit]:
-    """Pits, potholes and ditch pieces on the road, each leaving a way around it."""
+    """Pits, potholes and ditch pieces on the road, each leaving a way around it; and, for
+    ``pits.blocking_share`` of them, ditches across the whole passable road instead."""
     p = config.pits
     rng = np.random.default_rng([config.seed, 202])
+    # a stream of its own decides which are blocking, so the others stay as they were
+    blocking = np.random.default_rng([config.seed, 203])
     pits: list[Pit] = []
     length = float(road.s[-1]) - 30.0
     for s0, s1 in pit_stretches(config, length):
         s = s0 + rng.uniform(0.3, 1.0) * p.spacing_min
         while s < s1:
-            pit = _draw_pit(rng, config, road, s)
+            pit = _draw_pit(rng, config, road, s)  # drawn always: the stream stays the same
+            if p.blocking_share > 0 and blocking.uniform() < p.blocking_share:
+                pit = _blocking_ditch(blocking, config, road, s)
             if pit is not None:
                 pits.append(pit)
             s += rng.uniform(p.spacing_min, p.spacing_max)
@@ -138,6 +144,19 @@ def _draw_pit(rng: np.random.Generator, config: SimConfig, road: Road, s: float)
     y = cy + np.cos(heading) * d
     return Pit(str(kind), float(x), float(y), float(heading + yaw_rel), float(hl), float(hw),
                float(depth), float(s), float(d), float(wall))
+
+
+def _blocking_ditch(rng: np.random.Generator, config: SimConfig, road: Road, s: float) -> Pit:
+    """A ditch square across the road whose footprint (an ellipse) still spans the road and
+    its shoulders with most of its width: no pass offset clears it."""
+    p = config.pits
+    cx, cy, heading = (float(a) for a in road.at(np.array(s)))
+    half_road = float(road.half_width_at(np.array(s)))
+    hl = 1.3 * (half_road + config.road.shoulder)  # across the road
+    hw = 0.5 * rng.uniform(max(p.size_min, 0.6), max(p.size_min, 1.2))  # along it
+    depth = rng.uniform(p.depth_min, max(p.depth_min, min(p.depth_max, 0.5)))
+    return Pit("ditch", cx, cy, heading + np.pi / 2, float(hl), float(hw), float(depth),
+               float(s), 0.0, 0.2)
 
 
 def pass_offsets(config: SimConfig, half_road: float, d: float, across: float) -> list[float]:

@@ -62,7 +62,9 @@ def target_offsets(world: World, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]
         heading = float(world.road.at(np.array(pit.s))[2])
         half_road = float(world.road.half_width_at(np.array(pit.s)))
         options = pass_offsets(cfg, half_road, pit.d, pit.extent_across(heading))
-        if not options:
+        if not options:  # a ditch across the road: slow down and cross it on the line held
+            along = pit.extent_along(heading)
+            near |= (s > pit.s - along - 12.0) & (s < pit.s + along + 5.0)
             continue
         here = float(np.interp(pit.s, s, wander))
         offset = min(options, key=lambda o: abs(o - here))
