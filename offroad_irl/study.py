@@ -178,12 +178,13 @@ def stage_split(doc: dict[str, Any], datasets: list[Path], work: Path) -> Path:
     from offroad_data.demos.split import same_scenes, split_experiments
 
     exp = work / "experiments"
-    if (exp / "split.json").exists():
+    online = sorted((work / "shards-online").glob("*/info.json"))
+    # done when split.json is there, and the online view of the test scenes where asked
+    # (a split killed after split.json but before that is done again)
+    if (exp / "split.json").exists() and (not online or not (exp / "E2").exists()
+                                          or (exp / ONLINE_TEST / "info.json").exists()):
         return exp
     _log("split into E1-E4, synthesize E3 (cross-blocking) and E4 (cross-all)")
-    online = sorted((work / "shards-online").glob("*/info.json"))
-    if online and (exp / "E2" / "info.json").exists():  # a split killed before its end
-        shutil.rmtree(exp / ONLINE_TEST, ignore_errors=True)
     rep = split_experiments(datasets, exp, split=doc["split"], synth=doc["synth"],
                             labels=doc["study"].labels, overwrite=True)
     for name, c in rep["datasets"].items():
