@@ -12,7 +12,7 @@ import torch
 from offroad_data.dataset.separability import auc
 from offroad_irl.data import SceneSet, load_scenes
 from offroad_irl.errors import OffroadIrlError
-from offroad_irl.metrics import crosses, hausdorff, path_reward
+from offroad_irl.metrics import crosses, hausdorff, path_reward, turns_per_metre
 from offroad_irl.paths import best_path, sample_paths
 from offroad_irl.planning import state_visitation
 from offroad_irl.train import (
@@ -43,9 +43,10 @@ def _load(run: str | Path, data: list[str | Path], device: str):
 def evaluate(run: str | Path, data: list[str | Path], *, split: str = "test",
              device: str = "auto", samples: int | None = None, seed: int = 0) -> dict[str, Any]:
     """Per scene and on average: Hausdorff distance expert vs sampled paths (cells, metres),
-    share of samples reaching the goal, rewards by Eq. 1, and whether the planned path (the
+    share of samples reaching the goal, rewards by Eq. 1, whether the planned path (the
     path of highest reward, ``best_path``) crosses a negative obstacle (where the data has
-    such a mask)."""
+    such a mask) and its Hausdorff distance to the expert's, and how often the sampled and the
+    expert's paths change direction per metre."""
     state, scenes, cfg, lattice, net, dev = _load(run, data, device)
     scenes = scenes.select_split(split)
     n = samples or cfg.samples
@@ -71,7 +72,10 @@ def evaluate(run: str | Path, data: list[str | Path], *, split: str = "test",
                    "expert_reward": path_reward(reward[j], scenes.paths[k], cfg.discount),
                    "policy_reward": float(np.mean([path_reward(reward[j], p, cfg.discount)
                                                    for p in sampled[j]])),
-                   "planned_hd_cells": hausdorff(scenes.paths[k], best[j])}
+                   "planned_hd_cells": hausdorff(scenes.paths[k], best[j]),
+                   "sampled_turns_per_m": float(np.mean([turns_per_metre(p, scenes.resolution)
+                                                         for p in sampled[j]])),
+                   "expert_turns_per_m": turns_per_metre(scenes.paths[k], scenes.resolution)}
             for name, mask in masks.items():
                 if mask[k].any():
                     row[f"crosses_{name}"] = crosses(mask[k], best[j])
@@ -80,7 +84,7 @@ def evaluate(run: str | Path, data: list[str | Path], *, split: str = "test",
     summary: dict[str, Any] = {"scenes": len(rows), "split": split, "samples": n,
                                "model": cfg.model, "step": int(state["step"])}
     for key in ("hd_cells", "hd_m", "reached", "expert_reward", "policy_reward",
-                "planned_hd_cells"):
+                "planned_hd_cells", "sampled_turns_per_m", "expert_turns_per_m"):
         summary[key] = float(np.mean([r[key] for r in rows]))
     for name in masks:
         hits = [r[f"crosses_{name}"] for r in rows if f"crosses_{name}" in r]

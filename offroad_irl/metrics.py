@@ -1,4 +1,4 @@
-"""Figures of a planned path: Hausdorff distance to the expert's and reward by Eq. 1."""
+"""Figures of a planned path: Hausdorff distance to the expert's, reward by Eq. 1, shape."""
 
 from __future__ import annotations
 
@@ -10,6 +10,19 @@ def hausdorff(a: np.ndarray, b: np.ndarray) -> float:
     """Symmetric Hausdorff distance between two paths' cells (K, >=2) [row, col], in cells."""
     d = cdist(np.asarray(a)[:, :2].astype(float), np.asarray(b)[:, :2].astype(float))
     return float(max(d.min(1).max(), d.min(0).max()))
+
+
+def turns_per_metre(path: np.ndarray, resolution: float) -> float:
+    """How often a path's direction of travel changes, per metre driven: the shape figure
+    that tells a smooth line from one zig-zagging between lattice moves (0 for a straight
+    path or one of fewer than three cells)."""
+    d = np.diff(np.asarray(path)[:, :2].astype(float), axis=0)
+    d = d[np.any(d != 0, axis=1)]
+    if len(d) < 2:
+        return 0.0
+    unit = d / np.hypot(d[:, 0], d[:, 1])[:, None]
+    changes = int((np.abs(unit[1:] - unit[:-1]).max(axis=1) > 1e-9).sum())
+    return changes / float(np.hypot(d[:, 0], d[:, 1]).sum() * resolution)
 
 
 def path_reward(reward: np.ndarray, path: np.ndarray, discount: float = 1.0) -> float:

@@ -96,6 +96,8 @@ def results_table(doc: dict[str, Any], results: dict[str, Any]) -> dict[str, Any
                 if ev is not None and ev["scenes"]:
                     hd, n, which = _hd_of(ev, name)
                     rec.update(hd_cells=hd, test_scenes=n, test_scenes_are=which)
+                    rec.update({k: ev["summary"].get(k) for k in (
+                        "planned_hd_cells", "sampled_turns_per_m", "expert_turns_per_m")})
                 for prefix, part in (("", "shared"), ("online_", "shared_online")):
                     sh = one.get(part, {}).get(f"{name}-{model}")
                     if sh is None:
@@ -195,6 +197,21 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
     L += ["", "Target: ours at most the paper's figure and at most 0.8 x Wulfmeier's in the same "
           "run (means over seeds). " + (f"Missed in {', '.join(missed)}." if missed else
                                         "Met in every experiment."), ""]
+    # the shape of the paths: where the distance comes from
+    L += ["## Path shape on the test scenes", "",
+          "The Hausdorff distance of the planned path (highest reward) to the expert's, and "
+          "how often sampled and demonstrated paths change direction per metre (all test "
+          f"scenes of the experiment; means over seeds {seeds}, min-max in brackets).", "",
+          "| experiment | model | planned path HD (cells) | sampled: turns / m | "
+          "demonstrated: turns / m |", "| --- | --- | --- | --- | --- |"]
+    for name in EXPERIMENTS:
+        for model, rec in table["experiments"][name]["models"].items():
+            if "hd_cells" not in rec.get("mean", {}):
+                continue
+            L.append(f"| {name} | {model} | {_spread(rec, 'planned_hd_cells')} | "
+                     f"{_spread(rec, 'sampled_turns_per_m')} | "
+                     f"{_spread(rec, 'expert_turns_per_m')} |")
+    L.append("")
     # Fig. 8 claims, and how well each cost function tells pits from road
     L += ["## The four cost functions on the shared negative-obstacle test scenes", "",
           f"Features from the {study.map_mode} map (what training saw); the online columns: "

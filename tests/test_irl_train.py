@@ -179,6 +179,7 @@ def test_command_line(tiny, tmp_path):
     out = json.loads(res.output)
     assert out["summary"]["scenes"] == 2 and len(out["scenes"]) == 2
     assert out["summary"]["hd_m"] == pytest.approx(out["summary"]["hd_cells"] * 0.25)
+    assert out["summary"]["sampled_turns_per_m"] >= 0 and "expert_turns_per_m" in out["summary"]
     res = runner.invoke(irl_cli, ["eval", str(run), str(tiny), "--split", "all"])
     assert res.exit_code == 0 and "mean of 8 scenes" in res.output
     png = tmp_path / "plan.png"
