@@ -45,7 +45,7 @@ import numpy as np
 from scipy import ndimage
 
 from offroad_data.choices import SYNTH_BEHAVIORS
-from offroad_data.dataset.scenes import CHANNELS
+from offroad_data.dataset.scenes import CHANNELS, local_ground
 from offroad_data.dataset.shards import SceneRow
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
@@ -149,11 +149,7 @@ def behaviour_masks(row: SceneRow, names: list[str], resolution: float, labels: 
         f = row.features
         obs = f[CHANNELS.index("observed")] > 0
         mean = f[CHANNELS.index("mean_height")]
-        idx = ndimage.distance_transform_edt(~obs, return_distances=False, return_indices=True) \
-            if obs.any() and not obs.all() else None
-        filled = mean if idx is None else mean[idx[0], idx[1]]
-        win = max(3, int(round(cfg.ground_window_m / resolution)) | 1)
-        ground = ndimage.median_filter(filled, size=win, mode="nearest")
+        ground = local_ground(mean, obs, round(cfg.ground_window_m / resolution))
         positive = obs & (f[CHANNELS.index("max_height")] - ground > cfg.max_step_m)
         negative = _label(row, names, "negative_obstacle")
     groups, n = ndimage.label(negative, structure=np.ones((3, 3)))
