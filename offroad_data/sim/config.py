@@ -88,12 +88,20 @@ class VehicleConfig:
 
 @dataclass(frozen=True)
 class DriverConfig:
-    """Human-like road following: lateral wander and avoidance of pits ahead."""
+    """The expert: the line it drives minimises a hidden true cost (``sim.cost``) plus a
+    personal preference for one side of the road, bounded and consistent over a drive."""
 
-    wander_amplitude: float = 0.35
-    wander_wavelength: float = 25.0
-    avoid_margin: float = 0.4  # clearance between a wheel track and a pit rim
-    avoid_ramp: float = 10.0  # metres of travel to shift sideways
+    centre_weight: float = 1.0  # true cost on the road: 1 + centre_weight * (d / half width)^2
+    shoulder_cost: float = 4.0  # per cell of the drivable shoulder beside the road
+    offroad_cost: float = 10.0  # per cell of rough ground beyond the shoulder
+    pit_cost: float = 100.0  # added within a pit grown by half the vehicle width + avoid_margin
+    obstacle_cost: float = 200.0  # per cell of a positive obstacle's footprint
+    avoid_margin: float = 0.4  # clearance between the vehicle's side and a pit rim
+    max_lateral_slope: float = 0.6  # metres sideways per metre along, at most
+    smoothness: float = 4.0  # cost of a lateral slope of 1 m/m, per metre along
+    preference_bias: float = 0.3  # the drive's own preferred offset is drawn in +- this, m
+    preference_noise: float = 0.1  # and varies slowly by at most this much along it, m
+    preference_wavelength: float = 40.0  # metres
 
 
 @dataclass(frozen=True)
@@ -255,6 +263,13 @@ def _check(c: SimConfig) -> None:
               max_steer_deg=v.max_steer_deg, speed_min=v.speed_min, max_accel=v.max_accel)
     if v.speed_max < v.speed_min:
         raise OffroadDataError("vehicle.speed_max must be >= vehicle.speed_min")
+    d = c.driver
+    _positive("driver", centre_weight=d.centre_weight, shoulder_cost=d.shoulder_cost,
+              offroad_cost=d.offroad_cost, pit_cost=d.pit_cost, obstacle_cost=d.obstacle_cost,
+              max_lateral_slope=d.max_lateral_slope, preference_wavelength=d.preference_wavelength)
+    for name in ("avoid_margin", "smoothness", "preference_bias", "preference_noise"):
+        if getattr(d, name) < 0:
+            raise OffroadDataError(f"driver.{name} must be >= 0, got {getattr(d, name)}")
     _positive("lidar", rotation_hz=c.lidar.rotation_hz, azimuth_step_deg=c.lidar.azimuth_step_deg,
               max_range=c.lidar.max_range)
     _positive("gnss", rate_hz=c.gnss.rate_hz, bias_time_constant=c.gnss.bias_time_constant)

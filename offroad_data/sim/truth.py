@@ -14,6 +14,7 @@ import pandas as pd
 
 import schemas
 from offroad_data.mapping.poses import format_tum
+from offroad_data.sim.cost import true_cost
 from offroad_data.sim.mesh import TILE
 from offroad_data.sim.sensors import GnssFixes
 from offroad_data.sim.truthfile import GRID, TRUTH_FORMAT, TRUTH_VERSION
@@ -48,6 +49,7 @@ def write_grid(world: World, geom: dict[str, Any], path: Path) -> None:
     neg = np.empty((h, w), np.uint8)
     pos = np.empty((h, w), np.uint8)
     road = np.empty((h, w), np.uint8)
+    cost = np.empty((h, w), np.float32)
     band = max(1, 200_000 // max(w, 1))
     for r0 in range(0, h, band):
         rows = slice(r0, min(h, r0 + band))
@@ -56,9 +58,10 @@ def write_grid(world: World, geom: dict[str, Any], path: Path) -> None:
         neg[rows] = world.negative_mask(x, y)
         pos[rows] = world.positive_mask(x, y, TILE)
         road[rows] = world.road_mask(x, y)
+        cost[rows] = true_cost(world, x, y, pos[rows])
     with open(path, "wb") as f:
         np.savez_compressed(f, terrain=terrain, negative_obstacles=neg, positive_obstacles=pos,
-                            road=road)
+                            road=road, true_cost=cost)
 
 
 def _parquet(df: pd.DataFrame, path: Path) -> None:

@@ -21,7 +21,8 @@ Layout of ``<bag stem>.truth/`` (format version in ``truth.json``):
     grid.npz           world grid (row 0 = north edge, col 0 = west edge, cells of
                        `resolution` metres): terrain (float32 height incl. pits, without
                        positive obstacles), negative_obstacles, positive_obstacles, road
-                       (uint8 masks)
+                       (uint8 masks), true_cost (float32: the hidden cost the simulated
+                       driver chose its line by, per cell; offroad_data.sim.cost)
 
 The grid's ``T_world_grid`` maps continuous grid coordinates (col, row, 1) to world (x, y, 1);
 cell [r, c] covers col in [c, c + 1) and row in [r, r + 1).
@@ -40,9 +41,9 @@ import schemas
 from offroad_data.errors import OffroadDataError
 
 TRUTH_FORMAT = "offroad-sim-truth"
-TRUTH_VERSION = 1
+TRUTH_VERSION = 2  # 2: grid.npz holds true_cost
 GRID = "grid.npz"
-GRID_LAYERS = ("terrain", "negative_obstacles", "positive_obstacles", "road")
+GRID_LAYERS = ("terrain", "negative_obstacles", "positive_obstacles", "road", "true_cost")
 
 
 def truth_dir_for(bag: Path) -> Path:
@@ -80,7 +81,8 @@ def read_truth_grids(folder: Path) -> dict[str, np.ndarray]:
         raise OffroadDataError(f"bad ground truth {path}: {err}") from err
     missing = [k for k in GRID_LAYERS if k not in grids]
     if missing:
-        raise OffroadDataError(f"bad ground truth {path}: no {', '.join(missing)}")
+        raise OffroadDataError(f"bad ground truth {path}: no {', '.join(missing)} (written by "
+                               "an older simulator? simulate the drive again)")
     return grids
 
 

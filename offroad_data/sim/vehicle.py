@@ -1,9 +1,12 @@
 """The expert: a car-like kinematic model driven along the road by a human-like driver.
 
-The driver tracks the road centreline plus a slowly wandering lateral offset; where a pit lies
-ahead it shifts to the side that clears it (the avoiding behaviour of experiment E2), and slows
-down. Steering is pure pursuit with steering angle and rate limits, on a kinematic bicycle
-whose reference point (base_link) is the rear-axle centre on the ground.
+The driver follows the line that minimises the world's hidden true cost (``sim.cost``: the
+road centre preferred, the shoulder and rough ground dear, pits kept clear of by a margin),
+leaning by a preference of its own that is bounded and consistent over the drive; where a pit
+is near it slows down, and where no way round a pit exists (a ditch across the road) it
+crosses it on the cheapest line (the avoiding behaviour of experiment E2). Steering is pure
+pursuit with steering angle and rate limits, on a kinematic bicycle whose reference point
+(base_link) is the rear-axle centre on the ground.
 """
 
 from __future__ import annotations
@@ -15,8 +18,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from offroad_data.sim.config import SimConfig
+from offroad_data.sim.cost import driver_line
 from offroad_data.sim.noise import noise_1d
-from offroad_data.sim.world import World, pass_offsets
+from offroad_data.sim.world import World
 
 
 @dataclass(frozen=True)
@@ -49,39 +53,15 @@ class Trajectory:
 
 
 def target_offsets(world: World, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Lateral offset the driver aims for at each arc length, and whether a pit is near."""
-    cfg = world.config
-    dr = cfg.driver
-    wander = dr.wander_amplitude * noise_1d(s, wavelength=dr.wander_wavelength,
-                                            seed=cfg.seed * 7 + 11)
-    target = wander.copy()
+    """Lateral offset the driver aims for at each arc length (its line by the true cost,
+    ``sim.cost.driver_line``), and whether a pit is near (where it slows down)."""
+    line_s, line_d = driver_line(world)
+    target = np.interp(s, line_s, line_d)
     near = np.zeros(s.shape, dtype=bool)
-    ramp = dr.avoid_ramp
-    previous = None  # (end of plateau, offset) of the last pit passed
-    for pit in sorted(world.pits, key=lambda p: p.s):
+    for pit in world.pits:
         heading = float(world.road.at(np.array(pit.s))[2])
-        half_road = float(world.road.half_width_at(np.array(pit.s)))
-        options = pass_offsets(cfg, half_road, pit.d, pit.extent_across(heading))
-        if not options:  # a ditch across the road: slow down and cross it on the line held
-            along = pit.extent_along(heading)
-            near |= (s > pit.s - along - 12.0) & (s < pit.s + along + 5.0)
-            continue
-        here = float(np.interp(pit.s, s, wander))
-        offset = min(options, key=lambda o: abs(o - here))
         along = pit.extent_along(heading)
-        a, b = pit.s - along - 2.0, pit.s + along + 3.5  # hold the offset past the rear wheels
-        start = a - ramp
-        if previous is not None and previous[0] > start:
-            start = previous[0]  # blend straight from the previous plateau
-        base = np.interp(s, [start, a], [0.0, 1.0])
-        w_in = 0.5 - 0.5 * np.cos(np.pi * base)
-        out = np.interp(s, [b, b + ramp], [1.0, 0.0])
-        w_out = 0.5 - 0.5 * np.cos(np.pi * out)
-        inside = (s >= start) & (s <= b + ramp)
-        weight = np.where(s < a, w_in, np.where(s > b, w_out, 1.0))
-        target = np.where(inside, target + (offset - target) * weight, target)
-        near |= (s > a - 10.0) & (s < b + 5.0)
-        previous = (b, offset)
+        near |= (s > pit.s - along - 12.0) & (s < pit.s + along + 5.0)
     return target, near
 
 
