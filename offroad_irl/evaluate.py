@@ -9,10 +9,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from offroad_data.dataset.labels import COST_LABEL
 from offroad_data.dataset.separability import auc
 from offroad_irl.data import SceneSet, load_scenes
 from offroad_irl.errors import OffroadIrlError
-from offroad_irl.metrics import crosses, hausdorff, path_reward, turns_per_metre
+from offroad_irl.metrics import crosses, hausdorff, path_reward, spearman, turns_per_metre
 from offroad_irl.paths import best_path, sample_paths
 from offroad_irl.planning import state_visitation
 from offroad_irl.train import (
@@ -150,6 +151,11 @@ def obstacle_costs(run: str | Path, data: list[str | Path], *, split: str = "tes
     Obstacles: the truth mask where the data has it, else the detected one. Flat road: the
     truth road (else the cells within 2.5 m of the expert's trajectory) without obstacles of
     either kind.
+
+    Where the data has the simulator's true cost (``cost_truth``), also ``rank_corr``: the
+    Spearman rank correlation of the learned cost with the true cost over each scene's
+    observed cells, averaged over every scene of the split (``rank_corr_min``/``_max`` the
+    range over scenes); 1 when the learned cost orders the cells as the true cost does.
     """
     state, scenes, cfg, lattice, net, dev = _load(run, data, device)
     scenes = scenes.select_split(split)
@@ -187,10 +193,33 @@ def obstacle_costs(run: str | Path, data: list[str | Path], *, split: str = "tes
             road_costs.append(float(cost[j][flat].mean()))
             ob_cells.append(cost[j][neg[k]])
             road_cells.append(cost[j][flat])
+    ranks = _rank_correlations(scenes, net, lattice, cfg.batch_size, dev)
     if not ob_costs:
-        return {"scenes": 0, "mask": source}
+        return {"scenes": 0, "mask": source, **ranks}
     ob, rd = float(np.mean(ob_costs)), float(np.mean(road_costs))
     return {"scenes": len(ob_costs), "mask": source, "obstacle_cost": ob, "road_cost": rd,
             "ratio": ob / rd,
             "ratio_per_scene": float(np.mean(np.array(ob_costs) / np.array(road_costs))),
-            "auc": auc(np.concatenate(ob_cells), np.concatenate(road_cells))}
+            "auc": auc(np.concatenate(ob_cells), np.concatenate(road_cells)), **ranks}
+
+
+def _rank_correlations(scenes, net, lattice, batch_size: int, dev) -> dict[str, Any]:
+    """Spearman correlation of learned and true cost on each scene's observed cells."""
+    if COST_LABEL not in scenes.label_names or "observed" not in scenes.channels:
+        return {}
+    codes = scenes.labels[:, scenes.label_names.index(COST_LABEL)]
+    observed = scenes.features[:, scenes.channels.index("observed")] > 0
+    rhos = []
+    for k0 in range(0, len(scenes), batch_size):
+        idx = list(range(k0, min(k0 + batch_size, len(scenes))))
+        cost = net(make_batch(scenes, idx, lattice, dev).features).cpu().numpy()
+        for j, k in enumerate(idx):
+            known = observed[k] & (codes[k] > 0)
+            rho = spearman(cost[j][known], codes[k][known])
+            if rho is not None:
+                rhos.append(rho)
+    if not rhos:
+        return {}
+    return {"rank_corr": float(np.mean(rhos)), "rank_corr_min": float(np.min(rhos)),
+            "rank_corr_max": float(np.max(rhos)), "rank_corr_scenes": len(rhos)}
+

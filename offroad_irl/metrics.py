@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.spatial.distance import cdist
+from scipy.stats import rankdata
 
 
 def hausdorff(a: np.ndarray, b: np.ndarray) -> float:
@@ -43,3 +44,12 @@ def expert_visitation(path: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     mu = np.zeros(shape, np.float64)
     np.add.at(mu, (path[:, 0], path[:, 1]), 1.0)
     return mu
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float | None:
+    """Spearman's rank correlation of two paired samples (ties take their mean rank); None
+    when either is constant or has fewer than 3 values."""
+    a, b = np.ravel(a), np.ravel(b)
+    if len(a) < 3 or np.ptp(a) == 0 or np.ptp(b) == 0:
+        return None
+    return float(np.corrcoef(rankdata(a), rankdata(b))[0, 1])

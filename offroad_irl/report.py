@@ -109,6 +109,7 @@ def results_table(doc: dict[str, Any], results: dict[str, Any]) -> dict[str, Any
                     rec.update({f"{prefix}crosses": s.get(f"crosses_{mask}"),
                                 f"{prefix}cost_ratio": sh["costs"].get("ratio"),
                                 f"{prefix}cost_auc": sh["costs"].get("auc"),
+                                f"{prefix}rank_corr": sh["costs"].get("rank_corr"),
                                 f"{prefix}mask": mask})
                 per[seed] = rec
             keys = {k for r in per.values() for k, v in r.items() if isinstance(v, (int, float))}
@@ -219,10 +220,13 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
           "the window), for F_avoid-obs and F_cross-obs2. Crosses: share of the scenes with "
           "an obstacle whose planned path (highest reward) enters one; cost ratio: mean cost "
           "of pit cells over that of flat road cells; AUC: the probability that a pit cell "
-          "costs more than a flat road cell (the cost recovered: 0.5 = pits not told apart). "
+          "costs more than a flat road cell (the cost recovered: 0.5 = pits not told apart); "
+          "rank corr.: Spearman correlation of the learned cost with the simulator's true "
+          "cost on the observed cells, mean over the scenes (1 = ordered alike). "
           f"Means over seeds ({seeds}), min-max in brackets.", "",
-          "| cost function | crosses | cost ratio | AUC | online: crosses | online: cost "
-          "ratio | online: AUC |", "| --- | --- | --- | --- | --- | --- | --- |"]
+          "| cost function | crosses | cost ratio | AUC | rank corr. | online: crosses | "
+          "online: cost ratio | online: AUC |",
+          "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     mean = {name: table["experiments"][name]["models"].get("kinematic", {}).get("mean", {})
             for name in EXPERIMENTS}
     for name in EXPERIMENTS:
@@ -231,8 +235,8 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
             continue
         L.append(f"| {EXPERIMENTS[name]} ({name}) | {_spread(k, 'crosses', pct=True)} | "
                  f"{_spread(k, 'cost_ratio')} | {_spread(k, 'cost_auc')} | "
-                 f"{_spread(k, 'online_crosses', pct=True)} | {_spread(k, 'online_cost_ratio')}"
-                 f" | {_spread(k, 'online_cost_auc')} |")
+                 f"{_spread(k, 'rank_corr')} | {_spread(k, 'online_crosses', pct=True)} | "
+                 f"{_spread(k, 'online_cost_ratio')} | {_spread(k, 'online_cost_auc')} |")
 
     def got(name: str, what: str) -> float | None:
         return mean[name].get(what)

@@ -280,3 +280,29 @@ def test_full_map_mode_sees_at_least_what_the_online_view_saw(tmp_path):
     online, full = out["online"][:, obs] > 0, out["full"][:, obs] > 0
     assert online.shape == full.shape and not (online & ~full).any()
     assert full.sum() > 1.2 * online.sum()
+
+
+def test_cost_truth_label_holds_the_true_cost_by_place(dataset, map_drive):
+    """cost_truth decodes to the true cost of docs/simulator.md: pit cells dearer than the
+    pit cost, plain road between 1 and 1 + centre_weight, obstacles at least their cost."""
+    from offroad_data.dataset.labels import COST_LABEL, decode_cost
+
+    info = json.loads((dataset / "info.json").read_text())
+    names = info["labels"]
+    assert COST_LABEL in names
+    dr = map_drive.config.driver
+    rows = _rows(dataset)
+    table = pq.read_table(dataset / info["shards"][0]["file"])
+    labels = table.column("labels").combine_chunks().to_numpy_ndarray()
+    assert len(rows) >= 3
+    for lab in labels:
+        cost = decode_cost(lab[names.index(COST_LABEL)])
+        neg, pos, road = (lab[names.index(n)] > 0 for n in
+                          ("negative_obstacle_truth", "positive_obstacle_truth", "road_truth"))
+        known = np.isfinite(cost)
+        assert known.mean() > 0.9
+        assert (cost[neg & known] >= (1 + dr.pit_cost) / 1.013).all()
+        assert (cost[pos & known] >= dr.obstacle_cost / 1.013).all()
+        plain = road & ~neg & known & (cost < dr.pit_cost)
+        assert plain.sum() > 500
+        assert cost[plain].min() >= 1.0 and cost[plain].max() <= (1 + dr.centre_weight) * 1.013

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from offroad_irl.metrics import hausdorff, turns_per_metre
+from offroad_irl.metrics import hausdorff, spearman, turns_per_metre
 
 
 def test_turns_per_metre_counts_direction_changes():
@@ -31,3 +31,20 @@ def test_hausdorff_is_symmetric_and_zero_on_the_same_cells():
     assert hausdorff(a, a) == 0.0
     # (0, 0) is 2 sqrt 2 from its nearest cell of b, the farthest of any cell from the other path
     assert hausdorff(a, b) == hausdorff(b, a) == pytest.approx(np.hypot(2, 2))
+
+
+def test_spearman_against_hand_cases_and_scipy():
+    assert spearman([1, 2, 3, 4], [10, 20, 30, 40]) == pytest.approx(1.0)
+    assert spearman([1, 2, 3, 4], [9, 1, 0, -5]) == pytest.approx(-1.0)
+    assert spearman([1, 2, 3], [5, 5, 5]) is None and spearman([1, 2], [1, 2]) is None
+    # ties: ranks a = (1, 2.5, 2.5, 4), b = (1, 2, 3, 4): Pearson of the ranks by hand
+    ra, rb = np.array([1, 2.5, 2.5, 4]), np.array([1, 2, 3, 4.0])
+    ra, rb = ra - ra.mean(), rb - rb.mean()
+    want = (ra @ rb) / np.sqrt((ra @ ra) * (rb @ rb))
+    assert spearman([0, 1, 1, 2], [3, 4, 5, 6]) == pytest.approx(want)
+    from scipy.stats import spearmanr
+
+    rng = np.random.default_rng(1)
+    a = rng.integers(0, 6, 200)
+    b = a + rng.integers(0, 4, 200)
+    assert spearman(a, b) == pytest.approx(spearmanr(a, b).statistic, abs=1e-12)

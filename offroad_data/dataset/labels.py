@@ -2,9 +2,13 @@
 
 ``negative_obstacle`` comes from the negative-obstacle detector on the drive's height map;
 where a bag has simulator ground truth beside it, ``negative_obstacle_truth``,
-``positive_obstacle_truth`` and ``road_truth`` are the truth's world grids read at each
-scene's cell centres, moved by the offset between the true and the estimated pose (the map
-sits where GNSS put it, a slowly drifting bias away from the truth).
+``positive_obstacle_truth``, ``road_truth`` and ``cost_truth`` are the truth's world grids
+read at each scene's cell centres, moved by the offset between the true and the estimated
+pose (the map sits where GNSS put it, a slowly drifting bias away from the truth).
+
+``cost_truth`` holds the simulator's hidden true cost c (``offroad_data.sim.cost``) in one
+byte, order kept: 0 where the truth grid does not reach, else 1 + round(40 ln c) (c >= 1),
+up to 255; ``decode_cost`` gives c back to within 1.3 %.
 """
 
 from __future__ import annotations
@@ -24,7 +28,22 @@ from offroad_data.sim.truthfile import (
 )
 
 DETECTED_LABEL = "negative_obstacle"  # from the LiDAR (offroad_data.mapping.negobs)
-TRUTH_LABELS = ("negative_obstacle_truth", "positive_obstacle_truth", "road_truth")
+TRUTH_LABELS = ("negative_obstacle_truth", "positive_obstacle_truth", "road_truth",
+                "cost_truth")
+COST_LABEL = "cost_truth"
+_COST_SCALE = 40.0
+
+
+def encode_cost(cost: np.ndarray) -> np.ndarray:
+    """The true cost (>= 1) in one byte: 1 + round(40 ln c), at most 255 (0 = unknown)."""
+    c = np.maximum(np.asarray(cost, np.float64), 1.0)
+    return np.clip(1 + np.round(_COST_SCALE * np.log(c)), 1, 255).astype(np.uint8)
+
+
+def decode_cost(code: np.ndarray) -> np.ndarray:
+    """The true cost of ``encode_cost``'s bytes; NaN where 0 (unknown)."""
+    q = np.asarray(code, np.float64)
+    return np.where(q > 0, np.exp((q - 1) / _COST_SCALE), np.nan)
 
 
 def truth_offset(bag: Path, result: Any):
@@ -47,17 +66,19 @@ def truth_offset(bag: Path, result: Any):
 
 
 def load_truth_grid(bag: Path) -> tuple[np.ndarray, list[np.ndarray]]:
-    """T_world_grid and the mask grids (negative, positive, road) of a bag's truth, once."""
+    """T_world_grid and the label grids (negative, positive, road masks, the encoded true
+    cost) of a bag's truth, once."""
     folder = truth_dir_for(bag)
     info = read_truth_info(folder)
     g = read_truth_grids(folder)
-    grids = [g["negative_obstacles"], g["positive_obstacles"], g["road"]]
+    grids = [g["negative_obstacles"], g["positive_obstacles"], g["road"],
+             encode_cost(g["true_cost"])]
     return np.asarray(info["grid"]["T_world_grid"]), grids
 
 
 def truth_labels(truth: tuple[np.ndarray, list[np.ndarray]], T: np.ndarray, size: int,
                  offset: np.ndarray) -> np.ndarray:
-    """The truth masks sampled at the window's cell centres (moved by ``offset``)."""
+    """The truth grids sampled at the window's cell centres (moved by ``offset``)."""
     tt, grids = truth
     return np.stack([sample_mask(g, tt, T, size, offset) for g in grids])
 
@@ -72,7 +93,8 @@ def truth_datum(bag: Path) -> tuple[float, float, float] | None:
 
 def sample_mask(mask: np.ndarray, T_mask: np.ndarray, T: np.ndarray, size: int,
                 offset: np.ndarray | None = None) -> np.ndarray:
-    """A world-grid mask read at a window's cell centres (nearest cell), (size, size) uint8."""
+    """A world-grid mask (or byte grid) read at a window's cell centres (nearest cell),
+    (size, size) uint8; 0 beyond the grid."""
     xy = cell_centers_world(T, size)
     if offset is not None:
         xy = xy + offset
