@@ -107,17 +107,39 @@ def plan(run: Path, data: tuple[Path, ...], scene_id: str | None, png: Path, sam
 
 
 @main.command()
+@click.argument("run", type=click.Path(path_type=Path, file_okay=False))
+@click.option("--out", required=True, type=click.Path(path_type=Path, file_okay=False),
+              help="Folder for the cost function: checkpoint.pt and config.json.")
+@overwrite_option("a cost function already in --out")
+def export(run: Path, out: Path, overwrite: bool) -> None:
+    """Ship a trained cost function: RUN's best.pt (else its last checkpoint) without the
+    optimizer state, a few hundred KB, which plan and eval read like a run."""
+    from offroad_irl.train import export_model
+
+    try:
+        meta = export_model(run, out, overwrite=overwrite)
+    except ERRORS as err:
+        fail(err)
+    click.echo(f"wrote {out} (step {meta['step']} of {run}, {meta['lattice']} lattice, "
+               f"{len(meta['channels'])} channels)")
+
+
+@main.command()
 @click.option("--config", "config_file", required=True, type=click.Path(path_type=Path),
               help="Study config (experiments/paper.toml).")
 @click.option("--out", required=True, type=click.Path(path_type=Path),
               help="Folder for datasets, runs, evaluations and results.md.")
 @click.option("--quick", is_flag=True, help="The [quick] profile: a smoke test of every stage.")
-def experiment(config_file: Path, out: Path, quick: bool) -> None:
+@click.option("--data-from", "data_from", default=None,
+              type=click.Path(path_type=Path, file_okay=False),
+              help="Use the drives and E1-E4 of another study's --out (same drives, split and "
+                   "synth config) and only train, evaluate and report here: an ablation.")
+def experiment(config_file: Path, out: Path, quick: bool, data_from: Path | None) -> None:
     """Run (or resume) the paper's study: drives, E1-E4, training, evaluation, results.md."""
     from offroad_irl.study import run_study
 
     try:
-        md = run_study(config_file, out, quick=quick)
+        md = run_study(config_file, out, quick=quick, data_from=data_from)
     except ERRORS as err:
         fail(err)
     click.echo(f"results: {md}")

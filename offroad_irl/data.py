@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +58,23 @@ class SceneSet:
                 f"no scenes in split {split!r} (the data has {counts}); choose one of those "
                 "with --split, 'all', or assign splits with offroad-data split")
         return self.subset(keep)
+
+    def with_label_channels(self, names: list[str] | tuple[str, ...]) -> SceneSet:
+        """The scenes with the named labels' masks appended as input channels
+        ``label:<name>`` (1 inside, 0 outside; not normalised: mean 0, std 1 in the stats).
+        For ablations only (an oracle that is given the truth): a vehicle has no truth."""
+        if not names:
+            return self
+        missing = [n for n in names if n not in self.label_names]
+        if missing:
+            raise OffroadIrlError(f"no label {', '.join(missing)} in the data (labels: "
+                                  f"{', '.join(self.label_names) or 'none'}) for "
+                                  "train.label_channels")
+        extra = np.stack([self.labels[:, self.label_names.index(n)] > 0 for n in names], 1)
+        channels = [*self.channels, *(f"label:{n}" for n in names)]
+        stats = {**self.stats, **{f"label:{n}": {"mean": 0.0, "std": 1.0} for n in names}}
+        return replace(self, features=np.concatenate([self.features, extra.astype(np.float32)], 1),
+                       channels=channels, stats=stats)
 
     def label(self, name: str) -> np.ndarray | None:
         """(S, H, W) bool mask of one label, or None when the datasets lack it."""

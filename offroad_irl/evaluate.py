@@ -31,13 +31,14 @@ NEGATIVE_MASKS = ("negative_obstacle", "negative_obstacle_truth")
 
 def _load(run: str | Path, data: list[str | Path], device: str):
     state = load_checkpoint(run)
-    scenes = load_scenes(data)
+    cfg = TrainConfig.from_dict(state["config"])
+    scenes = load_scenes(data).with_label_channels(cfg.label_channels)
     check_compatible(state, scenes, ", ".join(map(str, data)))
     dev = resolve_device(device)
     from offroad_data.lattice import Lattice
 
-    return (state, scenes, TrainConfig.from_dict(state["config"]),
-            Lattice.from_dict(state["lattice"]), net_from_checkpoint(state, dev), dev)
+    return (state, scenes, cfg, Lattice.from_dict(state["lattice"]),
+            net_from_checkpoint(state, dev), dev)
 
 
 @torch.no_grad()

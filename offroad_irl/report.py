@@ -142,6 +142,11 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
           f"negative-obstacle drives of {study.duration:g} s at {study.scan_rate:g} sweeps/s; "
           f"obstacle masks for synth: {study.labels}; training: "
           f"{_changed(doc['train'])}).", ""]
+    if doc["train"].label_channels:
+        L += [f"**An ablation, not a cost function a vehicle could use:** the network is given "
+              f"the labels {', '.join(doc['train'].label_channels)} as input channels besides "
+              "the LiDAR features (an oracle: where it meets a target the features miss, the "
+              "gap is in the features; where it misses too, in the learning).", ""]
     L += ["## Datasets", "", "| experiment | cost function | train scenes | val scenes | test scenes |",
           "| --- | --- | --- | --- | --- |"]
     short = []

@@ -298,22 +298,63 @@ def stage_eval(doc: dict[str, Any], exp: Path, runs: dict[str, Path], work: Path
     return res
 
 
-def run_study(config: str | Path, out: str | Path, *, quick: bool = False) -> Path:
-    """Run (or resume) the whole study into ``out``; returns results.md."""
+DATA_KEYS = ("flat_seeds", "negative_seeds", "duration", "scan_rate", "labels", "map_mode",
+             "online_view")  # the [study] keys that make the drives' data
+
+
+def _data_of(doc: dict[str, Any], data_from: Path) -> tuple[list[Path], Path]:
+    """The datasets and experiment folder of another study's output, checked: it must have
+    been made from the same drives, split and synth config and be complete."""
+    stamp = data_from / "study.json"
+    if not stamp.exists():
+        raise OffroadIrlError(f"--data-from {data_from}: no study.json (not a study's --out)")
+    theirs = json.loads(stamp.read_text())["doc"]
+    mine = study_dict(doc)
+    for section in ("simulate", "split", "synth"):
+        if theirs.get(section) != mine[section]:
+            raise OffroadIrlError(f"--data-from {data_from}: its [{section}] differs from "
+                                  f"this config's; its data are not this study's")
+    for key in DATA_KEYS:
+        if theirs["study"].get(key) != mine["study"][key]:
+            raise OffroadIrlError(f"--data-from {data_from}: its [study] {key} "
+                                  f"({theirs['study'].get(key)!r}) differs from this config's "
+                                  f"({mine['study'][key]!r})")
+    exp = data_from / "experiments"
+    datasets = [data_from / "shards" / name for name, _, _ in _drives(doc["study"])]
+    missing = [d for d in datasets if not (d / "info.json").exists()]
+    if missing or not (exp / "split.json").exists():
+        raise OffroadIrlError(f"--data-from {data_from}: its drives or split are not done "
+                              f"({missing[0] if missing else exp / 'split.json'}); run that "
+                              "study first")
+    return datasets, exp
+
+
+def run_study(config: str | Path, out: str | Path, *, quick: bool = False,
+              data_from: str | Path | None = None) -> Path:
+    """Run (or resume) the whole study into ``out``; returns results.md. With ``data_from``
+    (another study's output, of the same drives, split and synth config), its datasets are
+    used as they are and only training, evaluation and the report are this study's (an
+    ablation of the training config on the same data)."""
     from offroad_irl.report import results_table, stage_timing, write_report
 
     doc = load_study(config, quick)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     stamp = out / "study.json"
-    meta = {"config": str(config), "quick": quick, "doc": study_dict(doc)}
-    if stamp.exists() and json.loads(stamp.read_text())["doc"] != meta["doc"]:
-        raise OffroadIrlError(f"{out} holds a study run with another config; choose another "
-                              "--out or delete it")
-    atomic_write(stamp, json.dumps(meta, indent=2) + "\n")
+    meta = {"config": str(config), "quick": quick, "doc": study_dict(doc),
+            "data_from": str(data_from) if data_from is not None else None}
+    if stamp.exists():
+        old = json.loads(stamp.read_text())
+        if old["doc"] != meta["doc"] or old.get("data_from") != meta["data_from"]:
+            raise OffroadIrlError(f"{out} holds a study run with another config or data; "
+                                  "choose another --out or delete it")
     t0 = time.perf_counter()
-    datasets = stage_drives(doc, out)
-    exp = stage_split(doc, datasets, out)
+    if data_from is not None:
+        datasets, exp = _data_of(doc, Path(data_from))
+    atomic_write(stamp, json.dumps(meta, indent=2) + "\n")
+    if data_from is None:
+        datasets = stage_drives(doc, out)
+        exp = stage_split(doc, datasets, out)
     runs = stage_train(doc, exp, out)
     results = stage_eval(doc, exp, runs, out)
     atomic_write(out / "results.json", json.dumps(results_table(doc, results), indent=2) + "\n")

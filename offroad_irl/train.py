@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import math
 import pickle  # for its error type only: checkpoints are read with weights_only=True
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -63,6 +63,9 @@ class TrainConfig:
     eval_every: int = 25  # steps between validation Hausdorff figures
     val_scenes: int = 10
     checkpoint_every: int = 50
+    # ablation only: labels given to the network as input channels (e.g. the truth masks, an
+    # oracle that shows whether a gap is in the features or in the learning)
+    label_channels: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
@@ -294,7 +297,7 @@ def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: 
 
     out = Path(out)
     dev = resolve_device(device)
-    scenes = load_scenes(data)
+    scenes = load_scenes(data).with_label_channels(cfg.label_channels)
     train_idx = [k for k, s in enumerate(scenes.split) if s == "train"]
     if not train_idx:
         counts = {s: scenes.split.count(s) for s in sorted(set(scenes.split))}
@@ -323,6 +326,9 @@ def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: 
     step = 0
     if state is not None:
         net.load_state_dict(state["model"])
+        if state.get("optimizer") is None:
+            raise OffroadIrlError(f"{out}: an exported cost function (no optimizer state); "
+                                  "it plans and evaluates but does not resume training")
         optimizer.load_state_dict(state["optimizer"])
         step = int(state["step"])
         _truncate_metrics(out / METRICS, step)
@@ -384,6 +390,27 @@ def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: 
     if not last:  # resumed a finished run
         checkpoint()
     return last
+
+
+def export_model(run: str | Path, out: str | Path, *, overwrite: bool = False
+                 ) -> dict[str, Any]:
+    """A trained cost function to ship: the run's chosen checkpoint (best.pt, the lowest
+    validation Hausdorff distance, else the last) without the optimizer state, as
+    ``out/checkpoint.pt``, with ``out/config.json`` (its training config, step and where it
+    came from). ``offroad-irl plan`` and ``eval`` read the folder as they read a run."""
+    run, out = Path(run), Path(out)
+    src = run / BEST if (run / BEST).exists() else run / CHECKPOINT
+    state = load_checkpoint(src)
+    if (out / CHECKPOINT).exists() and not overwrite:
+        raise OffroadIrlError(f"{out} already holds a cost function; pass --overwrite to "
+                              "replace it")
+    out.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(out / CHECKPOINT, {**state, "optimizer": None})
+    meta = {"train": state["config"], "step": int(state["step"]), "from": str(src),
+            "channels": list(state["channels"]), "lattice": state["lattice"]["name"],
+            "tool": f"offroad-irl {__version__}"}
+    atomic_write(out / CONFIG, json.dumps(meta, indent=2) + "\n")
+    return meta
 
 
 def _truncate_metrics(path: Path, step: int) -> None:

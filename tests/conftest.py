@@ -97,3 +97,13 @@ def map_drive(tmp_path_factory) -> Drive:
     out = tmp_path_factory.mktemp("mapdrive") / "drive.bag"
     summary = simulate(cfg, out, progress=False)
     return Drive(bag=summary.bag, truth=summary.truth, config=cfg)
+
+
+@pytest.fixture(scope="session")
+def sample_shards(tmp_path_factory):
+    """The dataset of the bundled sample bag, built with the defaults."""
+    from offroad_data.dataset.build import build_dataset
+
+    out = tmp_path_factory.mktemp("sample") / "shards"
+    build_dataset([REPO / "sample_data" / "sample.bag"], out)
+    return out

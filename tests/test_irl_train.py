@@ -203,3 +203,59 @@ def test_command_line(tiny, tmp_path):
         res = runner.invoke(irl_cli, ["train", str(tiny), "--out", str(tmp_path / "r4"),
                                       "--device", "cuda"])
         assert res.exit_code == 1 and "no CUDA device" in res.output
+
+
+def test_label_channels_feed_the_masks_to_the_network(tiny, tmp_path):
+    """train.label_channels (the oracle ablation) appends each named label as a 0/1 input
+    channel; the checkpoint records it, eval rebuilds it, and a missing label is refused."""
+    from offroad_irl.data import load_scenes
+
+    scenes = load_scenes([tiny])
+    plus = scenes.with_label_channels(["negative_obstacle"])
+    assert plus.channels == [*scenes.channels, "label:negative_obstacle"]
+    np.testing.assert_array_equal(plus.features[:, -1], scenes.labels[:, 0] > 0)
+    np.testing.assert_array_equal(plus.features[:, :-1], scenes.features)
+    assert list(plus.stats) == plus.channels
+    cfg = TrainConfig(iterations=2, lr=1e-3, label_channels=["negative_obstacle"], **SMALL)
+    train([tiny], tmp_path / "run", cfg, progress=False, device="cpu")
+    state = load_checkpoint(tmp_path / "run")
+    assert state["channels"][-1] == "label:negative_obstacle"
+    assert state["model"]["net.0.weight"].shape[1] == len(CHANNELS) + 1
+    ev = evaluate(tmp_path / "run", [tiny], split="test", samples=3, device="cpu")
+    assert len(ev["scenes"]) == 2
+    with pytest.raises(OffroadIrlError, match="no label road_truth in the data"):
+        train([tiny], tmp_path / "run2", TrainConfig(iterations=1, label_channels=["road_truth"],
+                                                      **SMALL), progress=False, device="cpu")
+
+
+def test_export_ships_a_cost_function_that_plans_like_the_run(tiny, tmp_path):
+    cfg = TrainConfig(iterations=2, lr=1e-3, **SMALL)
+    train([tiny], tmp_path / "run", cfg, progress=False, device="cpu")
+    r = CliRunner().invoke(irl_cli, ["export", str(tmp_path / "run"), "--out",
+                                     str(tmp_path / "model")])
+    assert r.exit_code == 0, r.output
+    ck = tmp_path / "model" / "checkpoint.pt"
+    assert ck.stat().st_size < 0.5 * (tmp_path / "run" / "checkpoint.pt").stat().st_size
+    state = load_checkpoint(tmp_path / "model")
+    assert state["optimizer"] is None and state["step"] == 2
+    meta = json.loads((tmp_path / "model" / "config.json").read_text())
+    assert meta["train"] == cfg.to_dict() and meta["lattice"] == "kinematic"
+    a = evaluate(tmp_path / "run", [tiny], split="test", samples=3, device="cpu")
+    b = evaluate(tmp_path / "model", [tiny], split="test", samples=3, device="cpu")
+    assert a["summary"]["hd_cells"] == pytest.approx(b["summary"]["hd_cells"], rel=1e-6)
+    r = CliRunner().invoke(irl_cli, ["plan", str(tmp_path / "model"), str(tiny), "--out",
+                                     str(tmp_path / "p.png"), "--samples", "3"])
+    assert r.exit_code == 0, r.output
+    assert cv2.imread(str(tmp_path / "p.png")) is not None
+    with pytest.raises(OffroadIrlError, match="does not resume training"):
+        train([tiny], tmp_path / "model", replace_iterations(cfg, 4), resume=True,
+              progress=False, device="cpu")
+    r = CliRunner().invoke(irl_cli, ["export", str(tmp_path / "run"), "--out",
+                                     str(tmp_path / "model")])
+    assert r.exit_code != 0 and "already holds a cost function" in r.output
+
+
+def replace_iterations(cfg: TrainConfig, n: int) -> TrainConfig:
+    from dataclasses import replace
+
+    return replace(cfg, iterations=n)

@@ -34,3 +34,44 @@ def test_bad_study_configs_are_refused(tmp_path):
         load_study(bad, quick=False)
     with pytest.raises(OffroadIrlError, match="missing.toml does not exist"):
         load_study(tmp_path / "missing.toml", quick=False)
+
+
+def _fake_study(root: Path, doc: dict) -> None:
+    """A study's --out as far as --data-from reads it: study.json, drives' info, split.json."""
+    import json
+
+    from offroad_irl.study import _drives, study_dict
+
+    root.mkdir()
+    (root / "study.json").write_text(json.dumps({"doc": study_dict(doc)}))
+    for name, _, _ in _drives(doc["study"]):
+        (root / "shards" / name).mkdir(parents=True)
+        (root / "shards" / name / "info.json").write_text("{}")
+    (root / "experiments").mkdir()
+    (root / "experiments" / "split.json").write_text("{}")
+
+
+def test_the_oracle_ablation_runs_on_the_main_study_data(tmp_path):
+    """experiments/oracle.toml makes the same drives, split and synth as paper.toml (so
+    --data-from reuses them) and differs in its training only by the label channels; data
+    of other drives, or an unfinished study, are refused."""
+    from dataclasses import replace
+
+    from offroad_irl.study import _data_of
+
+    oracle = load_study(REPO / "experiments" / "oracle.toml", quick=False)
+    paper = load_study(PAPER, quick=False)
+    assert oracle["train"].label_channels and not paper["train"].label_channels
+    assert replace(oracle["train"], label_channels=[]) == paper["train"]
+    _fake_study(tmp_path / "main", paper)
+    datasets, exp = _data_of(oracle, tmp_path / "main")
+    assert len(datasets) == 20 and exp == tmp_path / "main" / "experiments"
+    other = dict(paper, study=replace(paper["study"], duration=60.0))
+    _fake_study(tmp_path / "other", other)
+    with pytest.raises(OffroadIrlError, match=r"\[study\] duration \(60.0\) differs"):
+        _data_of(oracle, tmp_path / "other")
+    (tmp_path / "main" / "experiments" / "split.json").unlink()
+    with pytest.raises(OffroadIrlError, match="run that study first"):
+        _data_of(oracle, tmp_path / "main")
+    with pytest.raises(OffroadIrlError, match="no study.json"):
+        _data_of(oracle, tmp_path)

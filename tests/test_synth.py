@@ -14,7 +14,6 @@ from click.testing import CliRunner
 from scipy import ndimage
 
 from cli.data import main as data_cli
-from offroad_data.dataset.build import build_dataset
 from offroad_data.dataset.shards import read_info, read_rows
 from offroad_data.demos.split import (
     SplitConfig,
@@ -72,13 +71,6 @@ def pit_groups(mask: np.ndarray, road: np.ndarray, min_cells: int = 3) -> list[n
 @pytest.fixture(scope="module")
 def designed(tmp_path_factory):
     return synth_scenes.designed(tmp_path_factory.mktemp("synth") / "designed")
-
-
-@pytest.fixture(scope="module")
-def sample_shards(tmp_path_factory):
-    out = tmp_path_factory.mktemp("synth") / "sample"
-    build_dataset([REPO / "sample_data" / "sample.bag"], out)
-    return out
 
 
 def _synth(folder, behavior, labels="truth", cfg=None):
