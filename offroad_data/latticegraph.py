@@ -20,8 +20,8 @@ _MOVES: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
 
 def state_moves(lattice: Lattice, h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every move that stays on an h x w grid: (action j * N + i, source state, next state),
-    in the order (j, i, row, col)."""
+    """Every move that stays on an h x w grid (its end and every cell it sweeps): (action
+    j * N + i, source state, next state), in the order (j, i, row, col)."""
     m, n = lattice.next_orientation.shape
     rr, cc = np.mgrid[0:h, 0:w]
     act, src, dst = [], [], []
@@ -31,6 +31,8 @@ def state_moves(lattice: Lattice, h: int, w: int) -> tuple[np.ndarray, np.ndarra
             g = int(lattice.next_orientation[j, i])
             r2, c2 = rr + dr, cc + dc
             ok = (r2 >= 0) & (r2 < h) & (c2 >= 0) & (c2 < w)
+            for sr, sc in lattice.swept[j][i]:
+                ok &= (rr + sr >= 0) & (rr + sr < h) & (cc + sc >= 0) & (cc + sc < w)
             act.append(np.full(int(ok.sum()), j * n + i))
             src.append((j * h + rr[ok]) * w + cc[ok])
             dst.append((g * h + r2[ok]) * w + c2[ok])
@@ -40,7 +42,7 @@ def state_moves(lattice: Lattice, h: int, w: int) -> tuple[np.ndarray, np.ndarra
 def moves(lattice: Lattice, h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``state_moves``, cached per lattice and grid size (for the scene grid searched again
     and again; a one-off box is better built with ``state_moves``)."""
-    key = (lattice.offsets.tobytes(), lattice.next_orientation.tobytes(), h, w)
+    key = (lattice.offsets.tobytes(), lattice.next_orientation.tobytes(), lattice.swept, h, w)
     if key not in _MOVES:
         _MOVES[key] = state_moves(lattice, h, w)
     return _MOVES[key]

@@ -6,3 +6,4 @@ from __future__ import annotations
 # baseline (Wulfmeier et al.) on the holonomic lattice.
 MODELS = ("kinematic", "wulfmeier")
 DEVICES = ("auto", "cpu", "cuda")
+PLANNING_LATTICES = ("dataset", "turning")  # the kinematic model's lattice ([train] lattice)

@@ -3,7 +3,10 @@
 ``sample_paths`` draws paths from the policy of the soft value iteration
 (``offroad_irl.planning``); ``best_path`` is a graph search (Dijkstra over the lattice's
 states, ``offroad_data.latticegraph``) on the reward itself. A path is an (L, 3) int64
-array of [row, col, orientation] states that begins at the scene's start state.
+array of [row, col, orientation] states that begins at the scene's start state; on a
+lattice whose moves sweep cells (``Lattice.turning``) the swept cells are in it too, in
+order, with the orientation of their move's start (``Lattice.expand``), so that every cell a
+path covers counts for its distance to the expert's, its crossings and its reward.
 """
 
 from __future__ import annotations
@@ -53,7 +56,7 @@ def sample_paths(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.Tens
         steps.append(state.clone())
         alive &= ~((state[..., 0] == goal[:, None, 0]) & (state[..., 1] == goal[:, None, 1]))
     seq = torch.stack(steps, 2).numpy()  # (b, n, L, 3)
-    return [[seq[k, j, :int(lengths[k, j])].astype(np.int64) for j in range(n)]
+    return [[lattice.expand(seq[k, j, :int(lengths[k, j])].astype(np.int64)) for j in range(n)]
             for k in range(b)]
 
 
@@ -75,12 +78,22 @@ def best_path(reward: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
     b, h, w = rew.shape
     if np.nanmax(np.where(np.isfinite(rew), rew, -1.0)) >= 0:
         raise PlanningError("best_path needs a negative reward (a positive cost) in every cell")
-    _, src, dst = moves(lattice, h, w)
+    act, src, dst = moves(lattice, h, w)
     cells = rew.reshape(b, -1)
-    # a step costs -R of the cell it leaves; no step enters an impassable cell
+    # a step costs -R of the cell it leaves (and of the cells it sweeps); no step enters
+    # an impassable cell
     cost = np.where(np.isfinite(cells[:, dst % (h * w)]), -cells[:, src % (h * w)], np.inf)
-    return _plans(cost, src, dst, start, goal, lattice.n_orientations, h, w,
-                  parallel=has_parallel_moves(lattice))
+    if lattice.sweeps:
+        n = lattice.n_actions
+        cell = src % (h * w)
+        for a in np.unique(act):
+            sel = act == a
+            for dr, dc in lattice.swept[a // n][a % n]:
+                cost[:, sel] -= cells[:, cell[sel] + dr * w + dc]
+        cost = np.where(np.isfinite(cost), cost, np.inf)
+    plans = _plans(cost, src, dst, start, goal, lattice.n_orientations, h, w,
+                   parallel=has_parallel_moves(lattice))
+    return [lattice.expand(p) for p in plans]
 
 
 def _plans(cost: np.ndarray, src: np.ndarray, dst: np.ndarray, start, goal, m: int, h: int,

@@ -88,7 +88,14 @@ def soft_value_iteration(reward: torch.Tensor, goal: torch.Tensor, lattice: Latt
     goal = torch.as_tensor(goal, dtype=torch.long, device=reward.device)
     _check_cells("goal", goal, (h, w), b, 2, None)
     t = lattice_tables(lattice)
-    if reward.requires_grad and torch.is_grad_enabled():
+    swr = swept_rewards(reward, lattice) if lattice.sweeps else None
+    if swr is not None and reward.requires_grad and torch.is_grad_enabled():
+        v, vp = _value_iteration_swept(reward, swr, goal, lattice, t.pad, n_iter, discount)
+    elif swr is not None:
+        with torch.no_grad():
+            v, vp = _value_iteration_swept_inplace(reward, swr, goal, lattice, t.pad, n_iter,
+                                                   discount)
+    elif reward.requires_grad and torch.is_grad_enabled():
         v, vp = _value_iteration_autograd(reward, goal, t, lattice.n_orientations, n_iter,
                                           discount)
     else:
@@ -102,6 +109,8 @@ def soft_value_iteration(reward: torch.Tensor, goal: torch.Tensor, lattice: Latt
                                            int(off[j, i, 1]), p, h, w)
                                   for i in range(lattice.n_actions)], 1)
                      for j in range(lattice.n_orientations)], 1) + reward[:, None, None]
+    if swr is not None:
+        q = q + swr
     q_dead = q < _UNREACHED
     v_dead = v < _UNREACHED
     ninf = torch.tensor(float("-inf"), dtype=reward.dtype, device=reward.device)
@@ -109,6 +118,89 @@ def soft_value_iteration(reward: torch.Tensor, goal: torch.Tensor, lattice: Latt
     log_policy = torch.where(q_dead | v_dead.unsqueeze(2), ninf, q - v.unsqueeze(2))
     v = torch.where(v_dead, ninf, v)
     return v, q, log_policy
+
+
+def swept_rewards(reward: torch.Tensor, lattice: Lattice) -> torch.Tensor:
+    """(B, M, N, H, W): the reward of the cells each move sweeps between its start and its
+    end, summed; the sentinel where one of them lies outside the grid (no such move)."""
+    b, h, w = reward.shape
+    m, n = lattice.next_orientation.shape
+    p = max([abs(x) for row in lattice.swept for cells in row for c in cells for x in c],
+            default=0)
+    rp = F.pad(reward, (p, p, p, p), value=NEG)
+    out = []
+    for j in range(m):
+        row = []
+        for i in range(n):
+            acc = reward.new_zeros(b, h, w)
+            for dr, dc in lattice.swept[j][i]:
+                acc = acc + rp[:, p + dr:p + dr + h, p + dc:p + dc + w]
+            row.append(acc.clamp(min=NEG))
+        out.append(torch.stack(row, 1))
+    return torch.stack(out, 1)
+
+
+def _value_iteration_swept(reward, swr, goal, lattice: Lattice, pad: int, n_iter: int,
+                           discount: float):
+    """Value iteration for a lattice whose moves sweep cells: Q of move (j, i) adds the swept
+    cells' reward ``swr[:, j, i]`` to R(s) and the successor's value; out of place (autograd
+    follows it when the reward requires grad)."""
+    b, h, w = reward.shape
+    m, n = lattice.next_orientation.shape
+    nxt, off = lattice.next_orientation, lattice.offsets
+    bi = torch.arange(b, device=reward.device)
+    v = torch.full((b, m, h, w), NEG, dtype=reward.dtype, device=reward.device)
+    r = reward.unsqueeze(1)
+    for _ in range(n_iter):
+        vp = F.pad(v, (pad, pad, pad, pad), value=NEG)
+        vp[bi, :, goal[:, 0] + pad, goal[:, 1] + pad] = 0.0
+        if discount != 1.0:
+            vp = vp * discount
+        rows = [torch.logsumexp(torch.stack(
+            [_shifted(vp, int(nxt[j, i]), int(off[j, i, 0]), int(off[j, i, 1]), pad, h, w)
+             + swr[:, j, i] for i in range(n)], 1), dim=1) for j in range(m)]
+        v = r + torch.stack(rows, 1)
+        v = v.masked_fill(v < _UNREACHED, NEG)
+    return v, vp
+
+
+def _value_iteration_swept_inplace(reward, swr, goal, lattice: Lattice, pad: int, n_iter: int,
+                                   discount: float):
+    """``_value_iteration_swept`` in preallocated buffers (no autograd): per iteration the
+    M x N successor maps are copied side by side, the swept rewards added in one go, and one
+    logsumexp over the actions gives V."""
+    b, h, w = reward.shape
+    m, n = lattice.next_orientation.shape
+    nxt, off = lattice.next_orientation, lattice.offsets
+    dev, dt = reward.device, reward.dtype
+    bi = torch.arange(b, device=dev)
+    gr, gc = goal[:, 0] + pad, goal[:, 1] + pad
+    vp = torch.full((b, m, h + 2 * pad, w + 2 * pad), NEG, dtype=dt, device=dev)
+    vint = vp[:, :, pad:pad + h, pad:pad + w]
+    src = vp if discount == 1.0 else torch.empty_like(vp)
+    q = torch.empty((b, n, m, h, w), dtype=dt, device=dev)  # action-major: q[:, i] is whole
+    swr_t = swr.transpose(1, 2).contiguous()
+    reads = [(j, i, int(nxt[j, i]), int(off[j, i, 0]), int(off[j, i, 1]))
+             for j in range(m) for i in range(n)]
+    r = reward.unsqueeze(1)
+    for it in range(n_iter):
+        vp[bi, :, gr, gc] = 0.0
+        if discount != 1.0:
+            torch.mul(vp, discount, out=src)
+        for j, i, g, dr, dc in reads:
+            q[:, i, j].copy_(_shifted(src, g, dr, dc, pad, h, w))
+        q += swr_t
+        if it == n_iter - 1:
+            src = src.clone()  # the maps Q reads, before V is overwritten
+        if n == 1:
+            vint.copy_(q[:, 0])
+        else:
+            torch.logaddexp(q[:, 0], q[:, 1], out=vint)
+            for i in range(2, n):
+                torch.logaddexp(vint, q[:, i], out=vint)
+        vint += r
+        vint.masked_fill_(vint < _UNREACHED, NEG)
+    return vint.clone(), src
 
 
 def _value_iteration_autograd(reward, goal, t: Tables, m: int, n_iter: int, discount: float):
@@ -223,11 +315,36 @@ def state_visitation(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.
     # the structured push needs sources that wrap round the orientations; the general
     # push is correct for any lattice, so every other lattice takes it
     with torch.no_grad():
-        if t.push_src is not None and circulant(t.push_src, m) is not None:
+        if lattice.sweeps:
+            total, last = _visitation_general(log_policy, start, goal, t, n_steps)
+            total = total + _swept_visits(log_policy, total - last, goal, lattice)
+        elif t.push_src is not None and circulant(t.push_src, m) is not None:
             total = _visitation_structured(log_policy, start, goal, t, n_steps)
         else:
-            total = _visitation_general(log_policy, start, goal, t, n_steps)
+            total = _visitation_general(log_policy, start, goal, t, n_steps)[0]
     return total if per_orientation else total.sum(1)
+
+
+def _swept_visits(log_policy, pushed, goal, lattice: Lattice) -> torch.Tensor:
+    """Visits of the cells that moves sweep: the mass pushed out of each state over all steps
+    (``pushed``, (B, M, H, W), before the goal absorbs it) times each move's probability,
+    added at every cell the move sweeps; under the orientation the move starts from."""
+    b, m, n, h, w = log_policy.shape
+    bi = torch.arange(b, device=log_policy.device)
+    pushed = pushed.clone()
+    pushed[bi, :, goal[:, 0], goal[:, 1]] = 0.0
+    p = max([abs(x) for row in lattice.swept for cells in row for c in cells for x in c],
+            default=0)
+    out = log_policy.new_zeros(b, m, h + 2 * p, w + 2 * p)
+    pol = torch.exp(log_policy)
+    for j in range(m):
+        for i in range(n):
+            if not lattice.swept[j][i]:
+                continue
+            flow = pushed[:, j] * pol[:, j, i]
+            for dr, dc in lattice.swept[j][i]:
+                out[:, j, p + dr:p + dr + h, p + dc:p + dc + w] += flow
+    return out[:, :, p:p + h, p:p + w]
 
 
 def _visitation_structured(log_policy, start, goal, t: Tables, n_steps: int) -> torch.Tensor:
@@ -283,8 +400,10 @@ def _visitation_structured(log_policy, start, goal, t: Tables, n_steps: int) -> 
     return total
 
 
-def _visitation_general(log_policy, start, goal, t: Tables, n_steps: int) -> torch.Tensor:
-    """Any lattice: the policy regrouped by landing (orientation, offset)."""
+def _visitation_general(log_policy, start, goal, t: Tables, n_steps: int
+                        ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Any lattice: the policy regrouped by landing (orientation, offset). Returns the sum
+    of the layers and the last layer."""
     b, m, n, h, w = log_policy.shape
     p = t.pad
     dev = log_policy.device
@@ -309,4 +428,4 @@ def _visitation_general(log_policy, start, goal, t: Tables, n_steps: int) -> tor
             out[:, k, p + dr:p + dr + h, p + dc:p + dc + w] += acc[:, g]
         d = out[:, :, p:p + h, p:p + w].clone()
         total += d
-    return total
+    return total, d

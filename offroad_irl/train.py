@@ -24,7 +24,7 @@ from offroad_data.atomic import atomic_path, atomic_write
 from offroad_data.config import from_dict, load_section
 from offroad_data.lattice import Lattice
 from offroad_irl import __version__
-from offroad_irl.choices import DEVICES, MODELS
+from offroad_irl.choices import DEVICES, MODELS, PLANNING_LATTICES
 from offroad_irl.data import SceneSet, load_scenes
 from offroad_irl.errors import OffroadIrlError, PlanningError
 from offroad_irl.metrics import expert_visitation, hausdorff, path_reward
@@ -66,6 +66,11 @@ class TrainConfig:
     # ablation only: labels given to the network as input channels (e.g. the truth masks, an
     # oracle that shows whether a gap is in the features or in the learning)
     label_channels: list[str] = field(default_factory=list)
+    # the kinematic model's planning lattice: "dataset" (that of the data's paths, the
+    # paper's 8 orientations x 6 actions by default) or "turning" (16 orientations, forward
+    # moves no tighter than turn_radius_m: Lattice.turning)
+    lattice: str = "dataset"
+    turn_radius_m: float = 4.5
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
@@ -80,6 +85,11 @@ class TrainConfig:
         if not self.lr > 0 or not 0 < self.lr_decay <= 1:
             raise OffroadIrlError(f"lr must be > 0 and lr_decay in (0, 1], got {self.lr} and "
                                   f"{self.lr_decay}")
+        if self.lattice not in PLANNING_LATTICES:
+            raise OffroadIrlError(f"lattice must be one of {', '.join(PLANNING_LATTICES)}, got "
+                                  f"{self.lattice!r}")
+        if not self.turn_radius_m > 0:
+            raise OffroadIrlError(f"turn_radius_m must be > 0, got {self.turn_radius_m}")
         if not self.init_cost > 0:
             raise OffroadIrlError(f"init_cost must be > 0 (the cost is positive), got "
                                   f"{self.init_cost}")
@@ -107,9 +117,14 @@ def resume_config(run: str | Path, iterations: int | None = None) -> TrainConfig
     return TrainConfig.from_dict(saved, where=f"{Path(run)} (checkpoint)")
 
 
-def planning_lattice(model: str, dataset_lattice: Lattice) -> Lattice:
-    """The lattice the planner runs on: the dataset's, or position-only for the baseline."""
-    return dataset_lattice if model == "kinematic" else Lattice.holonomic()
+def planning_lattice(cfg: TrainConfig, dataset_lattice: Lattice, resolution: float) -> Lattice:
+    """The lattice the planner runs on: position-only for the baseline; for the kinematic
+    model the dataset's, or the turning-radius lattice of ``turn_radius_m``."""
+    if cfg.model != "kinematic":
+        return Lattice.holonomic()
+    if cfg.lattice == "turning":
+        return Lattice.turning(max(1.0, cfg.turn_radius_m / resolution))
+    return dataset_lattice
 
 
 def resolve_device(device: str) -> torch.device:
@@ -142,6 +157,9 @@ def make_batch(scenes: SceneSet, index: list[int], lattice: Lattice,
     start = sub.start.copy()
     if lattice.n_orientations == 1:
         start[:, 2] = 0
+    elif not lattice.same_as(scenes.lattice):  # the start heading on the planning lattice
+        heads = scenes.lattice.headings[start[:, 2]]
+        start[:, 2] = [lattice.heading_orientation(-np.sin(a), np.cos(a)) for a in heads]
     mu = np.stack([expert_visitation(p, (h, w)) for p in sub.paths])
     mu[np.arange(len(sub)), sub.goal[:, 0], sub.goal[:, 1]] = 0.0
     return Batch(sub.ids, torch.from_numpy(sub.features).to(device),
@@ -303,7 +321,7 @@ def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: 
         counts = {s: scenes.split.count(s) for s in sorted(set(scenes.split))}
         raise OffroadIrlError(f"{', '.join(map(str, data))}: no scenes in split 'train' "
                               f"({counts})")
-    lattice = planning_lattice(cfg.model, scenes.lattice)
+    lattice = planning_lattice(cfg, scenes.lattice, scenes.resolution)
     state: dict[str, Any] | None = None
     if resume:
         state = load_checkpoint(out)

@@ -21,13 +21,14 @@ def odd_lattice() -> Lattice:
 
 
 LATTICES = {"kinematic": Lattice.kinematic(), "holonomic": Lattice.holonomic(),
-            "odd": odd_lattice()}
+            "odd": odd_lattice(), "turning": Lattice.turning(2.0)}
 
 
 # ---- the brute force: states (orientation, row, col) numbered, successors in a table ----
 
 def transition_table(lattice: Lattice, h: int, w: int) -> np.ndarray:
-    """succ[state, action] = next state's number, or -1 where the move leaves the grid."""
+    """succ[state, action] = next state's number, or -1 where the move leaves the grid (its
+    end or a cell it sweeps)."""
     m, n = lattice.next_orientation.shape
     succ = np.full((m * h * w, n), -1, np.int64)
     for j in range(m):
@@ -35,9 +36,27 @@ def transition_table(lattice: Lattice, h: int, w: int) -> np.ndarray:
             for c in range(w):
                 for i in range(n):
                     r2, c2, j2 = lattice.step((r, c, j), i)
-                    if 0 <= r2 < h and 0 <= c2 < w:
+                    inside = all(0 <= r + dr < h and 0 <= c + dc < w
+                                 for dr, dc in lattice.swept[j][i])
+                    if 0 <= r2 < h and 0 <= c2 < w and inside:
                         succ[(j * h + r) * w + c, i] = (j2 * h + r2) * w + c2
     return succ
+
+
+def swept_table(reward: np.ndarray, lattice: Lattice) -> np.ndarray:
+    """swr[state, action]: the summed reward of the cells the move sweeps (0 where none or
+    where it leaves the grid)."""
+    h, w = reward.shape
+    m, n = lattice.next_orientation.shape
+    out = np.zeros((m * h * w, n))
+    for j in range(m):
+        for r in range(h):
+            for c in range(w):
+                for i in range(n):
+                    cells = [(r + dr, c + dc) for dr, dc in lattice.swept[j][i]]
+                    if all(0 <= a < h and 0 <= b < w for a, b in cells):
+                        out[(j * h + r) * w + c, i] = sum(reward[a, b] for a, b in cells)
+    return out
 
 
 def _lse(x: np.ndarray, axis: int) -> np.ndarray:
@@ -53,12 +72,13 @@ def brute_value_iteration(reward, goal, lattice, n_iter, discount):
     m, n = lattice.next_orientation.shape
     succ = transition_table(lattice, h, w)
     r_state = np.tile(reward.ravel(), m)
+    swr = swept_table(reward, lattice)
     goal_states = [(j * h + goal[0]) * w + goal[1] for j in range(m)]
     v = np.full(m * h * w, -np.inf)
     for _ in range(n_iter):
         v[goal_states] = 0.0
         v_ext = np.append(v, -np.inf)
-        q = r_state[:, None] + discount * v_ext[succ]
+        q = r_state[:, None] + swr + discount * v_ext[succ]
         v = _lse(q, 1)
     with np.errstate(invalid="ignore"):
         lp = np.where(np.isfinite(q) & np.isfinite(v)[:, None], q - v[:, None], -np.inf)
@@ -68,6 +88,8 @@ def brute_value_iteration(reward, goal, lattice, n_iter, discount):
 
 
 def brute_visitation(log_policy, start, goal, lattice, n_steps):
+    """Visits of each state, and of the cells that moves sweep (under the orientation the
+    move starts from), one explicit step at a time."""
     m, n, h, w = log_policy.shape
     succ = transition_table(lattice, h, w)
     pi = np.exp(log_policy.transpose(0, 2, 3, 1).reshape(m * h * w, n))
@@ -75,15 +97,20 @@ def brute_visitation(log_policy, start, goal, lattice, n_steps):
     d[(start[2] * h + start[0]) * w + start[1]] = 1.0
     goal_states = [(j * h + goal[0]) * w + goal[1] for j in range(m)]
     total = d.copy()
+    swept = np.zeros((m, h, w))
     for _ in range(n_steps):
         d[goal_states] = 0.0
         new = np.zeros_like(d)
         for a in range(n):
             ok = succ[:, a] >= 0
             np.add.at(new, succ[ok, a], d[ok] * pi[ok, a])
+            for state in np.flatnonzero(ok & (d > 0)):
+                j, r, c = state // (h * w), state // w % h, state % w
+                for dr, dc in lattice.swept[j][a]:
+                    swept[j, r + dr, c + dc] += d[state] * pi[state, a]
         d = new
         total += d
-    return total.reshape(m, h, w)
+    return total.reshape(m, h, w) + swept
 
 
 def random_case(rng, h, w, lattice):
@@ -121,7 +148,8 @@ def test_value_iteration_and_visitation_match_brute_force(name, n_iter, n_steps,
     for row, k in enumerate(keep.tolist()):
         ref = brute_visitation(lp[k].numpy(), cases[k][2], cases[k][1], lattice, n_steps)
         np.testing.assert_allclose(mu[row].numpy(), ref, atol=1e-6, rtol=0)
-        assert mu[row].sum() <= n_steps + 1 + 1e-9
+        most = 1 + max(len(cells) for r in lattice.swept for cells in r)  # cells per step
+        assert mu[row].sum() <= (n_steps + 1) * most + 1e-9
 
 
 def test_every_code_path_agrees():
@@ -143,7 +171,7 @@ def test_every_code_path_agrees():
         torch.testing.assert_close(lpa.detach(), lp, atol=1e-9, rtol=0)
     tab = tables.lattice_tables(lattice)
     mu = planning._visitation_structured(lp, start, goal, tab, 30)
-    mu_general = planning._visitation_general(lp, start, goal, tab, 30)
+    mu_general = planning._visitation_general(lp, start, goal, tab, 30)[0]
     torch.testing.assert_close(mu, mu_general, atol=1e-12, rtol=0)
 
 
@@ -172,12 +200,13 @@ def test_structured_lattice_whose_sources_do_not_wrap_round():
 def test_policy_sums_to_one_wherever_the_goal_is_reachable(name):
     lattice = LATTICES[name]
     rng = np.random.default_rng(5)
-    reward = torch.tensor(rng.uniform(-1.5, 0.5, (2, 9, 8)), dtype=torch.float32)
+    h, w = (9, 8) if not lattice.sweeps else (16, 16)  # turns need room
+    reward = torch.tensor(rng.uniform(-1.5, 0.5, (2, h, w)), dtype=torch.float32)
     goal = torch.tensor([[4, 4], [0, 7]])
     v, _, lp = soft_value_iteration(reward, goal, lattice, n_iter=30)
     total = torch.exp(lp).sum(2)
     ok = torch.isfinite(v)
-    assert ok.float().mean() > 0.5
+    assert ok.float().mean() > (0.5 if not lattice.sweeps else 0.1)
     torch.testing.assert_close(total[ok], torch.ones_like(total[ok]), atol=1e-5, rtol=0)
     assert (total[~ok] == 0).all() and (lp.permute(0, 1, 3, 4, 2)[~ok] == float("-inf")).all()
     assert not torch.isnan(lp).any() and not torch.isnan(v).any()
@@ -203,10 +232,10 @@ def test_visitation_is_the_gradient_of_the_soft_value(name):
     """MaxEnt identity: with V converged, E[visits of s] = dV(start)/dR(s) for s != goal."""
     lattice = LATTICES[name]
     rng = np.random.default_rng(11)
-    h, w = 5, 6
+    h, w = (5, 6) if not lattice.sweeps else (12, 12)
     reward = torch.tensor(rng.uniform(-4.0, -3.0, (1, h, w)), requires_grad=True)
     goal = torch.tensor([[1, 4]])
-    start = torch.tensor([[3, 1, 0]])
+    start = torch.tensor([[3, 1, 0]] if not lattice.sweeps else [[10, 3, 4]])
     v, _, lp = soft_value_iteration(reward, goal, lattice, n_iter=80)
     v_more, _, _ = soft_value_iteration(reward.detach(), goal, lattice, n_iter=81)
     fin = torch.isfinite(v)

@@ -75,3 +75,15 @@ def test_the_oracle_ablation_runs_on_the_main_study_data(tmp_path):
         _data_of(oracle, tmp_path / "main")
     with pytest.raises(OffroadIrlError, match="no study.json"):
         _data_of(oracle, tmp_path)
+
+
+def test_the_turning_lattice_study_differs_from_the_paper_study_in_its_lattice_only():
+    from dataclasses import replace
+
+    turning = load_study(REPO / "experiments" / "turning.toml", quick=False)
+    paper = load_study(PAPER, quick=False)
+    assert turning["train"].lattice == "turning"
+    assert replace(turning["train"], lattice="dataset") == paper["train"]
+    assert turning["study"].seeds == paper["study"].seeds
+    for key in ("simulate", "split", "synth"):
+        assert turning[key] == paper[key]
