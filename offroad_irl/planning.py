@@ -120,13 +120,27 @@ def soft_value_iteration(reward: torch.Tensor, goal: torch.Tensor, lattice: Latt
     return v, q, log_policy
 
 
+def _values_read(v: torch.Tensor, bi: torch.Tensor, goal: torch.Tensor, pad: int,
+                 discount: float) -> torch.Tensor:
+    """The values an iteration reads, out of place: V padded with the sentinel, 0 at the
+    goal for every orientation, discounted."""
+    vp = F.pad(v, (pad, pad, pad, pad), value=NEG)
+    vp[bi, :, goal[:, 0] + pad, goal[:, 1] + pad] = 0.0
+    return vp * discount if discount != 1.0 else vp
+
+
+def _swept_reach(lattice: Lattice) -> int:
+    """The farthest any swept cell lies from its move's start, in rows or columns."""
+    return max([abs(x) for row in lattice.swept for cells in row for c in cells for x in c],
+               default=0)
+
+
 def swept_rewards(reward: torch.Tensor, lattice: Lattice) -> torch.Tensor:
     """(B, M, N, H, W): the reward of the cells each move sweeps between its start and its
     end, summed; the sentinel where one of them lies outside the grid (no such move)."""
     b, h, w = reward.shape
     m, n = lattice.next_orientation.shape
-    p = max([abs(x) for row in lattice.swept for cells in row for c in cells for x in c],
-            default=0)
+    p = _swept_reach(lattice)
     rp = F.pad(reward, (p, p, p, p), value=NEG)
     out = []
     for j in range(m):
@@ -152,10 +166,7 @@ def _value_iteration_swept(reward, swr, goal, lattice: Lattice, pad: int, n_iter
     v = torch.full((b, m, h, w), NEG, dtype=reward.dtype, device=reward.device)
     r = reward.unsqueeze(1)
     for _ in range(n_iter):
-        vp = F.pad(v, (pad, pad, pad, pad), value=NEG)
-        vp[bi, :, goal[:, 0] + pad, goal[:, 1] + pad] = 0.0
-        if discount != 1.0:
-            vp = vp * discount
+        vp = _values_read(v, bi, goal, pad, discount)
         rows = [torch.logsumexp(torch.stack(
             [_shifted(vp, int(nxt[j, i]), int(off[j, i, 0]), int(off[j, i, 1]), pad, h, w)
              + swr[:, j, i] for i in range(n)], 1), dim=1) for j in range(m)]
@@ -212,10 +223,7 @@ def _value_iteration_autograd(reward, goal, t: Tables, m: int, n_iter: int, disc
     v = torch.full((b, m, h, w), NEG, dtype=reward.dtype, device=reward.device)
     r = reward.unsqueeze(1)
     for _ in range(n_iter):
-        vp = F.pad(v, (p, p, p, p), value=NEG)
-        vp[bi, :, goal[:, 0] + p, goal[:, 1] + p] = 0.0
-        if discount != 1.0:
-            vp = vp * discount
+        vp = _values_read(v, bi, goal, p, discount)
         parts = [_soft_max([_shifted(vp, g, dr, dc, p, h, w) for g, dr, dc in grp])
                  for grp in t.pull_groups]
         stacked = torch.stack(parts, 1)  # indexed as [b, group, row, col]
@@ -333,8 +341,7 @@ def _swept_visits(log_policy, pushed, goal, lattice: Lattice) -> torch.Tensor:
     bi = torch.arange(b, device=log_policy.device)
     pushed = pushed.clone()
     pushed[bi, :, goal[:, 0], goal[:, 1]] = 0.0
-    p = max([abs(x) for row in lattice.swept for cells in row for c in cells for x in c],
-            default=0)
+    p = _swept_reach(lattice)
     out = log_policy.new_zeros(b, m, h + 2 * p, w + 2 * p)
     pol = torch.exp(log_policy)
     for j in range(m):
