@@ -298,6 +298,32 @@ def stage_eval(doc: dict[str, Any], exp: Path, runs: dict[str, Path], work: Path
     return res
 
 
+def same_study(old: dict[str, Any], new: dict[str, Any]) -> bool:
+    """Whether a stored study (study.json's doc) is the config loaded now: equal, but for
+    keys that a newer toolkit added since and that hold their default here (so a study
+    resumes across such an upgrade, and no other change slips through)."""
+    from offroad_data.demos.split import SplitConfig
+    from offroad_data.demos.synth import SynthConfig
+    from offroad_irl.train import TrainConfig
+
+    classes = {"study": StudyConfig, "split": SplitConfig, "synth": SynthConfig,
+               "train": TrainConfig, "eval": EvalConfig}
+    if set(old) != set(new):
+        return False
+    for name, part in new.items():
+        was = old[name]
+        if name not in classes:
+            if was != part:
+                return False
+            continue
+        default = to_dict(classes[name]())
+        if set(was) - set(part):
+            return False
+        if any(was[k] != v if k in was else v != default.get(k) for k, v in part.items()):
+            return False
+    return True
+
+
 DATA_KEYS = ("flat_seeds", "negative_seeds", "duration", "scan_rate", "labels", "map_mode",
              "online_view")  # the [study] keys that make the drives' data
 
@@ -345,7 +371,7 @@ def run_study(config: str | Path, out: str | Path, *, quick: bool = False,
             "data_from": str(data_from) if data_from is not None else None}
     if stamp.exists():
         old = json.loads(stamp.read_text())
-        if old["doc"] != meta["doc"] or old.get("data_from") != meta["data_from"]:
+        if not same_study(old["doc"], meta["doc"]) or old.get("data_from") != meta["data_from"]:
             raise OffroadIrlError(f"{out} holds a study run with another config or data; "
                                   "choose another --out or delete it")
     t0 = time.perf_counter()

@@ -87,3 +87,24 @@ def test_the_turning_lattice_study_differs_from_the_paper_study_in_its_lattice_o
     assert turning["study"].seeds == paper["study"].seeds
     for key in ("simulate", "split", "synth"):
         assert turning[key] == paper[key]
+
+
+def test_a_study_resumes_across_keys_added_with_their_defaults():
+    """study.json of a toolkit that lacked some keys matches the config loaded now when
+    those keys hold their defaults, and only then; any other change still refuses."""
+    import copy
+
+    from offroad_irl.study import same_study, study_dict
+
+    now = study_dict(load_study(PAPER, quick=False))
+    old = copy.deepcopy(now)
+    for key in ("label_channels", "lattice", "turn_radius_m"):
+        del old["train"][key]
+    assert same_study(old, now) and same_study(now, now)
+    turning = copy.deepcopy(now)
+    turning["train"]["lattice"] = "turning"
+    assert not same_study(old, turning)  # an added key away from its default
+    changed = copy.deepcopy(old)
+    changed["train"]["lr"] = 1e-3
+    assert not same_study(changed, now)
+    assert not same_study(now, old)  # a key the loaded config no longer has
