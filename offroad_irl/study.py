@@ -355,6 +355,24 @@ def _data_of(doc: dict[str, Any], data_from: Path) -> tuple[list[Path], Path]:
     return datasets, exp
 
 
+def stage_models(doc: dict[str, Any], runs: dict[str, Path], work: Path) -> list[Path]:
+    """The cost functions to ship: each experiment's kinematic run of the first seed,
+    exported (``offroad-irl export``: best.pt without the optimizer state) into
+    ``work/models/<cost function>``, ready for ``offroad-irl plan``."""
+    from offroad_irl.train import export_model
+
+    first = doc["study"].seeds[0]
+    out = []
+    for name, fn in EXPERIMENTS.items():
+        key = run_key(name, "kinematic", first)
+        if key in runs and (runs[key] / "checkpoint.pt").exists():
+            export_model(runs[key], work / "models" / fn, overwrite=True)
+            out.append(work / "models" / fn)
+    if out:
+        _log(f"models: {', '.join(p.name for p in out)} in {work / 'models'}")
+    return out
+
+
 def run_study(config: str | Path, out: str | Path, *, quick: bool = False,
               data_from: str | Path | None = None) -> Path:
     """Run (or resume) the whole study into ``out``; returns results.md. With ``data_from``
@@ -390,6 +408,7 @@ def run_study(config: str | Path, out: str | Path, *, quick: bool = False,
     shown = {f"{n}-{m}": runs[run_key(n, m, first)] for n in EXPERIMENTS
              for m in doc["study"].models if run_key(n, m, first) in runs}
     md = write_report(out, doc, exp, shown, results, timing)
+    stage_models(doc, runs, out)
     _log(f"study done in {time.perf_counter() - t0:.0f} s (this call): {md}")
     return md
 
