@@ -243,28 +243,42 @@ def _chosen(run: Path) -> Path:
 def stage_eval(doc: dict[str, Any], exp: Path, runs: dict[str, Path], work: Path
                ) -> dict[str, Any]:
     """Every run on its experiment's test split; the kinematic runs also on the shared
-    negative-obstacle test scenes (both map views); by seed (``by_seed``)."""
-    from offroad_irl.evaluate import evaluate, obstacle_costs
+    negative-obstacle test scenes (both map views); by seed (``by_seed``). Each measurement
+    is kept in ``work/eval/`` as it is made, for the checkpoint it measured, so that a study
+    killed while evaluating goes on from the next one."""
+    from offroad_irl import evaluate as ev_mod
 
     path = work / "eval.json"
     if path.exists():
         return json.loads(path.read_text())
     samples = doc["eval"].samples
     res: dict[str, Any] = {"by_seed": {}}
+    cache = work / "eval"
+    cache.mkdir(exist_ok=True)
 
-    def attempt(what: str, fn):
+    def attempt(what: str, run: Path, fn):
+        ck = _chosen(run)
+        ck_file = ck if ck.is_file() else ck / "checkpoint.pt"
+        stamp = ck_file.stat().st_mtime_ns if ck_file.exists() else None
+        kept = cache / (what.replace(" ", "_") + ".json")
+        if kept.exists():
+            old = json.loads(kept.read_text())
+            if old.get("checkpoint_mtime_ns") == stamp:
+                return old["result"]
         try:
-            return fn()
+            got = fn(ck)
         except OffroadIrlError as err:  # say what could not be measured, and go on
             _log(f"  {what}: not measured: {err}")
             res.setdefault("not_measured", {})[what] = str(err)
             return None
+        atomic_write(kept, json.dumps({"checkpoint_mtime_ns": stamp, "result": got}) + "\n")
+        return got
 
     def shared(run: Path, data: Path) -> dict[str, Any] | None:
-        ev = attempt(f"shared {run.name} on {data.name}", lambda: evaluate(
-            _chosen(run), [data], split="test", samples=samples, device="cpu"))
-        costs = attempt(f"costs {run.name} on {data.name}", lambda: obstacle_costs(
-            _chosen(run), [data], split="test"))
+        ev = attempt(f"shared {run.name} on {data.name}", run, lambda ck: ev_mod.evaluate(
+            ck, [data], split="test", samples=samples, device="cpu"))
+        costs = attempt(f"costs {run.name} on {data.name}", run,
+                        lambda ck: ev_mod.obstacle_costs(ck, [data], split="test"))
         return None if ev is None or costs is None else {"summary": ev["summary"],
                                                           "costs": costs}
 
@@ -277,8 +291,8 @@ def stage_eval(doc: dict[str, Any], exp: Path, runs: dict[str, Path], work: Path
                 if key not in runs:
                     continue
                 _log(f"eval {key} on {name}'s test split")
-                got = attempt(key, lambda r=runs[key], n=name: evaluate(
-                    _chosen(r), [exp / n], split="test", samples=samples, device="cpu"))
+                got = attempt(key, runs[key], lambda ck, n=name: ev_mod.evaluate(
+                    ck, [exp / n], split="test", samples=samples, device="cpu"))
                 if got is not None:
                     one["own"][f"{name}-{model}"] = got
             key = run_key(name, "kinematic", seed)

@@ -108,3 +108,49 @@ def test_a_study_resumes_across_keys_added_with_their_defaults():
     changed["train"]["lr"] = 1e-3
     assert not same_study(changed, now)
     assert not same_study(now, old)  # a key the loaded config no longer has
+
+
+def test_a_study_killed_while_evaluating_goes_on_from_the_next_measurement(tmp_path,
+                                                                          monkeypatch):
+    """Each measurement of stage_eval is kept as it is made: after a kill (eval.json not
+    written) nothing is measured twice; a retrained checkpoint is measured again."""
+    import os
+
+    from offroad_irl import evaluate as ev_mod
+    from offroad_irl.study import EXPERIMENTS, ONLINE_TEST, run_key, stage_eval
+
+    doc = load_study(PAPER, quick=True)
+    calls = []
+
+    def fake_eval(ck, data, **kw):
+        calls.append(("eval", str(ck), str(data[0])))
+        return {"summary": {"hd_cells": 1.0}, "scenes": []}
+
+    def fake_costs(ck, data, **kw):
+        calls.append(("costs", str(ck), str(data[0])))
+        return {"scenes": 0}
+
+    monkeypatch.setattr(ev_mod, "evaluate", fake_eval)
+    monkeypatch.setattr(ev_mod, "obstacle_costs", fake_costs)
+    exp = tmp_path / "experiments"
+    for name in ("E2", ONLINE_TEST):
+        (exp / name).mkdir(parents=True)
+        (exp / name / "info.json").write_text("{}")
+    runs = {}
+    for name in EXPERIMENTS:
+        for model in doc["study"].models:
+            key = run_key(name, model, 0)
+            runs[key] = tmp_path / "runs" / key
+            runs[key].mkdir(parents=True)
+            (runs[key] / "best.pt").write_bytes(b"x")
+    first = stage_eval(doc, exp, runs, tmp_path)
+    n = len(calls)
+    assert n == 8 + 4 * 2 + 2 * 2  # own runs; shared eval + costs; online for E2 and E4
+    (tmp_path / "eval.json").unlink()  # killed before the end
+    again = stage_eval(doc, exp, runs, tmp_path)
+    assert len(calls) == n and again == first
+    (tmp_path / "eval.json").unlink()
+    best = runs[run_key("E1", "kinematic", 0)] / "best.pt"
+    os.utime(best, ns=(best.stat().st_mtime_ns + 10**9,) * 2)  # retrained
+    stage_eval(doc, exp, runs, tmp_path)
+    assert len(calls) == n + 3  # its own split, and the shared scenes' eval and costs
