@@ -80,8 +80,8 @@ def soft_value_iteration(reward: torch.Tensor, goal: torch.Tensor, lattice: Latt
     """
     if reward.ndim != 3:
         raise PlanningError(f"reward must be (B, H, W), got {tuple(reward.shape)}")
-    if not 0.0 < discount <= 1.0:
-        raise PlanningError(f"discount must be in (0, 1], got {discount}")
+    if not 0.5 < discount <= 1.0:  # at 0.5 or less the discounted sentinel looks reachable
+        raise PlanningError(f"discount must be in (0.5, 1], got {discount}")
     if n_iter < 1:
         raise PlanningError(f"n_iter must be at least 1, got {n_iter}")
     b, h, w = reward.shape

@@ -80,8 +80,8 @@ class TrainConfig:
             if int(getattr(self, name)) < 1:
                 raise OffroadIrlError(f"{name} must be at least 1, got "
                                       f"{getattr(self, name)}")
-        if not 0 < self.discount <= 1:
-            raise OffroadIrlError(f"discount must be in (0, 1], got {self.discount}")
+        if not 0.5 < self.discount <= 1:
+            raise OffroadIrlError(f"discount must be in (0.5, 1], got {self.discount}")
         if not self.lr > 0 or not 0 < self.lr_decay <= 1:
             raise OffroadIrlError(f"lr must be > 0 and lr_decay in (0, 1], got {self.lr} and "
                                   f"{self.lr_decay}")

@@ -380,3 +380,14 @@ def test_cuda_matches_cpu():
     mu = state_visitation(lp, start, goal, lattice, n_steps=100)
     muc = state_visitation(lpc, start.cuda(), goal.cuda(), lattice, n_steps=100)
     torch.testing.assert_close(muc.cpu(), mu, atol=1e-4, rtol=0)
+
+
+def test_a_discount_at_which_the_sentinel_would_look_reachable_is_refused():
+    """At discount 0.5 or less the discounted sentinel of unreachable states rises above
+    the threshold that marks them: refused instead of planning through them."""
+    reward = torch.full((1, 6, 6), -1.0)
+    with pytest.raises(PlanningError, match=r"discount must be in \(0.5, 1\]"):
+        soft_value_iteration(reward, torch.tensor([[0, 0]]), LATTICES["kinematic"], discount=0.5)
+    v, _, _ = soft_value_iteration(reward, torch.tensor([[0, 0]]), LATTICES["kinematic"],
+                                   n_iter=3, discount=0.51)
+    assert 0 < torch.isfinite(v).float().mean() < 1  # far states stay unreachable
