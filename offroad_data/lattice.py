@@ -14,7 +14,9 @@ the 8 neighbour moves.
 rotations, and three forward moves from each: straight one step along the orientation's
 direction, or a turn to the neighbouring orientation on a smooth curve (a cubic Hermite
 curve between the two headings) whose curvature nowhere exceeds 1 / radius, ending on the
-nearest cell that allows it (about radius x 0.4 cells away). A move that covers several
+cell nearest the end of a circular arc, the arc grown until the curve to that cell allows it
+(at 18 cells, 4.5 m: turns end 8.6 or 12.4 cells away, and the tightest curvature reached
+is that of a 22-24 cell radius). A move that covers several
 cells *sweeps* the cells between its start and its end: ``swept[j][i]`` lists their offsets
 (an 8-connected thin rasterisation of the curve), and the planners count their reward and
 their visits like those of the states on the way (``offroad_irl.planning``).
@@ -65,11 +67,12 @@ class Lattice:
         back = (np.zeros(off.shape[1], bool) if self.backward is None
                 else np.asarray(self.backward, dtype=bool))
         m, n = nxt.shape
+        if self.swept is not None and (len(self.swept) != m
+                                       or any(len(row) != n for row in self.swept)):
+            raise ValueError(f"swept must be {m} x {n} lists of cells")
         sw = (tuple(tuple(() for _ in range(n)) for _ in range(m)) if self.swept is None else
               tuple(tuple(tuple((int(a), int(b)) for a, b in self.swept[j][i]) for i in range(n))
                     for j in range(m)))
-        if len(sw) != m or any(len(row) != n for row in sw):
-            raise ValueError(f"swept must be {m} x {n} lists of cells")
         head = (2 * np.pi * np.arange(m) / m if self.headings is None
                 else np.asarray(self.headings, dtype=np.float64))
         if head.shape != (m,):

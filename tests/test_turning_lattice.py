@@ -139,3 +139,10 @@ def test_sampled_paths_cover_the_cells_visitation_expects():
     counts /= len(paths)
     assert np.abs(counts - mu).max() < 0.06
     assert abs(counts.sum() - mu.sum()) < 0.02 * mu.sum()
+
+
+def test_a_swept_table_of_the_wrong_shape_is_refused():
+    k = Lattice.kinematic()
+    for bad in ([[()] * 6] * 7, [[()] * 5] * 8, [[()] * 7] * 8):
+        with pytest.raises(ValueError, match="swept must be 8 x 6"):
+            Lattice("bad", k.offsets, k.next_orientation, k.action_names, swept=bad)

@@ -7,8 +7,8 @@ through (the numbers are ``[driver]`` keys, defaults in brackets):
     on the shoulder    shoulder_cost                               [4]
     beyond it          offroad_cost (rough ground)                 [10]
     near a pit         + pit_cost within the pit grown by half the vehicle's width
-                       plus avoid_margin (the clearance the driver keeps)   [50]
-    obstacle           obstacle_cost on a positive obstacle's footprint     [100]
+                       plus avoid_margin (the clearance the driver keeps)   [100]
+    obstacle           obstacle_cost on a positive obstacle's footprint     [200]
 
 The driver's line is the lateral offset profile d(s) along the road that minimises, by
 dynamic programming over offsets 0.1 m apart every 0.5 m of road, the sum of that cost along
