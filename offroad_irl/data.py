@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from offroad_data.dataset.labels import COST_LABEL
 from offroad_data.dataset.shards import FORMAT, STATS, VERSION, read_info, read_scenes
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
@@ -65,6 +66,11 @@ class SceneSet:
         For ablations only (an oracle that is given the truth): a vehicle has no truth."""
         if not names:
             return self
+        if len(set(names)) != len(names):
+            raise OffroadIrlError(f"train.label_channels names a label twice: {list(names)}")
+        if COST_LABEL in names:
+            raise OffroadIrlError(f"train.label_channels: {COST_LABEL} holds a cost, not a "
+                                  "mask; it is not an input channel")
         missing = [n for n in names if n not in self.label_names]
         if missing:
             raise OffroadIrlError(f"no label {', '.join(missing)} in the data (labels: "

@@ -26,6 +26,7 @@ from offroad_data.atomic import atomic_write
 from offroad_data.choices import LABEL_SOURCES, MAP_MODES
 from offroad_data.config import check_sections, from_dict, read_toml, to_dict
 from offroad_data.errors import OffroadDataError
+from offroad_irl import __version__
 from offroad_irl.choices import MODELS
 from offroad_irl.errors import OffroadIrlError
 
@@ -256,14 +257,17 @@ def stage_eval(doc: dict[str, Any], exp: Path, runs: dict[str, Path], work: Path
     cache = work / "eval"
     cache.mkdir(exist_ok=True)
 
-    def attempt(what: str, run: Path, fn):
+    def attempt(what: str, run: Path, fn, data: Path):
         ck = _chosen(run)
         ck_file = ck if ck.is_file() else ck / "checkpoint.pt"
-        stamp = ck_file.stat().st_mtime_ns if ck_file.exists() else None
+        # what was measured: the checkpoint, the data and the toolkit that measured
+        stamp = [ck_file.stat().st_mtime_ns if ck_file.exists() else None,
+                 (data / "info.json").stat().st_mtime_ns if (data / "info.json").exists()
+                 else None, __version__]
         kept = cache / (what.replace(" ", "_") + ".json")
         if kept.exists():
             old = json.loads(kept.read_text())
-            if old.get("checkpoint_mtime_ns") == stamp:
+            if old.get("measured") == stamp:
                 return old["result"]
         try:
             got = fn(ck)
@@ -271,14 +275,14 @@ def stage_eval(doc: dict[str, Any], exp: Path, runs: dict[str, Path], work: Path
             _log(f"  {what}: not measured: {err}")
             res.setdefault("not_measured", {})[what] = str(err)
             return None
-        atomic_write(kept, json.dumps({"checkpoint_mtime_ns": stamp, "result": got}) + "\n")
+        atomic_write(kept, json.dumps({"measured": stamp, "result": got}) + "\n")
         return got
 
     def shared(run: Path, data: Path) -> dict[str, Any] | None:
         ev = attempt(f"shared {run.name} on {data.name}", run, lambda ck: ev_mod.evaluate(
-            ck, [data], split="test", samples=samples, device="cpu"))
+            ck, [data], split="test", samples=samples, device="cpu"), data)
         costs = attempt(f"costs {run.name} on {data.name}", run,
-                        lambda ck: ev_mod.obstacle_costs(ck, [data], split="test"))
+                        lambda ck: ev_mod.obstacle_costs(ck, [data], split="test"), data)
         return None if ev is None or costs is None else {"summary": ev["summary"],
                                                           "costs": costs}
 
@@ -292,7 +296,7 @@ def stage_eval(doc: dict[str, Any], exp: Path, runs: dict[str, Path], work: Path
                     continue
                 _log(f"eval {key} on {name}'s test split")
                 got = attempt(key, runs[key], lambda ck, n=name: ev_mod.evaluate(
-                    ck, [exp / n], split="test", samples=samples, device="cpu"))
+                    ck, [exp / n], split="test", samples=samples, device="cpu"), exp / name)
                 if got is not None:
                     one["own"][f"{name}-{model}"] = got
             key = run_key(name, "kinematic", seed)
@@ -362,6 +366,10 @@ def _data_of(doc: dict[str, Any], data_from: Path) -> tuple[list[Path], Path]:
     exp = data_from / "experiments"
     datasets = [data_from / "shards" / name for name, _, _ in _drives(doc["study"])]
     missing = [d for d in datasets if not (d / "info.json").exists()]
+    online = doc["study"].online_view and doc["study"].map_mode != "online"
+    if not missing and online and (exp / "E2").exists() \
+            and not (exp / ONLINE_TEST / "info.json").exists():
+        missing = [exp / ONLINE_TEST]
     if missing or not (exp / "split.json").exists():
         raise OffroadIrlError(f"--data-from {data_from}: its drives or split are not done "
                               f"({missing[0] if missing else exp / 'split.json'}); run that "

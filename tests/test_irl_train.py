@@ -223,6 +223,10 @@ def test_label_channels_feed_the_masks_to_the_network(tiny, tmp_path):
     assert state["model"]["net.0.weight"].shape[1] == len(CHANNELS) + 1
     ev = evaluate(tmp_path / "run", [tiny], split="test", samples=3, device="cpu")
     assert len(ev["scenes"]) == 2
+    with pytest.raises(OffroadIrlError, match="names a label twice"):
+        scenes.with_label_channels(["negative_obstacle", "negative_obstacle"])
+    with pytest.raises(OffroadIrlError, match="holds a cost, not a mask"):
+        scenes.with_label_channels(["cost_truth"])
     with pytest.raises(OffroadIrlError, match="no label road_truth in the data"):
         train([tiny], tmp_path / "run2", TrainConfig(iterations=1, label_channels=["road_truth"],
                                                       **SMALL), progress=False, device="cpu")
@@ -232,12 +236,18 @@ def test_export_ships_a_cost_function_that_plans_like_the_run(tiny, tmp_path):
     cfg = TrainConfig(iterations=2, lr=1e-3, **SMALL)
     train([tiny], tmp_path / "run", cfg, progress=False, device="cpu")
     r = CliRunner().invoke(irl_cli, ["export", str(tmp_path / "run"), "--out",
+                                     str(tmp_path / "last")])
+    assert r.exit_code == 0 and load_checkpoint(tmp_path / "last")["step"] == 2  # no best.pt
+    best = load_checkpoint(tmp_path / "run")
+    best["step"] = 1  # a best.pt of an earlier step: export takes it
+    torch.save(best, tmp_path / "run" / "best.pt")
+    r = CliRunner().invoke(irl_cli, ["export", str(tmp_path / "run"), "--out",
                                      str(tmp_path / "model")])
     assert r.exit_code == 0, r.output
     ck = tmp_path / "model" / "checkpoint.pt"
     assert ck.stat().st_size < 0.5 * (tmp_path / "run" / "checkpoint.pt").stat().st_size
     state = load_checkpoint(tmp_path / "model")
-    assert state["optimizer"] is None and state["step"] == 2
+    assert state["optimizer"] is None and state["step"] == 1
     meta = json.loads((tmp_path / "model" / "config.json").read_text())
     assert meta["train"] == cfg.to_dict() and meta["lattice"] == "kinematic"
     a = evaluate(tmp_path / "run", [tiny], split="test", samples=3, device="cpu")

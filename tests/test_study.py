@@ -70,6 +70,12 @@ def test_the_oracle_ablation_runs_on_the_main_study_data(tmp_path):
     _fake_study(tmp_path / "other", other)
     with pytest.raises(OffroadIrlError, match=r"\[study\] duration \(60.0\) differs"):
         _data_of(oracle, tmp_path / "other")
+    (tmp_path / "main" / "experiments" / "E2").mkdir()  # split, but no online view yet
+    with pytest.raises(OffroadIrlError, match="E2-online.*run that study first"):
+        _data_of(oracle, tmp_path / "main")
+    (tmp_path / "main" / "experiments" / "E2-online").mkdir()
+    (tmp_path / "main" / "experiments" / "E2-online" / "info.json").write_text("{}")
+    _data_of(oracle, tmp_path / "main")
     (tmp_path / "main" / "experiments" / "split.json").unlink()
     with pytest.raises(OffroadIrlError, match="run that study first"):
         _data_of(oracle, tmp_path / "main")
@@ -133,7 +139,7 @@ def test_a_study_killed_while_evaluating_goes_on_from_the_next_measurement(tmp_p
     monkeypatch.setattr(ev_mod, "evaluate", fake_eval)
     monkeypatch.setattr(ev_mod, "obstacle_costs", fake_costs)
     exp = tmp_path / "experiments"
-    for name in ("E2", ONLINE_TEST):
+    for name in (*EXPERIMENTS, ONLINE_TEST):
         (exp / name).mkdir(parents=True)
         (exp / name / "info.json").write_text("{}")
     runs = {}
@@ -154,3 +160,8 @@ def test_a_study_killed_while_evaluating_goes_on_from_the_next_measurement(tmp_p
     os.utime(best, ns=(best.stat().st_mtime_ns + 10**9,) * 2)  # retrained
     stage_eval(doc, exp, runs, tmp_path)
     assert len(calls) == n + 3  # its own split, and the shared scenes' eval and costs
+    (tmp_path / "eval.json").unlink()
+    info = exp / "E3" / "info.json"
+    os.utime(info, ns=(info.stat().st_mtime_ns + 10**9,) * 2)  # E3 rewritten
+    stage_eval(doc, exp, runs, tmp_path)
+    assert len(calls) == n + 3 + 2  # E3's two runs on their own split
