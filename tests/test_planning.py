@@ -113,6 +113,33 @@ def brute_visitation(log_policy, start, goal, lattice, n_steps):
     return total.reshape(m, h, w) + swept
 
 
+def brute_best_cost(lattice: Lattice, rew: np.ndarray, start: tuple, goal: tuple) -> float:
+    """Dijkstra by hand over (row, col, orientation): a move costs -R of the cell it leaves
+    and of every cell it sweeps; none leaves the grid. The cost of the cheapest path."""
+    import heapq
+
+    h, w = rew.shape
+    dist = {start: 0.0}
+    heap = [(0.0, start)]
+    while heap:
+        d, s = heapq.heappop(heap)
+        if d > dist[s]:
+            continue
+        if s[:2] == goal:
+            return d
+        for i in range(lattice.n_actions):
+            r2, c2, o2 = lattice.step(s, i)
+            cells = [(s[0] + dr, s[1] + dc) for dr, dc in lattice.swept[s[2]][i]]
+            if not (0 <= r2 < h and 0 <= c2 < w
+                    and all(0 <= a < h and 0 <= b < w for a, b in cells)):
+                continue
+            nd = d - rew[s[0], s[1]] - sum(rew[a, b] for a, b in cells)
+            if nd < dist.get((r2, c2, o2), np.inf):
+                dist[(r2, c2, o2)] = nd
+                heapq.heappush(heap, (nd, (r2, c2, o2)))
+    raise AssertionError(f"no path from {start} to {goal}")
+
+
 def random_case(rng, h, w, lattice):
     reward = rng.uniform(-2.0, -0.2, (h, w))
     goal = (int(rng.integers(h)), int(rng.integers(w)))
@@ -335,8 +362,6 @@ def test_sampled_paths_are_feasible_and_follow_the_policy():
 
 def test_best_path_is_the_path_of_highest_reward():
     """best_path, which plans on the reward directly, matches a brute-force Dijkstra."""
-    import heapq
-
     lattice = LATTICES["kinematic"]
     rng = np.random.default_rng(9)
     h, w = 9, 9
@@ -345,24 +370,7 @@ def test_best_path_is_the_path_of_highest_reward():
     plan = best_path(torch.tensor(rew[None]), torch.tensor([start]), torch.tensor([goal]),
                      lattice)[0]
     assert lattice.is_feasible(plan) and tuple(plan[-1, :2]) == goal
-    # Dijkstra on cost -R of the cell left behind
-    dist = {start: 0.0}
-    heap = [(0.0, start)]
-    best = None
-    while heap:
-        d, s = heapq.heappop(heap)
-        if d > dist[s]:
-            continue
-        if s[:2] == goal:
-            best = d
-            break
-        for i in range(lattice.n_actions):
-            r2, c2, o2 = lattice.step(s, i)
-            if 0 <= r2 < h and 0 <= c2 < w:
-                nd = d - rew[s[0], s[1]]
-                if nd < dist.get((r2, c2, o2), np.inf):
-                    dist[(r2, c2, o2)] = nd
-                    heapq.heappush(heap, (nd, (r2, c2, o2)))
+    best = brute_best_cost(lattice, rew, start, goal)
     assert -sum(rew[r, c] for r, c, _ in plan[:-1]) == pytest.approx(best, abs=1e-9)
 
 

@@ -4,11 +4,10 @@ test_planning.py, which runs every lattice)."""
 
 from __future__ import annotations
 
-import heapq
-
 import numpy as np
 import pytest
 import torch
+from test_planning import brute_best_cost
 
 from offroad_data.lattice import Lattice, hermite
 from offroad_data.latticegraph import state_moves
@@ -96,27 +95,7 @@ def test_best_path_on_the_turning_lattice_is_the_brute_force_optimum():
                      lat)[0]
     assert tuple(plan[-1, :2]) == goal and tuple(plan[0]) == start
     assert all(_chebyshev(a, b) == 1 for a, b in zip(plan[:-1, :2], plan[1:, :2], strict=True))
-    dist = {start: 0.0}
-    heap = [(0.0, start)]
-    best = None
-    while heap:
-        d, s = heapq.heappop(heap)
-        if d > dist[s]:
-            continue
-        if s[:2] == goal:
-            best = d
-            break
-        for i in range(lat.n_actions):
-            r2, c2, o2 = lat.step(s, i)
-            cells = [(s[0] + dr, s[1] + dc) for dr, dc in lat.swept[s[2]][i]]
-            if not (0 <= r2 < h and 0 <= c2 < w
-                    and all(0 <= a < h and 0 <= b < w for a, b in cells)):
-                continue
-            nd = d - rew[s[0], s[1]] - sum(rew[a, b] for a, b in cells)
-            if nd < dist.get((r2, c2, o2), np.inf):
-                dist[(r2, c2, o2)] = nd
-                heapq.heappush(heap, (nd, (r2, c2, o2)))
-    assert best is not None
+    best = brute_best_cost(lat, rew, start, goal)
     assert -sum(rew[r, c] for r, c, _ in plan[:-1]) == pytest.approx(best, abs=1e-9)
 
 
