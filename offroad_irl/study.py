@@ -53,6 +53,7 @@ class StudyConfig:
     seeds: list[int] = field(default_factory=lambda: [0])  # training seeds of every run
     min_train_scenes: int = 320  # reported against; the paper's count
     figure_scenes: int = 3
+    jobs: int = 1  # drives simulated and built at a time, each in a process of its own
 
     def __post_init__(self) -> None:
         bad = [m for m in self.models if m not in MODELS]
@@ -69,6 +70,8 @@ class StudyConfig:
             raise OffroadIrlError("flat_seeds and negative_seeds are both empty: no drive")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
             raise OffroadIrlError(f"seeds must be distinct and at least one, got {self.seeds}")
+        if self.jobs < 1:
+            raise OffroadIrlError(f"jobs must be at least 1, got {self.jobs}")
         if not (self.duration > 0 and self.scan_rate > 0 and self.figure_scenes >= 0):
             raise OffroadIrlError("duration and scan_rate must be > 0, figure_scenes >= 0")
 
@@ -137,41 +140,60 @@ def _drives(study: StudyConfig) -> list[tuple[str, str, int]]:
             + [(f"neg-{s}", "negative-obstacles", s) for s in study.negative_seeds])
 
 
-def stage_drives(doc: dict[str, Any], work: Path) -> list[Path]:
-    """Simulate and build every drive not built yet (its online view too, where asked);
-    returns the datasets."""
+def _one_drive(sim: dict[str, Any], study: StudyConfig, work: Path, name: str,
+               scenario: str, seed: int) -> None:
+    """Simulate one drive and build its views; the bag and its truth are deleted after."""
     from offroad_data.dataset.build import BuildConfig, build_dataset
     from offroad_data.dataset.scenes import SceneConfig
     from offroad_data.sim.config import SimConfig
     from offroad_data.sim.simulate import simulate
     from offroad_data.sim.truthfile import truth_dir_for
 
+    _log(f"drive {name}: simulate {study.duration:g} s ({scenario}, seed {seed})")
+    cfg = SimConfig.from_dict(_merge(sim, {
+        "seed": seed, "scenario": scenario, "duration": study.duration,
+        "scan_rate": study.scan_rate, "format": "ros1", "compression": "none"}))
+    bag = work / "bags" / f"{name}.bag"
+    bag.parent.mkdir(parents=True, exist_ok=True)
+    simulate(cfg, bag, overwrite=True, progress=False)
+    for folder, mode in _views(study, work, name):
+        _log(f"drive {name}: build ({mode} map)")
+        summary = build_dataset([bag], folder, BuildConfig(scenes=SceneConfig(map_mode=mode)),
+                                overwrite=True)
+        _log(f"drive {name}: {summary.scenes} scenes {summary.by_tag}")
+    bag.unlink()
+    shutil.rmtree(truth_dir_for(bag), ignore_errors=True)
+
+
+def _views(study: StudyConfig, work: Path, name: str) -> list[tuple[Path, str]]:
+    """The datasets one drive is built into, with their map modes."""
+    views = [(work / "shards" / name, study.map_mode)]
+    if study.online_view and study.map_mode != "online":  # (any drive's scenes can be
+        views.append((work / "shards-online" / name, "online"))  # tagged negative-obstacles)
+    return views
+
+
+def stage_drives(doc: dict[str, Any], work: Path) -> list[Path]:
+    """Simulate and build every drive not built yet (its online view too, where asked),
+    ``[study] jobs`` drives at a time (each in a process of its own); returns the
+    datasets. A drive's dataset is only complete with its info.json, written last, so a
+    drive killed half-way is done again."""
     study: StudyConfig = doc["study"]
-    out = []
-    for name, scenario, seed in _drives(study):
-        ds = work / "shards" / name
-        out.append(ds)
-        online = work / "shards-online" / name
-        views = [(ds, study.map_mode)]
-        if study.online_view and study.map_mode != "online":  # (any drive's scenes can be
-            views.append((online, "online"))                  # tagged negative-obstacles)
-        if all((d / "info.json").exists() for d, _ in views):
-            continue
-        _log(f"drive {name}: simulate {study.duration:g} s ({scenario}, seed {seed})")
-        cfg = SimConfig.from_dict(_merge(doc["simulate"], {
-            "seed": seed, "scenario": scenario, "duration": study.duration,
-            "scan_rate": study.scan_rate, "format": "ros1", "compression": "none"}))
-        bag = work / "bags" / f"{name}.bag"
-        bag.parent.mkdir(parents=True, exist_ok=True)
-        simulate(cfg, bag, overwrite=True, progress=False)
-        for folder, mode in views:
-            _log(f"drive {name}: build ({mode} map)")
-            summary = build_dataset([bag], folder, BuildConfig(scenes=SceneConfig(map_mode=mode)),
-                                    overwrite=True)
-            _log(f"drive {name}: {summary.scenes} scenes {summary.by_tag}")
-        bag.unlink()
-        shutil.rmtree(truth_dir_for(bag), ignore_errors=True)
-    return out
+    todo = [d for d in _drives(study)
+            if not all((f / "info.json").exists() for f, _ in _views(study, work, d[0]))]
+    if study.jobs == 1 or len(todo) < 2:
+        for name, scenario, seed in todo:
+            _one_drive(doc["simulate"], study, work, name, scenario, seed)
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(min(study.jobs, len(todo)),
+                                 mp_context=multiprocessing.get_context("spawn")) as pool:
+            done = [pool.submit(_one_drive, doc["simulate"], study, work, *d) for d in todo]
+            for f in done:
+                f.result()  # the first drive that failed raises its error here
+    return [work / "shards" / name for name, _, _ in _drives(study)]
 
 
 def stage_split(doc: dict[str, Any], datasets: list[Path], work: Path) -> Path:
@@ -203,13 +225,44 @@ def run_key(name: str, model: str, seed: int) -> str:
     return f"{name}-{model}-s{seed}"
 
 
+def _threads(jobs: int) -> None:
+    """In a worker of a pool of ``jobs``: torch's threads, so that the workers together use
+    the machine's cores and do not fight over them (which slows torch down many times)."""
+    import os
+
+    import torch
+
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) // jobs))
+
+
+def _train_one(what: str, exp: Path, run: Path, cfg: Any, resume: bool, jobs: int
+               ) -> tuple[dict, float]:
+    """One training run (in a worker process where ``jobs`` > 1: no progress bar then)."""
+    from offroad_irl.train import train
+
+    _log(what)
+    if jobs > 1:
+        _threads(jobs)
+    t = time.perf_counter()
+    last = train([exp], run, cfg, resume=resume, overwrite=not resume, progress=jobs == 1,
+                 device="cpu")
+    return last, time.perf_counter() - t
+
+
+def _pool(jobs: int):
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"))
+
+
 def stage_train(doc: dict[str, Any], exp: Path, work: Path) -> dict[str, Path]:
-    """Train every experiment's cost function with each model and seed not trained yet;
-    returns the run folders by ``run_key``."""
-    from offroad_irl.train import CHECKPOINT, load_checkpoint, train
+    """Train every experiment's cost function with each model and seed not trained yet,
+    ``[study] jobs`` runs at a time; returns the run folders by ``run_key``."""
+    from offroad_irl.train import CHECKPOINT, load_checkpoint
 
     study: StudyConfig = doc["study"]
-    runs = {}
+    runs, todo = {}, []
     for name in EXPERIMENTS:
         if not (exp / name / "info.json").exists():
             _log(f"no {name} dataset (split wrote none: no training scene); not trained")
@@ -223,14 +276,26 @@ def stage_train(doc: dict[str, Any], exp: Path, work: Path) -> dict[str, Path]:
                 resume = (run / CHECKPOINT).exists()
                 if resume and load_checkpoint(run)["step"] >= cfg.iterations:
                     continue
-                _log(f"train {EXPERIMENTS[name]} ({name}, {model}, seed {seed}): "
-                     f"{cfg.iterations} steps" + (" (resumed)" if resume else ""))
-                t = time.perf_counter()
-                last = train([exp / name], run, cfg, resume=resume, overwrite=not resume,
-                             progress=True, device="cpu")
-                _log(f"  done in {time.perf_counter() - t:.0f} s: loss "
-                     f"{last.get('loss', 0):.2f}, val HD "
-                     f"{last.get('val_hd_cells', float('nan')):.2f} cells")
+                what = (f"train {EXPERIMENTS[name]} ({name}, {model}, seed {seed}): "
+                        f"{cfg.iterations} steps" + (" (resumed)" if resume else ""))
+                todo.append((what, exp / name, run, cfg, resume))
+
+    def done(what: str, last: dict, took: float) -> None:
+        _log(f"  {what}: done in {took:.0f} s: loss {last.get('loss', 0):.2f}, val HD "
+             f"{last.get('val_hd_cells', float('nan')):.2f} cells")
+
+    jobs = min(study.jobs, len(todo))
+    if jobs <= 1:
+        for task in todo:
+            done(task[0], *_train_one(*task, 1))
+        return runs
+    from concurrent.futures import as_completed
+
+    _log(f"training {len(todo)} runs, {jobs} at a time")
+    with _pool(jobs) as pool:
+        futures = {pool.submit(_train_one, *task, jobs): task[0] for task in todo}
+        for f in as_completed(futures):
+            done(futures[f], *f.result())
     return runs
 
 
@@ -241,77 +306,120 @@ def _chosen(run: Path) -> Path:
     return run / BEST if (run / BEST).exists() else run
 
 
+def _measure(kind: str, ck: Path, data: Path, samples: int) -> dict[str, Any]:
+    """One measurement of a checkpoint on a dataset's test split."""
+    from offroad_irl import evaluate as ev_mod
+
+    if kind == "costs":
+        return ev_mod.obstacle_costs(ck, [data], split="test")
+    return ev_mod.evaluate(ck, [data], split="test", samples=samples, device="cpu")
+
+
+def _measure_kept(kind: str, ck: Path, data: Path, samples: int, kept: Path, stamp: list,
+                  jobs: int) -> str | None:
+    """``_measure`` in a worker process, kept in the eval cache; an error that says what
+    could not be measured is returned (and said again by the pass that collects)."""
+    _threads(jobs)
+    try:
+        got = _measure(kind, ck, data, samples)
+    except OffroadIrlError as err:
+        return str(err)
+    atomic_write(kept, json.dumps({"measured": stamp, "result": got}) + "\n")
+    return None
+
+
 def stage_eval(doc: dict[str, Any], exp: Path, runs: dict[str, Path], work: Path
                ) -> dict[str, Any]:
     """Every run on its experiment's test split; the kinematic runs also on the shared
     negative-obstacle test scenes (both map views); by seed (``by_seed``). Each measurement
     is kept in ``work/eval/`` as it is made, for the checkpoint it measured, so that a study
-    killed while evaluating goes on from the next one."""
-    from offroad_irl import evaluate as ev_mod
-
+    killed while evaluating goes on from the next one. With ``[study] jobs`` > 1 the
+    measurements not kept yet are made that many at a time first, then collected."""
     path = work / "eval.json"
     if path.exists():
         return json.loads(path.read_text())
     samples = doc["eval"].samples
-    res: dict[str, Any] = {"by_seed": {}}
     cache = work / "eval"
     cache.mkdir(exist_ok=True)
 
-    def attempt(what: str, run: Path, fn, data: Path):
-        ck = _chosen(run)
-        ck_file = ck if ck.is_file() else ck / "checkpoint.pt"
-        # what was measured: the checkpoint, the data and the toolkit that measured
-        stamp = [ck_file.stat().st_mtime_ns if ck_file.exists() else None,
-                 (data / "info.json").stat().st_mtime_ns if (data / "info.json").exists()
-                 else None, __version__]
-        kept = cache / (what.replace(" ", "_") + ".json")
-        if kept.exists():
-            old = json.loads(kept.read_text())
-            if old.get("measured") == stamp:
-                return old["result"]
-        try:
-            got = fn(ck)
-        except OffroadIrlError as err:  # say what could not be measured, and go on
-            _log(f"  {what}: not measured: {err}")
-            res.setdefault("not_measured", {})[what] = str(err)
-            return None
-        atomic_write(kept, json.dumps({"measured": stamp, "result": got}) + "\n")
-        return got
+    def collect(todo: list | None) -> dict[str, Any]:
+        """The results; with ``todo`` a list, only the measurements not kept yet, into it."""
+        res: dict[str, Any] = {"by_seed": {}}
 
-    def shared(run: Path, data: Path) -> dict[str, Any] | None:
-        ev = attempt(f"shared {run.name} on {data.name}", run, lambda ck: ev_mod.evaluate(
-            ck, [data], split="test", samples=samples, device="cpu"), data)
-        costs = attempt(f"costs {run.name} on {data.name}", run,
-                        lambda ck: ev_mod.obstacle_costs(ck, [data], split="test"), data)
-        return None if ev is None or costs is None else {"summary": ev["summary"],
-                                                          "costs": costs}
+        def attempt(what: str, run: Path, kind: str, data: Path):
+            ck = _chosen(run)
+            ck_file = ck if ck.is_file() else ck / "checkpoint.pt"
+            # what was measured: the checkpoint, the data and the toolkit that measured
+            stamp = [ck_file.stat().st_mtime_ns if ck_file.exists() else None,
+                     (data / "info.json").stat().st_mtime_ns
+                     if (data / "info.json").exists() else None, __version__]
+            kept = cache / (what.replace(" ", "_") + ".json")
+            if kept.exists():
+                old = json.loads(kept.read_text())
+                if old.get("measured") == stamp:
+                    return old["result"]
+            if todo is not None:
+                todo.append((what, (kind, ck, data, samples, kept, stamp)))
+                return None
+            _log(f"eval {what}")
+            try:
+                got = _measure(kind, ck, data, samples)
+            except OffroadIrlError as err:  # say what could not be measured, and go on
+                _log(f"  {what}: not measured: {err}")
+                res.setdefault("not_measured", {})[what] = str(err)
+                return None
+            atomic_write(kept, json.dumps({"measured": stamp, "result": got}) + "\n")
+            return got
 
-    for seed in doc["study"].seeds:
-        one: dict[str, Any] = {"own": {}, "shared": {}, "shared_online": {}}
-        res["by_seed"][str(seed)] = one
-        for name in EXPERIMENTS:
-            for model in doc["study"].models:
-                key = run_key(name, model, seed)
-                if key not in runs:
+        def shared(run: Path, data: Path, own: bool, one: dict[str, Any]
+                   ) -> dict[str, Any] | None:
+            # on E2's own test split, the evaluation is the one of the run's own test (the
+            # same checkpoint, scenes and sampling seed)
+            ev = (one["own"].get("E2-kinematic") if own
+                  else attempt(f"shared {run.name} on {data.name}", run, "evaluate", data))
+            costs = attempt(f"costs {run.name} on {data.name}", run, "costs", data)
+            return None if ev is None or costs is None else {"summary": ev["summary"],
+                                                              "costs": costs}
+
+        for seed in doc["study"].seeds:
+            one: dict[str, Any] = {"own": {}, "shared": {}, "shared_online": {}}
+            res["by_seed"][str(seed)] = one
+            for name in EXPERIMENTS:
+                for model in doc["study"].models:
+                    key = run_key(name, model, seed)
+                    if key not in runs:
+                        continue
+                    got = attempt(key, runs[key], "evaluate", exp / name)
+                    if got is not None:
+                        one["own"][f"{name}-{model}"] = got
+                key = run_key(name, "kinematic", seed)
+                if key not in runs or not (exp / "E2" / "info.json").exists():
                     continue
-                _log(f"eval {key} on {name}'s test split")
-                got = attempt(key, runs[key], lambda ck, n=name: ev_mod.evaluate(
-                    ck, [exp / n], split="test", samples=samples, device="cpu"), exp / name)
+                got = shared(runs[key], exp / "E2", name == "E2", one)
                 if got is not None:
-                    one["own"][f"{name}-{model}"] = got
-            key = run_key(name, "kinematic", seed)
-            if key not in runs or not (exp / "E2" / "info.json").exists():
-                continue
-            _log(f"eval {key} on the shared negative-obstacle test scenes")
-            got = shared(runs[key], exp / "E2")
-            if got is not None:
-                one["shared"][f"{name}-kinematic"] = got
-            online = exp / ONLINE_TEST
-            if name in ("E2", "E4") and (online / "info.json").exists():
-                _log(f"eval {key} on the shared test scenes, online map")
-                got = shared(runs[key], online)
-                if got is not None:
-                    one["shared_online"][f"{name}-kinematic"] = got
+                    one["shared"][f"{name}-kinematic"] = got
+                online = exp / ONLINE_TEST
+                if name in ("E2", "E4") and (online / "info.json").exists():
+                    got = shared(runs[key], online, False, one)
+                    if got is not None:
+                        one["shared_online"][f"{name}-kinematic"] = got
+        return res
+
+    jobs = doc["study"].jobs
+    if jobs > 1:
+        todo: list = []
+        collect(todo)
+        if todo:
+            from concurrent.futures import as_completed
+
+            _log(f"evaluating {len(todo)} measurements, {min(jobs, len(todo))} at a time")
+            with _pool(min(jobs, len(todo))) as pool:
+                futures = {pool.submit(_measure_kept, *task, min(jobs, len(todo))): what
+                           for what, task in todo}
+                for f in as_completed(futures):
+                    err = f.result()
+                    _log(f"  {futures[f]}" + (f": not measured: {err}" if err else ""))
+    res = collect(None)  # what could not be measured is tried again here, and said
     atomic_write(path, json.dumps(res, indent=2) + "\n")
     return res
 
@@ -319,7 +427,8 @@ def stage_eval(doc: dict[str, Any], exp: Path, runs: dict[str, Path], work: Path
 def same_study(old: dict[str, Any], new: dict[str, Any]) -> bool:
     """Whether a stored study (study.json's doc) is the config loaded now: equal, but for
     keys that a newer toolkit added since and that hold their default here (so a study
-    resumes across such an upgrade, and no other change slips through)."""
+    resumes across such an upgrade, and no other change slips through), and for
+    ``SPEED_KEYS``, which change how fast a study runs, not what it measures."""
     from offroad_data.demos.split import SplitConfig
     from offroad_data.demos.synth import SynthConfig
     from offroad_irl.train import TrainConfig
@@ -337,11 +446,13 @@ def same_study(old: dict[str, Any], new: dict[str, Any]) -> bool:
         default = to_dict(classes[name]())
         if set(was) - set(part):
             return False
-        if any(was[k] != v if k in was else v != default.get(k) for k, v in part.items()):
+        if any(was[k] != v if k in was else v != default.get(k) for k, v in part.items()
+               if (name, k) not in SPEED_KEYS):
             return False
     return True
 
 
+SPEED_KEYS = {("study", "jobs")}  # (section, key) that do not change a study's figures
 DATA_KEYS = ("flat_seeds", "negative_seeds", "duration", "scan_rate", "labels", "map_mode",
              "online_view")  # the [study] keys that make the drives' data
 

@@ -114,6 +114,9 @@ def test_a_study_resumes_across_keys_added_with_their_defaults():
     changed["train"]["lr"] = 1e-3
     assert not same_study(changed, now)
     assert not same_study(now, old)  # a key the loaded config no longer has
+    faster = copy.deepcopy(now)
+    faster["study"]["jobs"] = 7  # how many at a time: not what is measured
+    assert same_study(now, faster) and same_study(old, faster)
 
 
 def test_a_study_killed_while_evaluating_goes_on_from_the_next_measurement(tmp_path,
@@ -121,11 +124,13 @@ def test_a_study_killed_while_evaluating_goes_on_from_the_next_measurement(tmp_p
     """Each measurement of stage_eval is kept as it is made: after a kill (eval.json not
     written) nothing is measured twice; a retrained checkpoint is measured again."""
     import os
+    from dataclasses import replace
 
     from offroad_irl import evaluate as ev_mod
     from offroad_irl.study import EXPERIMENTS, ONLINE_TEST, run_key, stage_eval
 
     doc = load_study(PAPER, quick=True)
+    doc["study"] = replace(doc["study"], jobs=1)  # in this process, where the fakes are
     calls = []
 
     def fake_eval(ck, data, **kw):
@@ -151,7 +156,9 @@ def test_a_study_killed_while_evaluating_goes_on_from_the_next_measurement(tmp_p
             (runs[key] / "best.pt").write_bytes(b"x")
     first = stage_eval(doc, exp, runs, tmp_path)
     n = len(calls)
-    assert n == 8 + 4 * 2 + 2 * 2  # own runs; shared eval + costs; online for E2 and E4
+    # own runs; shared eval (E2's is its own test's) + costs; online for E2 and E4
+    assert n == 8 + (3 + 4) + 2 * 2
+    assert first["by_seed"]["0"]["shared"]["E2-kinematic"]["summary"] == {"hd_cells": 1.0}
     (tmp_path / "eval.json").unlink()  # killed before the end
     again = stage_eval(doc, exp, runs, tmp_path)
     assert len(calls) == n and again == first
@@ -165,3 +172,62 @@ def test_a_study_killed_while_evaluating_goes_on_from_the_next_measurement(tmp_p
     os.utime(info, ns=(info.stat().st_mtime_ns + 10**9,) * 2)  # E3 rewritten
     stage_eval(doc, exp, runs, tmp_path)
     assert len(calls) == n + 3 + 2  # E3's two runs on their own split
+
+
+def test_measurements_made_in_worker_processes_are_collected_not_made_again(tmp_path,
+                                                                             monkeypatch):
+    """With jobs > 1, stage_eval first lists the measurements not kept yet and has workers
+    make them (``_measure_kept``, here called in this process); the pass that collects then
+    finds every one kept and measures nothing, and gives what the serial pass gives."""
+    from dataclasses import replace
+
+    from offroad_irl import study as st
+
+    doc = load_study(PAPER, quick=True)
+    made = []
+
+    def fake_measure(kind, ck, data, samples):
+        made.append((kind, str(ck), str(data)))
+        return {"summary": {"hd_cells": float(len(str(data)))}, "kind": kind}
+
+    monkeypatch.setattr(st, "_measure", fake_measure)
+    monkeypatch.setattr(st, "_threads", lambda jobs: None)
+
+    class InProcess:  # the pool, run here so that the fake measure applies
+        def __init__(self, jobs):
+            pass
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+
+        def submit(self, fn, *args):
+            from concurrent.futures import Future
+
+            f = Future()
+            f.set_result(fn(*args))
+            return f
+
+    monkeypatch.setattr(st, "_pool", InProcess)
+    exp = tmp_path / "experiments"
+    for name in (*st.EXPERIMENTS, st.ONLINE_TEST):
+        (exp / name).mkdir(parents=True)
+        (exp / name / "info.json").write_text("{}")
+    runs = {}
+    for name in st.EXPERIMENTS:
+        for model in doc["study"].models:
+            key = st.run_key(name, model, 0)
+            runs[key] = tmp_path / "runs" / key
+            runs[key].mkdir(parents=True)
+            (runs[key] / "best.pt").write_bytes(b"x")
+    results = {}
+    for jobs in (2, 1):
+        (tmp_path / str(jobs)).mkdir()
+        made.clear()
+        results[jobs] = st.stage_eval(dict(doc, study=replace(doc["study"], jobs=jobs)), exp,
+                                      runs, tmp_path / str(jobs))
+        assert len(made) == 19 and len(set(made)) == 19  # each measurement once
+    assert results[2] == results[1]
+    assert len(list((tmp_path / "2" / "eval").glob("*.json"))) == 19  # all kept
