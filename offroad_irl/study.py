@@ -53,7 +53,7 @@ class StudyConfig:
     seeds: list[int] = field(default_factory=lambda: [0])  # training seeds of every run
     min_train_scenes: int = 320  # reported against; the paper's count
     figure_scenes: int = 3
-    jobs: int = 1  # drives simulated and built at a time, each in a process of its own
+    jobs: int = 1  # drives, trainings or evaluations at a time, each in a process of its own
 
     def __post_init__(self) -> None:
         bad = [m for m in self.models if m not in MODELS]
@@ -173,6 +173,13 @@ def _views(study: StudyConfig, work: Path, name: str) -> list[tuple[Path, str]]:
     return views
 
 
+def _pool(jobs: int):
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"))
+
+
 def stage_drives(doc: dict[str, Any], work: Path) -> list[Path]:
     """Simulate and build every drive not built yet (its online view too, where asked),
     ``[study] jobs`` drives at a time (each in a process of its own); returns the
@@ -185,11 +192,7 @@ def stage_drives(doc: dict[str, Any], work: Path) -> list[Path]:
         for name, scenario, seed in todo:
             _one_drive(doc["simulate"], study, work, name, scenario, seed)
     else:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(min(study.jobs, len(todo)),
-                                 mp_context=multiprocessing.get_context("spawn")) as pool:
+        with _pool(min(study.jobs, len(todo))) as pool:
             done = [pool.submit(_one_drive, doc["simulate"], study, work, *d) for d in todo]
             for f in done:
                 f.result()  # the first drive that failed raises its error here
@@ -247,13 +250,6 @@ def _train_one(what: str, exp: Path, run: Path, cfg: Any, resume: bool, jobs: in
     last = train([exp], run, cfg, resume=resume, overwrite=not resume, progress=jobs == 1,
                  device="cpu")
     return last, time.perf_counter() - t
-
-
-def _pool(jobs: int):
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    return ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"))
 
 
 def stage_train(doc: dict[str, Any], exp: Path, work: Path) -> dict[str, Path]:
