@@ -134,3 +134,49 @@ def test_blocking_ditches_span_the_road_and_the_driver_crosses_them():
         assert traj.speed[inside].max() <= full.config.vehicle.speed_near_pits + 0.05
     with pytest.raises(OffroadDataError, match="blocking_share must be in"):
         SimConfig.from_dict({"pits": {"blocking_share": 1.5}})
+
+
+def test_narrowing_ditches_leave_one_gap_at_a_road_edge_and_the_driver_takes_it():
+    """With pits.narrowing_share, that share of the negative obstacles are ditches across the
+    road that leave exactly one pass offset, at the edge of what the vehicle reaches; the
+    expert swerves through the gap without a wheel entering the ditch; the other pits are
+    the ones the seed gives without the option."""
+    from offroad_data.sim.hazards import pass_offsets
+    from offroad_data.sim.vehicle import drive
+
+    def world(share: float) -> World:
+        cfg = SimConfig.from_dict({"seed": 4, "scenario": "negative-obstacles",
+                                   "pits": {"narrowing_share": share}})
+        return World(cfg, 5.0 * 40 + 150.0)
+
+    plain, half, full = world(0.0), world(0.5), world(1.0)
+    assert all(p.kind == "ditch" for p in full.pits) and len(full.pits) >= 5
+    narrowing = [p for p in half.pits if p not in plain.pits]
+    assert 0 < len(narrowing) < len(half.pits)
+    assert all(p in plain.pits for p in half.pits if p not in narrowing)
+    cfg = full.config
+    traj = drive(full, 40.0, 0.01)
+    lateral = full.road.locate(traj.position[:, 0], traj.position[:, 1])[1]
+    sides = set()
+    for pit in full.pits:
+        heading = float(full.road.at(np.array(pit.s))[2])
+        half_road = float(full.road.half_width_at(np.array(pit.s)))
+        reach = half_road + cfg.road.shoulder - 0.5 * cfg.vehicle.width
+        across = pit.extent_across(heading)
+        offsets = pass_offsets(cfg, half_road, pit.d, across)
+        assert len(offsets) == 1 and reach - 0.3 - 1e-9 <= abs(offsets[0]) <= reach - 0.1
+        side = np.sign(offsets[0])
+        sides.add(side)
+        # from past the far shoulder's outer edge
+        assert -side * (pit.d - side * across) >= half_road + cfg.road.shoulder
+        if pit.s > traj.s[-1] - 5.0:
+            continue  # beyond the drive's end
+        near = np.abs(traj.s - pit.s) < 0.5
+        assert near.any()
+        # through the gap: on the open side, past the ditch's rim by half the vehicle
+        assert np.all(np.sign(lateral[near]) == np.sign(offsets[0]))
+        rim = pit.d + side * across  # the ditch's edge on the open side
+        assert np.all(side * (lateral[near] - rim) >= 0.5 * cfg.vehicle.width)
+    assert sides == {-1.0, 1.0}  # gaps on either side
+    with pytest.raises(OffroadDataError, match="narrowing_share must be in"):
+        SimConfig.from_dict({"pits": {"narrowing_share": -0.1}})

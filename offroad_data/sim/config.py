@@ -69,6 +69,10 @@ class PitsConfig:
     # share of the negative obstacles drawn as ditches across the whole passable road (no
     # way round: the driver slows down and crosses them)
     blocking_share: float = 0.0
+    # share of the others drawn as ditches across the road that leave one gap at a road
+    # edge, just wide enough for the vehicle with driver.avoid_margin: a way round, but only
+    # by a swerve to the edge (the detour that makes crossing the efficient choice)
+    narrowing_share: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -255,9 +259,10 @@ def _check(c: SimConfig) -> None:
         raise OffroadDataError("pits: the max of size and depth must be >= their min")
     if c.pits.spacing_max < c.pits.spacing_min:
         raise OffroadDataError("pits.spacing_max must be >= pits.spacing_min")
-    if not 0 <= c.pits.blocking_share <= 1:
-        raise OffroadDataError(f"pits.blocking_share must be in [0, 1], got "
-                               f"{c.pits.blocking_share}")
+    for key in ("blocking_share", "narrowing_share"):
+        if not 0 <= getattr(c.pits, key) <= 1:
+            raise OffroadDataError(f"pits.{key} must be in [0, 1], got "
+                                   f"{getattr(c.pits, key)}")
     v = c.vehicle
     _positive("vehicle", wheelbase=v.wheelbase, track=v.track, width=v.width,
               max_steer_deg=v.max_steer_deg, speed_min=v.speed_min, max_accel=v.max_accel)

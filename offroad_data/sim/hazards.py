@@ -88,12 +88,15 @@ def pit_stretches(config: SimConfig, length: float) -> list[tuple[float, float]]
 
 
 def make_pits(config: SimConfig, road: Road) -> list[Pit]:
-    """Pits, potholes and ditch pieces on the road, each leaving a way around it; and, for
-    ``pits.blocking_share`` of them, ditches across the whole passable road instead."""
+    """Pits, potholes and ditch pieces on the road, each leaving a way around it; for
+    ``pits.blocking_share`` of them, ditches across the whole passable road instead; for
+    ``pits.narrowing_share`` of the rest, ditches that leave one gap at a road edge."""
     p = config.pits
     rng = np.random.default_rng([config.seed, 202])
-    # a stream of its own decides which are blocking, so the others stay as they were
+    # streams of their own decide which are blocking or narrowing, so the others stay as
+    # they were
     blocking = np.random.default_rng([config.seed, 203])
+    narrowing = np.random.default_rng([config.seed, 204])
     pits: list[Pit] = []
     length = float(road.s[-1]) - 30.0
     for s0, s1 in pit_stretches(config, length):
@@ -102,6 +105,8 @@ def make_pits(config: SimConfig, road: Road) -> list[Pit]:
             pit = _draw_pit(rng, config, road, s)  # drawn always: the stream stays the same
             if p.blocking_share > 0 and blocking.uniform() < p.blocking_share:
                 pit = _blocking_ditch(blocking, config, road, s)
+            elif p.narrowing_share > 0 and narrowing.uniform() < p.narrowing_share:
+                pit = _narrowing_ditch(narrowing, config, road, s)
             if pit is not None:
                 pits.append(pit)
             s += rng.uniform(p.spacing_min, p.spacing_max)
@@ -157,6 +162,32 @@ def _blocking_ditch(rng: np.random.Generator, config: SimConfig, road: Road, s: 
     depth = rng.uniform(p.depth_min, max(p.depth_min, min(p.depth_max, 0.5)))
     return Pit("ditch", cx, cy, heading + np.pi / 2, float(hl), float(hw), float(depth),
                float(s), 0.0, 0.2)
+
+
+def _narrowing_ditch(rng: np.random.Generator, config: SimConfig, road: Road, s: float
+                     ) -> Pit | None:
+    """A ditch square across the road from past one shoulder's outer edge to where it leaves,
+    at the other edge, the vehicle's width with ``driver.avoid_margin`` on its side and
+    0.1-0.3 m to spare: exactly one pass offset, at the edge of what the vehicle can reach.
+    None where the road is too narrow for it."""
+    p = config.pits
+    cx, cy, heading = (float(a) for a in road.at(np.array(s)))
+    half_road = float(road.half_width_at(np.array(s)))
+    half_vehicle = 0.5 * config.vehicle.width
+    reach = half_road + config.road.shoulder - half_vehicle
+    spare = rng.uniform(0.1, 0.3)
+    hi = reach - spare - half_vehicle - config.driver.avoid_margin  # its rim on the open side
+    lo = -(half_road + config.road.shoulder + 0.3)  # past the far shoulder
+    hw = 0.5 * rng.uniform(max(p.size_min, 0.6), max(p.size_min, 1.2))  # along the road
+    depth = rng.uniform(p.depth_min, max(p.depth_min, min(p.depth_max, 0.5)))
+    side = 1.0 if rng.uniform() < 0.5 else -1.0  # the gap on the left (+) or the right
+    if hi - lo < 1.0:
+        return None
+    d = side * 0.5 * (hi + lo)
+    x = cx - np.sin(heading) * d
+    y = cy + np.cos(heading) * d
+    return Pit("ditch", float(x), float(y), float(heading + np.pi / 2), float(0.5 * (hi - lo)),
+               float(hw), float(depth), float(s), float(d), 0.2)
 
 
 def pass_offsets(config: SimConfig, half_road: float, d: float, across: float) -> list[float]:
