@@ -103,6 +103,13 @@ def test_config_rejects_inconsistent_values():
     assert SimConfig.from_dict(c.to_dict()) == c
 
 
+def _pit_world(key: str, share: float) -> World:
+    """The world of seed 4's negative-obstacle drive with one [pits] share set."""
+    cfg = SimConfig.from_dict({"seed": 4, "scenario": "negative-obstacles",
+                               "pits": {key: share}})
+    return World(cfg, 5.0 * 40 + 150.0)
+
+
 def test_blocking_ditches_span_the_road_and_the_driver_crosses_them():
     """With pits.blocking_share, that share of the negative obstacles are ditches across the
     whole passable road: no pass offset clears one, the true path goes through each, slower;
@@ -110,12 +117,7 @@ def test_blocking_ditches_span_the_road_and_the_driver_crosses_them():
     from offroad_data.sim.hazards import pass_offsets
     from offroad_data.sim.vehicle import drive
 
-    def world(share: float) -> World:
-        cfg = SimConfig.from_dict({"seed": 4, "scenario": "negative-obstacles",
-                                   "pits": {"blocking_share": share}})
-        return World(cfg, 5.0 * 40 + 150.0)
-
-    plain, half, full = world(0.0), world(0.5), world(1.0)
+    plain, half, full = (_pit_world("blocking_share", x) for x in (0.0, 0.5, 1.0))
     assert all(p.kind == "ditch" for p in full.pits) and len(full.pits) >= 5
     blocking = [p for p in half.pits if p.d == 0.0 and p.kind == "ditch"
                 and abs(np.cos(p.yaw - float(half.road.at(np.array(p.s))[2]))) < 1e-9]
@@ -144,12 +146,7 @@ def test_narrowing_ditches_leave_one_gap_at_a_road_edge_and_the_driver_takes_it(
     from offroad_data.sim.hazards import pass_offsets
     from offroad_data.sim.vehicle import drive
 
-    def world(share: float) -> World:
-        cfg = SimConfig.from_dict({"seed": 4, "scenario": "negative-obstacles",
-                                   "pits": {"narrowing_share": share}})
-        return World(cfg, 5.0 * 40 + 150.0)
-
-    plain, half, full = world(0.0), world(0.5), world(1.0)
+    plain, half, full = (_pit_world("narrowing_share", x) for x in (0.0, 0.5, 1.0))
     assert all(p.kind == "ditch" for p in full.pits) and len(full.pits) >= 5
     narrowing = [p for p in half.pits if p not in plain.pits]
     assert 0 < len(narrowing) < len(half.pits)
