@@ -7,7 +7,9 @@ road's middle. Pits (negative obstacles, 0.5 m deep) come in kinds:
 - ``side``: a 3 x 3 pit on the right half of the road (an avoiding path stays straight);
 - ``gap``: a pit across the road but for a 2-cell gap on the left (avoidable, a detour);
 - ``blocking``: a pit across the whole road (no avoiding path on the drivable area);
-- ``two``: a side pit on the right, then one on the left further on.
+- ``two``: a side pit on the right, then one on the left further on;
+- ``narrow``: a pit across the road but for a 7-cell (1.75 m) gap on the left: a vehicle
+  passes it, but only with its side at the road's edge.
 """
 
 from __future__ import annotations
@@ -37,6 +39,8 @@ def pits(kind: str | None) -> np.ndarray:
         m[22:25, a + 2:b] = True
     elif kind == "blocking":
         m[22:25, a:b] = True
+    elif kind == "narrow":
+        m[22:25, a + 7:b] = True
     elif kind == "two":
         m[30:33, MID + 2:MID + 5] = True
         m[14:17, MID - 5:MID - 2] = True

@@ -318,3 +318,59 @@ def test_ties_go_to_the_way_nearer_the_road_centre(wider):
                        centre_offset=masks.centre_offset, **kw)
     assert np.array_equal(chosen[0], res.path)
     assert chosen[1] == pytest.approx(best[1], abs=1e-3)
+
+
+def _lattice_reaches(area: np.ndarray, start, goal) -> bool:
+    """Brute force: breadth-first search over (row, col, orientation) by ``Lattice.step``,
+    never leaving ``area``."""
+    from collections import deque
+
+    seen, todo = {tuple(start)}, deque([tuple(start)])
+    while todo:
+        s = todo.popleft()
+        if s[:2] == tuple(goal):
+            return True
+        for a in range(LATTICE.n_actions):
+            n = LATTICE.step(s, a)
+            if (0 <= n[0] < area.shape[0] and 0 <= n[1] < area.shape[1] and area[n[:2]]
+                    and n not in seen):
+                seen.add(n)
+                todo.append(n)
+    return False
+
+
+@pytest.mark.parametrize("margin", [0.3, 0.0])
+def test_block_rule_road_crosses_where_the_vehicle_cannot_pass_on_the_road(tmp_path, margin):
+    """block_rule "road": cross-blocking crosses exactly where no path keeps the centre
+    half_width_m inside the road surface and half_width_m + pass_margin_m from every pit
+    (checked by a brute-force search of the lattice); a pit beside the line never blocks, one
+    across the road always does, and the 1.75 m gap blocks with 0.3 m to spare but not with
+    none, although an avoiding path exists through it either way."""
+    kinds = ["side", "gap", "blocking", "two", "narrow"]
+    folder = synth_scenes.write(tmp_path / "d", [synth_scenes.scene(k, kind, y0=100.0 * k)
+                                                 for k, kind in enumerate(kinds)])
+    cfg = SynthConfig(block_rule="road", half_width_m=0.8, pass_margin_m=margin)
+    got = _synth(folder, "cross-blocking", cfg=cfg)
+    avoid = _synth(folder, "avoid", cfg=SynthConfig(half_width_m=0.8))
+    rr, cc = np.mgrid[0:synth_scenes.SIZE, 0:synth_scenes.SIZE]
+    crossed = {}
+    for k, sid in enumerate(sorted(got)):
+        row, res = got[sid]
+        neg = synth_scenes.pits(kinds[k])
+        road = np.zeros_like(neg)
+        road[:, synth_scenes.ROAD[0]:synth_scenes.ROAD[1]] = True
+        inside = ndimage.distance_transform_edt(road) * 0.25 > 0.8
+        for cell in (row.start[:2], row.goal):
+            inside |= np.hypot(rr - cell[0], cc - cell[1]) * 0.25 <= 1.0
+        clear = ndimage.distance_transform_edt(~neg) * 0.25 > 0.8 + margin
+        area = inside & clear & road & ~row.labels[2].astype(bool)
+        blocked = not _lattice_reaches(area, row.start, row.goal)
+        assert res.path is not None, (sid, res.reason)
+        assert res.crosses == blocked == bool(neg[res.path[:, 0], res.path[:, 1]].any()), sid
+        assert res.figures["passable_on_road"] == float(not blocked)
+        crossed[kinds[k]] = res.crosses
+    assert crossed["side"] is False and crossed["blocking"] is True and crossed["gap"] is True
+    assert crossed["narrow"] is (margin > 0)
+    assert avoid[sorted(avoid)[4]][1].path is not None  # the narrow gap can be driven
+    with pytest.raises(OffroadDataError, match="block_rule must be one of"):
+        SynthConfig(block_rule="shortest")

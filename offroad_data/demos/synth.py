@@ -22,13 +22,24 @@ Behaviours:
   vehicle's half width, so that its body, not only its centre, clears them; 0 by default);
   cells within a further ``margin_m`` cost ``1 + clearance_cost``, so the path keeps clear
   of rims where it can.
-- ``cross-blocking``: L_free is the shortest path length on the road without positive
-  obstacles (negative ones passable), L_avoid the shortest where ``avoid`` may go. The
-  obstacles block the way when no avoiding path is short enough,
-  L_avoid > (1 + detour_ratio) L_free + detour_m (or none exists); then the demonstration is
-  the cheapest path that enters a negative obstacle, with cells inside one costing
-  ``cross_cost``, so it crosses where it must and not elsewhere; otherwise it is the
-  avoiding path.
+- ``cross-blocking``: the demonstration crosses when the negative obstacles block the way,
+  and is the avoiding path otherwise. When they block it, it is the cheapest path that enters
+  a negative obstacle, with cells inside one costing ``cross_cost``, so it crosses where it
+  must and not elsewhere. Whether they block it is ``block_rule``'s:
+
+  - ``detour`` (the default): L_free is the shortest path length on the road without
+    positive obstacles (negative ones passable), L_avoid the shortest where ``avoid`` may
+    go; they block the way when no avoiding path is short enough,
+    L_avoid > (1 + detour_ratio) L_free + detour_m (or none exists). The start and goal are
+    the expert's, whose line already passes the obstacles, so going round seldom costs any
+    length: on simulated drives this rule crosses in a few percent of the scenes.
+  - ``road``: they block the way when the vehicle cannot pass them on the road surface
+    itself: no lattice path on the drivable area whose centre keeps ``half_width_m`` inside
+    the road's edges and ``half_width_m + pass_margin_m`` from every negative obstacle (the
+    start and goal cells, and the cells within 1 m of them, count as road: the expert may
+    begin on a shoulder). The road surface is the ``road_truth`` label where the dataset has
+    it (simulated drives; the road without its shoulders), else the road above. A driver
+    with a capable vehicle crosses a ditch rather than squeeze past it onto the shoulder.
 - ``cross-all``: the negative obstacles on the road within ``road_half_width_m`` of the
   expert's trajectory, ordered by where the expert passes them; the path must enter the
   core of each (the group eroded by ``core_erosion_cells``, or the whole group when that
@@ -51,6 +62,8 @@ from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
 from offroad_data.latticegraph import decode, has_parallel_moves, moves, shortest_path
 
+BLOCK_RULES = ("detour", "road")
+
 
 @dataclass(frozen=True)
 class SynthConfig:
@@ -69,10 +82,15 @@ class SynthConfig:
     core_erosion_cells: int = 1
     turn_cost: float = 0.4  # metres of travel one steering action is worth
     backward_cost: float = 20.0
+    block_rule: str = "detour"  # cross-blocking: detour (by length) or road (see above)
+    pass_margin_m: float = 0.3  # block_rule road: spare beside a pit, beyond half_width_m
 
     def __post_init__(self) -> None:
+        if self.block_rule not in BLOCK_RULES:
+            raise OffroadDataError(f"block_rule must be one of {', '.join(BLOCK_RULES)}, got "
+                                   f"{self.block_rule!r}")
         for name, value in asdict(self).items():
-            if value < 0:
+            if not isinstance(value, str) and value < 0:
                 raise OffroadDataError(f"{name} must not be negative, got {value!r}")
 
     def to_dict(self) -> dict[str, Any]:
@@ -291,6 +309,15 @@ def synthesize(row: SceneRow, names: list[str], behavior: str, lattice: Lattice,
 
     if behavior == "avoid":
         return avoiding()
+    if behavior == "cross-blocking" and cfg.block_rule == "road":
+        passable = _passable_on_road(row, names, masks, cfg, resolution, lattice, start, goal)
+        figures = {"passable_on_road": float(passable)}
+        if passable:
+            res = avoiding()
+            return replace(res, figures=figures) if res.path is not None else SynthResult(
+                None, "the obstacles do not block the way, but no avoiding path keeps clear "
+                      "of them", figures=figures)
+        return _crossing(masks, free, cfg, start, goal, lattice, resolution, kw, figures)
     if behavior == "cross-blocking":
         lengths = {}
         for name, c in (("free", free), ("avoid", np.where(area, 1.0, np.inf))):
@@ -305,12 +332,7 @@ def synthesize(row: SceneRow, names: list[str], behavior: str, lattice: Lattice,
             return replace(res, figures=figures) if res.path is not None else SynthResult(
                 None, "the obstacles do not block the way, but no avoiding path keeps clear "
                       "of them", figures=figures)
-        cross = np.where(masks.negative & np.isfinite(free), cfg.cross_cost, free)
-        got = plan_path(cross, start, goal, lattice, resolution, stages=[masks.negative], **kw)
-        if got is None:
-            return SynthResult(None, "the obstacles block the way, but no path crosses one",
-                               figures=figures)
-        return SynthResult(got[0], None, True, figures)
+        return _crossing(masks, free, cfg, start, goal, lattice, resolution, kw, figures)
     # cross-all
     if not masks.obstacles:
         return SynthResult(None, "no negative obstacle on the road")
@@ -326,6 +348,35 @@ def synthesize(row: SceneRow, names: list[str], behavior: str, lattice: Lattice,
         return SynthResult(None, "no path on the road passes through every negative obstacle "
                                  "in order")
     return SynthResult(got[0], None, True, {"obstacles": float(len(cores))})
+
+
+def _crossing(masks: Masks, free: np.ndarray, cfg: SynthConfig, start, goal, lattice: Lattice,
+              resolution: float, kw: dict[str, Any], figures: dict[str, float]) -> SynthResult:
+    """Cross-blocking where the obstacles block the way: the cheapest path that enters one."""
+    cross = np.where(masks.negative & np.isfinite(free), cfg.cross_cost, free)
+    got = plan_path(cross, start, goal, lattice, resolution, stages=[masks.negative], **kw)
+    if got is None:
+        return SynthResult(None, "the obstacles block the way, but no path crosses one",
+                           figures=figures)
+    return SynthResult(got[0], None, True, figures)
+
+
+def _passable_on_road(row: SceneRow, names: list[str], masks: Masks, cfg: SynthConfig,
+                      resolution: float, lattice: Lattice, start, goal) -> bool:
+    """``block_rule = "road"``: whether a lattice path from start to goal keeps its centre
+    ``half_width_m`` inside the road surface and ``half_width_m + pass_margin_m`` from every
+    negative obstacle (the module docstring)."""
+    surface = _label(row, names, "road_truth") if "road_truth" in names else masks.road
+    inside = ndimage.distance_transform_edt(surface) * resolution > cfg.half_width_m
+    size = surface.shape[0]
+    rr, cc = np.mgrid[0:size, 0:size]
+    for cell in (start[:2], goal):
+        inside |= np.hypot(rr - cell[0], cc - cell[1]) * resolution <= 1.0
+    gap = ndimage.distance_transform_edt(~masks.negative) * resolution
+    area = masks.drivable & inside & (gap > cfg.half_width_m + cfg.pass_margin_m)
+    area[start[0], start[1]] = area[goal[0], goal[1]] = True
+    return plan_path(np.where(area, 1.0, np.inf), start, goal, lattice, resolution,
+                     tie_break=False) is not None
 
 
 def synth_row(row: SceneRow, path: np.ndarray, behavior: str, resolution: float) -> SceneRow:
