@@ -62,7 +62,7 @@ def evaluate(run: str | Path, data: list[str | Path], *, split: str = "test",
         reward = (-cost).cpu().numpy()
         sampled = sample_paths(log_policy, batch.start, batch.goal, lattice, n=n,
                                max_steps=cfg.n_steps, generator=gen)
-        best = best_path(-cost, batch.start, batch.goal, lattice)
+        best = best_path(-cost, batch.start, batch.goal, lattice, cfg.move_reward)
         for j, k in enumerate(idx):
             goal = tuple(scenes.goal[k])
             hd = [hausdorff(scenes.paths[k], p) for p in sampled[j]]
@@ -136,7 +136,7 @@ def scene_products(run: str | Path, data: list[str | Path], scene_id: str | None
     mu = state_visitation(log_policy, batch.start, batch.goal, lattice, n_steps=cfg.n_steps)
     sampled = sample_paths(log_policy, batch.start, batch.goal, lattice, n=samples,
                            max_steps=cfg.n_steps, generator=torch.Generator().manual_seed(seed))[0]
-    best = best_path(-cost, batch.start, batch.goal, lattice)[0]
+    best = best_path(-cost, batch.start, batch.goal, lattice, cfg.move_reward)[0]
     return {"scene": one, "scene_id": scene_id, "cost": cost[0].cpu().numpy(),
             "visitation": mu[0].cpu().numpy(), "sampled": sampled, "best": best}
 

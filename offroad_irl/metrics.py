@@ -39,10 +39,18 @@ def crosses(mask: np.ndarray, path: np.ndarray) -> bool:
     return bool(mask[path[:, 0], path[:, 1]].any())
 
 
-def expert_visitation(path: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """mu_D of one demonstration: visits of each cell along the lattice path, (H, W)."""
+def expert_visitation(path: np.ndarray, shape: tuple[int, int], *,
+                      weighted: bool = False) -> np.ndarray:
+    """mu_D of one demonstration: visits of each cell along the lattice path, (H, W); with
+    ``weighted``, each visit counts the length in cells of the move that leaves the cell
+    (the last cell, where the path ends, counts 0)."""
     mu = np.zeros(shape, np.float64)
-    np.add.at(mu, (path[:, 0], path[:, 1]), 1.0)
+    if weighted:
+        step = np.diff(np.asarray(path)[:, :2].astype(float), axis=0)
+        w = np.append(np.hypot(step[:, 0], step[:, 1]), 0.0)
+    else:
+        w = np.ones(len(path))
+    np.add.at(mu, (path[:, 0], path[:, 1]), w)
     return mu
 
 

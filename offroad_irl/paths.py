@@ -17,6 +17,7 @@ import torch
 from offroad_data.lattice import Lattice
 from offroad_data.latticegraph import decode, has_parallel_moves, moves, shortest_path
 from offroad_irl.errors import PlanningError
+from offroad_irl.planning import move_lengths
 
 
 def sample_paths(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
@@ -61,13 +62,14 @@ def sample_paths(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.Tens
 
 
 def best_path(reward: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
-              lattice: Lattice) -> list[np.ndarray]:
+              lattice: Lattice, move_reward: str = "state") -> list[np.ndarray]:
     """The lattice path of highest reward from start to goal, per scene: the plan a planner
     makes with the learned cost, and the mode of the MaxEnt distribution over paths
     (P(path) proportional to exp R(path)). A shortest path (Dijkstra over lattice states,
     scipy) where each step costs -R of the cell it leaves; ``reward`` (B, H, W) must be
     negative where finite (-inf: impassable). A start that cannot reach its goal gets the
-    start state alone.
+    start state alone. With ``move_reward = "length"`` a step costs -R times its length in
+    cells (as in ``soft_value_iteration``).
 
     Planning on the reward rather than on the product of the policy's action probabilities
     avoids that product's pull towards the grid's edges, where fewer actions are allowed and
@@ -83,6 +85,9 @@ def best_path(reward: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
     # a step costs -R of the cell it leaves (and of the cells it sweeps); no step enters
     # an impassable cell
     cost = np.where(np.isfinite(cells[:, dst % (h * w)]), -cells[:, src % (h * w)], np.inf)
+    if move_reward == "length":
+        n = lattice.n_actions
+        cost = cost * move_lengths(lattice)[act // n, act % n]
     if lattice.sweeps:
         n = lattice.n_actions
         cell = src % (h * w)

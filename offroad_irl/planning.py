@@ -23,6 +23,7 @@ Sampling paths from the policy and the path of highest reward are in ``offroad_i
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -30,6 +31,7 @@ from offroad_data.lattice import Lattice
 from offroad_irl.errors import PlanningError
 from offroad_irl.tables import Tables, circulant, lattice_tables
 
+MOVE_REWARDS = ("state", "length")
 NEG = -1e30  # sentinel for "cannot reach the goal" inside the loops
 _UNREACHED = NEG / 2  # anything below this is the sentinel plus rounding
 
@@ -64,15 +66,45 @@ def _soft_max(maps: list[torch.Tensor]) -> torch.Tensor:
     return torch.logsumexp(torch.stack(maps, 1), dim=1)
 
 
+def move_lengths(lattice: Lattice) -> np.ndarray:
+    """(M, N) the length of each move in cells (1 straight, 1.41 diagonal)."""
+    off = np.asarray(lattice.offsets, float)
+    return np.hypot(off[..., 0], off[..., 1])
+
+
+def length_rewards(reward: torch.Tensor, lattice: Lattice) -> torch.Tensor:
+    """(B, M, N, H, W): what ``move_reward = "length"`` adds to R(s) for move (j, i) from s,
+    (length(j, i) - 1) R(s), so that a move earns R(s) per cell of its length. Refused for a
+    lattice whose moves sweep cells (their swept cells already pay for the length)."""
+    if lattice.sweeps:
+        raise PlanningError(f"move_reward 'length' needs a lattice whose moves do not sweep "
+                            f"cells; {lattice.name!r} sweeps them (each swept cell already "
+                            "pays its reward)")
+    ell = torch.as_tensor(move_lengths(lattice) - 1.0, dtype=reward.dtype, device=reward.device)
+    return ell[None, :, :, None, None] * reward[:, None, None]
+
+
+def expected_move_length(log_policy: torch.Tensor, lattice: Lattice) -> torch.Tensor:
+    """(B, M, H, W): the policy's expected length (cells) of the move it makes from each
+    state; 0 where no action is allowed."""
+    ell = torch.as_tensor(move_lengths(lattice), dtype=log_policy.dtype,
+                          device=log_policy.device)
+    return (torch.exp(log_policy) * ell[None, :, :, None, None]).sum(2)
+
+
 def soft_value_iteration(reward: torch.Tensor, goal: torch.Tensor, lattice: Lattice, *,
-                         n_iter: int = 150, discount: float = 1.0
+                         n_iter: int = 150, discount: float = 1.0,
+                         move_reward: str = "state"
                          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Algorithm 3 (RL ConvNet): soft value iteration with an absorbing goal.
 
     ``reward`` (B, H, W) is R(s) of the current cell, ``goal`` (B, 2) long (row, col). Each of
     the ``n_iter`` iterations sets V(goal) = 0 for every orientation, then
     Q[b, j, i, s] = R[b, s] + discount * V[b, g(j, i), s + offset(j, i)] and
-    V[b, j] = logsumexp_i Q[b, j, i]. Returns V (B, M, H, W), Q and log_policy = Q - V
+    V[b, j] = logsumexp_i Q[b, j, i]. With ``move_reward = "length"`` a move earns R[b, s]
+    times its length in cells instead (a diagonal move 1.41 R), as a cost per metre does:
+    then a zig-zag of diagonal moves no longer costs what a straight line of the same number
+    of steps costs. Returns V (B, M, H, W), Q and log_policy = Q - V
     (B, M, N, H, W). Moves leaving the grid or into states that cannot reach the goal within
     ``n_iter`` steps have Q = -inf (probability 0); states that cannot reach it at all have
     V = -inf and log_policy = -inf for every action. Differentiable in ``reward`` when it
@@ -87,8 +119,13 @@ def soft_value_iteration(reward: torch.Tensor, goal: torch.Tensor, lattice: Latt
     b, h, w = reward.shape
     goal = torch.as_tensor(goal, dtype=torch.long, device=reward.device)
     _check_cells("goal", goal, (h, w), b, 2, None)
+    if move_reward not in MOVE_REWARDS:
+        raise PlanningError(f"move_reward must be one of {', '.join(MOVE_REWARDS)}, got "
+                            f"{move_reward!r}")
     t = lattice_tables(lattice)
     swr = swept_rewards(reward, lattice) if lattice.sweeps else None
+    if move_reward == "length":  # per-move rewards: the swept code paths take any
+        swr = length_rewards(reward, lattice)
     if swr is not None and reward.requires_grad and torch.is_grad_enabled():
         v, vp = _value_iteration_swept(reward, swr, goal, lattice, t.pad, n_iter, discount)
     elif swr is not None:

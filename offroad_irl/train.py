@@ -30,7 +30,13 @@ from offroad_irl.errors import OffroadIrlError, PlanningError
 from offroad_irl.metrics import expert_visitation, hausdorff, path_reward
 from offroad_irl.model import CostNet
 from offroad_irl.paths import sample_paths
-from offroad_irl.planning import check_reachable, soft_value_iteration, state_visitation
+from offroad_irl.planning import (
+    MOVE_REWARDS,
+    check_reachable,
+    expected_move_length,
+    soft_value_iteration,
+    state_visitation,
+)
 
 CHECKPOINT = "checkpoint.pt"
 BEST = "best.pt"  # the checkpoint of the lowest validation Hausdorff distance so far
@@ -71,6 +77,11 @@ class TrainConfig:
     # moves no tighter than turn_radius_m: Lattice.turning)
     lattice: str = "dataset"
     turn_radius_m: float = 4.5
+    # what a move earns: "state" (the paper's Eq. 1: R of the state it leaves, whatever its
+    # length) or "length" (R times the move's length in cells: a reward per metre, so that a
+    # diagonal zig-zag costs more than a straight line of as many steps; lattices whose moves
+    # do not sweep cells only)
+    move_reward: str = "state"
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
@@ -88,6 +99,14 @@ class TrainConfig:
         if self.lattice not in PLANNING_LATTICES:
             raise OffroadIrlError(f"lattice must be one of {', '.join(PLANNING_LATTICES)}, got "
                                   f"{self.lattice!r}")
+        if self.move_reward not in MOVE_REWARDS:
+            raise OffroadIrlError(f"move_reward must be one of {', '.join(MOVE_REWARDS)}, got "
+                                  f"{self.move_reward!r}")
+        if self.move_reward == "length" and self.lattice == "turning" and self.model == \
+                "kinematic":
+            raise OffroadIrlError("move_reward 'length' needs a lattice whose moves do not "
+                                  "sweep cells; the turning lattice's swept cells already pay "
+                                  "for a move's length")
         if not self.turn_radius_m > 0:
             raise OffroadIrlError(f"turn_radius_m must be > 0, got {self.turn_radius_m}")
         if not self.init_cost > 0:
@@ -151,7 +170,9 @@ class Batch:
 
 
 def make_batch(scenes: SceneSet, index: list[int], lattice: Lattice,
-               device: torch.device) -> Batch:
+               device: torch.device, move_reward: str = "state") -> Batch:
+    """Scenes ``index`` on the planning lattice; ``mu_d`` their demonstrations' visits, each
+    weighted by the length of the move that leaves it where ``move_reward`` is "length"."""
     sub = scenes.subset(index)
     h, w = sub.features.shape[-2:]
     start = sub.start.copy()
@@ -160,7 +181,8 @@ def make_batch(scenes: SceneSet, index: list[int], lattice: Lattice,
     elif not lattice.same_as(scenes.lattice):  # the start heading on the planning lattice
         heads = scenes.lattice.headings[start[:, 2]]
         start[:, 2] = [lattice.heading_orientation(-np.sin(a), np.cos(a)) for a in heads]
-    mu = np.stack([expert_visitation(p, (h, w)) for p in sub.paths])
+    mu = np.stack([expert_visitation(p, (h, w), weighted=move_reward == "length")
+                   for p in sub.paths])
     mu[np.arange(len(sub)), sub.goal[:, 0], sub.goal[:, 1]] = 0.0
     return Batch(sub.ids, torch.from_numpy(sub.features).to(device),
                  torch.from_numpy(start).to(device), torch.from_numpy(sub.goal).to(device),
@@ -172,9 +194,22 @@ def plan(net: CostNet, batch: Batch, lattice: Lattice, cfg: TrainConfig
     """cost (B, H, W) with autograd, soft values V and log-policy (no autograd)."""
     cost = net(batch.features)
     v, _, log_policy = soft_value_iteration(-cost.detach(), batch.goal, lattice,
-                                            n_iter=cfg.n_iter, discount=cfg.discount)
+                                            n_iter=cfg.n_iter, discount=cfg.discount,
+                                            move_reward=cfg.move_reward)
     check_reachable(v, batch.start, scene_ids=batch.ids)
     return cost, v, log_policy
+
+
+def policy_visitation(log_policy: torch.Tensor, batch: Batch, lattice: Lattice,
+                      cfg: TrainConfig) -> torch.Tensor:
+    """E[mu] of the policy, (B, H, W): the gradient of log Z in R, so weighted by the expected
+    move length where ``move_reward`` is "length" (as ``mu_d`` is)."""
+    if cfg.move_reward == "state":
+        return state_visitation(log_policy, batch.start, batch.goal, lattice,
+                                n_steps=cfg.n_steps, scene_ids=batch.ids)
+    d = state_visitation(log_policy, batch.start, batch.goal, lattice, n_steps=cfg.n_steps,
+                         per_orientation=True, scene_ids=batch.ids)
+    return (d * expected_move_length(log_policy, lattice)).sum(1)
 
 
 def train_step(net: CostNet, optimizer: torch.optim.Optimizer, batch: Batch, lattice: Lattice,
@@ -182,8 +217,7 @@ def train_step(net: CostNet, optimizer: torch.optim.Optimizer, batch: Batch, lat
     """One MaxEnt gradient step on a batch; returns the step's figures."""
     net.train()
     cost, v, log_policy = plan(net, batch, lattice, cfg)
-    mu_e = state_visitation(log_policy, batch.start, batch.goal, lattice, n_steps=cfg.n_steps,
-                            scene_ids=batch.ids)
+    mu_e = policy_visitation(log_policy, batch, lattice, cfg)
     b = len(batch.ids)
     bi = torch.arange(b, device=mu_e.device)
     mu_e[bi, batch.goal[:, 0], batch.goal[:, 1]] = 0.0
@@ -379,7 +413,7 @@ def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: 
             order = _order(cfg.seed, epoch, len(train_idx))
             pick = [train_idx[i] for i in order[k * cfg.batch_size:(k + 1) * cfg.batch_size]]
             gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
-            batch = make_batch(scenes, pick, lattice, dev)
+            batch = make_batch(scenes, pick, lattice, dev, cfg.move_reward)
             try:
                 rec: dict[str, Any] = train_step(net, optimizer, batch, lattice, cfg, gen)
             except PlanningError as err:

@@ -399,3 +399,111 @@ def test_a_discount_at_which_the_sentinel_would_look_reachable_is_refused():
     v, _, _ = soft_value_iteration(reward, torch.tensor([[0, 0]]), LATTICES["kinematic"],
                                    n_iter=3, discount=0.51)
     assert 0 < torch.isfinite(v).float().mean() < 1  # far states stay unreachable
+
+
+# ---- move_reward "length": a move earns R(s) times its length in cells ----
+
+def _lengths(lattice: Lattice) -> np.ndarray:
+    """(M, N) each move's length in cells, from the lattice's offsets by hand."""
+    m, n = lattice.next_orientation.shape
+    return np.array([[float(np.hypot(*lattice.offsets[j, i])) for i in range(n)]
+                     for j in range(m)])
+
+
+def brute_value_iteration_by_length(reward, goal, lattice, n_iter):
+    h, w = reward.shape
+    m, n = lattice.next_orientation.shape
+    succ = transition_table(lattice, h, w)
+    ell = np.repeat(_lengths(lattice), h * w, axis=0)  # state numbers are j-major
+    r_move = np.tile(reward.ravel(), m)[:, None] * ell
+    goal_states = [(j * h + goal[0]) * w + goal[1] for j in range(m)]
+    v = np.full(m * h * w, -np.inf)
+    for _ in range(n_iter):
+        v[goal_states] = 0.0
+        q = r_move + np.append(v, -np.inf)[succ]
+        v = _lse(q, 1)
+    return v.reshape(m, h, w)
+
+
+@pytest.mark.parametrize("name", ["kinematic", "holonomic", "odd"])
+def test_length_weighted_value_iteration_matches_brute_force(name):
+    lattice = LATTICES[name]
+    rng = np.random.default_rng(5)
+    cases = [random_case(rng, 6, 7, lattice) for _ in range(3)]
+    reward = torch.tensor(np.stack([c[0] for c in cases]))
+    goal = torch.tensor([c[1] for c in cases])
+    v, _, lp = soft_value_iteration(reward, goal, lattice, n_iter=14, move_reward="length")
+    plain, _, _ = soft_value_iteration(reward, goal, lattice, n_iter=14)
+    for k, (rew, g, _) in enumerate(cases):
+        ref = brute_value_iteration_by_length(rew, g, lattice, 14)
+        np.testing.assert_array_equal(np.isfinite(v[k].numpy()), np.isfinite(ref))
+        np.testing.assert_allclose(v[k].numpy(), ref, atol=1e-6, rtol=0)
+    fin = torch.isfinite(plain) & (plain != 0)
+    assert (v[fin] < plain[fin]).any()  # diagonal moves pay more: values differ
+    with pytest.raises(PlanningError, match="move_reward must be one of"):
+        soft_value_iteration(reward, goal, lattice, n_iter=3, move_reward="metre")
+    with pytest.raises(PlanningError, match="sweep"):
+        soft_value_iteration(reward, goal, LATTICES["turning"], n_iter=3, move_reward="length")
+
+
+@pytest.mark.parametrize("name", ["kinematic", "holonomic"])
+def test_length_weighted_visitation_is_the_gradient_of_the_soft_value(name):
+    """The MaxEnt identity with rewards per cell of length: dV(start)/dR(s) is the expected
+    number of visits of s times the expected length of the move made from it, which is what
+    training's policy_visitation returns."""
+    from offroad_irl.train import Batch, TrainConfig, policy_visitation
+
+    lattice = LATTICES[name]
+    rng = np.random.default_rng(12)
+    h, w = 5, 6
+    reward = torch.tensor(rng.uniform(-4.0, -3.0, (1, h, w)), requires_grad=True)
+    goal = torch.tensor([[1, 4]])
+    start = torch.tensor([[3, 1, 0]])
+    v, _, lp = soft_value_iteration(reward, goal, lattice, n_iter=80, move_reward="length")
+    v[0, 0, 3, 1].backward()
+    batch = Batch(["s"], None, start, goal, None, None)
+    cfg = TrainConfig(move_reward="length", n_steps=120)
+    mu = policy_visitation(lp.detach(), batch, lattice, cfg)
+    grad = reward.grad[0].numpy().copy()
+    visits = mu[0].numpy().copy()
+    grad[1, 4] = visits[1, 4] = 0.0
+    np.testing.assert_allclose(visits, grad, atol=1e-9, rtol=0)
+    assert visits[3, 1] >= 1.0  # the start's move is at least one cell long
+
+
+def test_length_weighted_expert_visits_and_best_path():
+    from offroad_irl.metrics import expert_visitation
+
+    path = np.array([[4, 1, 2], [3, 1, 2], [2, 2, 1], [1, 3, 1]])
+    mu = expert_visitation(path, (5, 5), weighted=True)
+    assert mu[4, 1] == 1.0 and mu[3, 1] == pytest.approx(2 ** 0.5)
+    assert mu[2, 2] == pytest.approx(2 ** 0.5) and mu[1, 3] == 0.0
+    # best_path by length against a brute-force Dijkstra whose moves cost -R x length
+    import heapq
+
+    lattice = LATTICES["kinematic"]
+    rng = np.random.default_rng(3)
+    rew = rng.uniform(-5.0, -2.5, (9, 9))
+    start, goal = (7, 1, 2), (1, 7)
+    ell = _lengths(lattice)
+    dist, heap, best = {start: 0.0}, [(0.0, start)], None
+    while heap:
+        d, s = heapq.heappop(heap)
+        if d > dist[s]:
+            continue
+        if s[:2] == goal:
+            best = d
+            break
+        for i in range(lattice.n_actions):
+            r2, c2, o2 = lattice.step(s, i)
+            if 0 <= r2 < 9 and 0 <= c2 < 9:
+                nd = d - rew[s[0], s[1]] * ell[s[2], i]
+                if nd < dist.get((r2, c2, o2), np.inf):
+                    dist[(r2, c2, o2)] = nd
+                    heapq.heappush(heap, (nd, (r2, c2, o2)))
+    plan = best_path(torch.tensor(rew[None]), torch.tensor([start]), torch.tensor([goal]),
+                     lattice, "length")[0]
+    assert lattice.is_feasible(plan) and tuple(plan[-1, :2]) == goal
+    got = -sum(rew[a[0], a[1]] * np.hypot(*(b[:2] - a[:2]))
+               for a, b in zip(plan[:-1], plan[1:], strict=True))
+    assert got == pytest.approx(best, abs=1e-9)
