@@ -425,27 +425,27 @@ def same_study(old: dict[str, Any], new: dict[str, Any]) -> bool:
     keys that a newer toolkit added since and that hold their default here (so a study
     resumes across such an upgrade, and no other change slips through), and for
     ``SPEED_KEYS``, which change how fast a study runs, not what it measures."""
+    if set(old) != set(new):
+        return False
+    return all(same_section(name, old[name], part) for name, part in new.items())
+
+
+def same_section(name: str, was: dict[str, Any], part: dict[str, Any]) -> bool:
+    """One section of ``same_study``: equal but for newer keys at their defaults and for
+    ``SPEED_KEYS``."""
     from offroad_data.demos.split import SplitConfig
     from offroad_data.demos.synth import SynthConfig
     from offroad_irl.train import TrainConfig
 
     classes = {"study": StudyConfig, "split": SplitConfig, "synth": SynthConfig,
                "train": TrainConfig, "eval": EvalConfig}
-    if set(old) != set(new):
+    if name not in classes:
+        return was == part
+    default = to_dict(classes[name]())
+    if set(was) - set(part):
         return False
-    for name, part in new.items():
-        was = old[name]
-        if name not in classes:
-            if was != part:
-                return False
-            continue
-        default = to_dict(classes[name]())
-        if set(was) - set(part):
-            return False
-        if any(was[k] != v if k in was else v != default.get(k) for k, v in part.items()
-               if (name, k) not in SPEED_KEYS):
-            return False
-    return True
+    return not any(was[k] != v if k in was else v != default.get(k) for k, v in part.items()
+                   if (name, k) not in SPEED_KEYS)
 
 
 SPEED_KEYS = {("study", "jobs")}  # (section, key) that do not change a study's figures
@@ -462,7 +462,7 @@ def _data_of(doc: dict[str, Any], data_from: Path) -> tuple[list[Path], Path]:
     theirs = json.loads(stamp.read_text())["doc"]
     mine = study_dict(doc)
     for section in ("simulate", "split", "synth"):
-        if theirs.get(section) != mine[section]:
+        if section not in theirs or not same_section(section, theirs[section], mine[section]):
             raise OffroadIrlError(f"--data-from {data_from}: its [{section}] differs from "
                                   f"this config's; its data are not this study's")
     for key in DATA_KEYS:

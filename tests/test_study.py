@@ -65,7 +65,7 @@ def test_the_oracle_ablation_runs_on_the_main_study_data(tmp_path):
     assert replace(oracle["train"], label_channels=[]) == paper["train"]
     _fake_study(tmp_path / "main", paper)
     datasets, exp = _data_of(oracle, tmp_path / "main")
-    assert len(datasets) == 20 and exp == tmp_path / "main" / "experiments"
+    assert len(datasets) == 28 and exp == tmp_path / "main" / "experiments"
     other = dict(paper, study=replace(paper["study"], duration=60.0))
     _fake_study(tmp_path / "other", other)
     with pytest.raises(OffroadIrlError, match=r"\[study\] duration \(60.0\) differs"):
@@ -231,3 +231,28 @@ def test_measurements_made_in_worker_processes_are_collected_not_made_again(tmp_
         assert len(made) == 19 and len(set(made)) == 19  # each measurement once
     assert results[2] == results[1]
     assert len(list((tmp_path / "2" / "eval").glob("*.json"))) == 19  # all kept
+
+
+def test_data_from_a_study_made_before_newer_synth_keys(tmp_path):
+    """--data-from accepts a study whose [synth] lacks keys added since (block_rule,
+    pass_margin_m) when this config holds them at their defaults, and refuses it when it
+    does not."""
+    import json
+    from dataclasses import replace
+
+    from offroad_irl.study import _data_of
+
+    paper = load_study(PAPER, quick=False)
+    oracle = load_study(REPO / "experiments" / "oracle.toml", quick=False)
+    detour = {k: dict(v, synth=replace(v["synth"], block_rule="detour", pass_margin_m=0.3))
+              for k, v in (("paper", paper), ("oracle", oracle))}
+    _fake_study(tmp_path / "main", detour["paper"])
+    stamp = tmp_path / "main" / "study.json"
+    doc = json.loads(stamp.read_text())
+    for key in ("block_rule", "pass_margin_m"):
+        doc["doc"]["synth"].pop(key)
+    stamp.write_text(json.dumps(doc))
+    _data_of(detour["oracle"], tmp_path / "main")
+    road = dict(oracle, synth=replace(oracle["synth"], block_rule="road"))
+    with pytest.raises(OffroadIrlError, match=r"its \[synth\] differs"):
+        _data_of(road, tmp_path / "main")
