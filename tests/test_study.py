@@ -84,15 +84,30 @@ def test_the_oracle_ablation_runs_on_the_main_study_data(tmp_path):
 
 
 def test_the_turning_lattice_study_differs_from_the_paper_study_in_its_lattice_only():
+    """... and in the move reward: the turning lattice's swept cells already pay for a move's
+    length, so it keeps the reward per step."""
     from dataclasses import replace
 
     turning = load_study(REPO / "experiments" / "turning.toml", quick=False)
     paper = load_study(PAPER, quick=False)
-    assert turning["train"].lattice == "turning"
-    assert replace(turning["train"], lattice="dataset") == paper["train"]
+    assert turning["train"].lattice == "turning" and turning["train"].move_reward == "state"
+    assert replace(turning["train"], lattice="dataset",
+                   move_reward=paper["train"].move_reward) == paper["train"]
     assert turning["study"].seeds == paper["study"].seeds
     for key in ("simulate", "split", "synth"):
         assert turning[key] == paper[key]
+
+
+def test_the_per_step_study_differs_from_the_paper_study_in_its_move_reward_only():
+    from dataclasses import replace
+
+    per_step = load_study(REPO / "experiments" / "per-step.toml", quick=False)
+    paper = load_study(PAPER, quick=False)
+    assert per_step["train"].move_reward == "state" and paper["train"].move_reward == "length"
+    assert replace(per_step["train"], move_reward="length") == paper["train"]
+    assert per_step["study"].models == paper["study"].models
+    for key in ("simulate", "split", "synth"):
+        assert per_step[key] == paper[key]
 
 
 def test_a_study_resumes_across_keys_added_with_their_defaults():
