@@ -124,9 +124,16 @@ def soft_value_iteration(reward: torch.Tensor, goal: torch.Tensor, lattice: Latt
                             f"{move_reward!r}")
     t = lattice_tables(lattice)
     swr = swept_rewards(reward, lattice) if lattice.sweeps else None
+    grad = reward.requires_grad and torch.is_grad_enabled()
+    by_group = None
     if move_reward == "length":  # per-move rewards: the swept code paths take any
         swr = length_rewards(reward, lattice)
-    if swr is not None and reward.requires_grad and torch.is_grad_enabled():
+        by_group = None if grad else _group_lengths(t)
+    if by_group is not None:  # each group of shifted maps has one move length: factored
+        with torch.no_grad():
+            v, vp = _value_iteration_inplace(reward, goal, t, lattice.n_orientations, n_iter,
+                                             discount, group_lengths=by_group)
+    elif swr is not None and grad:
         v, vp = _value_iteration_swept(reward, swr, goal, lattice, t.pad, n_iter, discount)
     elif swr is not None:
         with torch.no_grad():
@@ -273,9 +280,24 @@ def _value_iteration_autograd(reward, goal, t: Tables, m: int, n_iter: int, disc
     return v, vp
 
 
-def _value_iteration_inplace(reward, goal, t: Tables, m: int, n_iter: int, discount: float):
+def _group_lengths(t: Tables) -> list[float] | None:
+    """The move length of each group of shifted maps (the maps a soft maximum combines),
+    or None where a group holds moves of different lengths."""
+    out = []
+    for grp in t.pull_groups:
+        lengths = {round(float(np.hypot(dr, dc)), 12) for _, dr, dc in grp}
+        if len(lengths) != 1:
+            return None
+        out.append(lengths.pop())
+    return out
+
+
+def _value_iteration_inplace(reward, goal, t: Tables, m: int, n_iter: int, discount: float,
+                             group_lengths: list[float] | None = None):
     """The same iterations in preallocated buffers (no autograd): a pairwise logaddexp per
-    group of shifted maps, then over each orientation's successor groups."""
+    group of shifted maps, then over each orientation's successor groups. With
+    ``group_lengths`` (move_reward "length") each group adds length x R(s) before the
+    successor groups are combined, instead of R(s) after."""
     b, h, w = reward.shape
     p = t.pad
     dev, dt = reward.device, reward.dtype
@@ -288,6 +310,10 @@ def _value_iteration_inplace(reward, goal, t: Tables, m: int, n_iter: int, disco
     parts = torch.empty((b, len(t.pull_groups), h, w), dtype=dt, device=dev)
     acc = torch.empty((b, m, h, w), dtype=dt, device=dev)
     r = reward.unsqueeze(1)
+    r_group = None
+    if group_lengths is not None:
+        ell = torch.as_tensor(group_lengths, dtype=dt, device=dev)
+        r_group = reward.unsqueeze(1) * ell[None, :, None, None]  # (B, groups, H, W)
     for it in range(n_iter):
         vp[bi, :, gr, gc] = 0.0
         if discount != 1.0:
@@ -301,13 +327,18 @@ def _value_iteration_inplace(reward, goal, t: Tables, m: int, n_iter: int, disco
                 torch.logaddexp(maps[0], maps[1], out=out)
                 for extra in maps[2:]:
                     torch.logaddexp(out, extra, out=out)
+        if r_group is not None:
+            parts += r_group
         torch.index_select(parts, 1, succ[:, 0], out=acc)
         for s in range(1, succ.shape[1]):
             torch.logaddexp(acc, parts.index_select(1, succ[:, s]), out=acc)
         if it == n_iter - 1:
             src = src.clone()  # the maps Q reads, before V is overwritten
-        torch.add(acc, r, out=vint)
-        if discount != 1.0:  # discounting lifts the sentinel; put it back
+        if r_group is None:
+            torch.add(acc, r, out=vint)
+        else:
+            vint.copy_(acc)
+        if discount != 1.0 or r_group is not None:  # the sentinel lifted; put it back
             vint.masked_fill_(vint < _UNREACHED, NEG)
     return vint.clone(), src
 

@@ -433,11 +433,16 @@ def test_length_weighted_value_iteration_matches_brute_force(name):
     reward = torch.tensor(np.stack([c[0] for c in cases]))
     goal = torch.tensor([c[1] for c in cases])
     v, _, lp = soft_value_iteration(reward, goal, lattice, n_iter=14, move_reward="length")
+    # with autograd the unfactored per-move code path runs: it must agree too
+    v_grad, _, lp_grad = soft_value_iteration(reward.clone().requires_grad_(True), goal,
+                                              lattice, n_iter=14, move_reward="length")
     plain, _, _ = soft_value_iteration(reward, goal, lattice, n_iter=14)
     for k, (rew, g, _) in enumerate(cases):
         ref = brute_value_iteration_by_length(rew, g, lattice, 14)
-        np.testing.assert_array_equal(np.isfinite(v[k].numpy()), np.isfinite(ref))
-        np.testing.assert_allclose(v[k].numpy(), ref, atol=1e-6, rtol=0)
+        for got in (v[k], v_grad[k].detach()):
+            np.testing.assert_array_equal(np.isfinite(got.numpy()), np.isfinite(ref))
+            np.testing.assert_allclose(got.numpy(), ref, atol=1e-6, rtol=0)
+    np.testing.assert_allclose(lp.numpy(), lp_grad.detach().numpy(), atol=1e-9, rtol=0)
     fin = torch.isfinite(plain) & (plain != 0)
     assert (v[fin] < plain[fin]).any()  # diagonal moves pay more: values differ
     with pytest.raises(PlanningError, match="move_reward must be one of"):
