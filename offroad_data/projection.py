@@ -3,11 +3,12 @@
 The projection is a shortest path over lattice states (row, col, orientation) from the start
 state (the cell and nearest orientation where the trajectory enters the grid) to the goal
 cell (where it leaves, any orientation). Each step costs its length in cells plus
-``weight`` times the squared distance (in cells) of the cell it enters from the trajectory,
-and backward steps cost ``backward_penalty`` more, so the path follows the trajectory as
-closely as the lattice allows and is always kinematically feasible. Solved exactly as a
-shortest path over the lattice's state graph (``offroad_data.latticegraph``) of the
-trajectory's bounding box plus a margin.
+``weight`` times the squared distance (in cells) from the trajectory of the cell it enters
+(and of each cell it sweeps, on a lattice whose moves sweep cells), and backward steps cost
+``backward_penalty`` more, so the path follows the trajectory as closely as the lattice
+allows and is always kinematically feasible. Solved exactly as a shortest path over the
+lattice's state graph (``offroad_data.latticegraph``) of the trajectory's bounding box plus
+a margin.
 """
 
 from __future__ import annotations
@@ -50,11 +51,15 @@ def distance_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
 
 def project_to_lattice(trajectory: np.ndarray, shape: tuple[int, int], lattice: Lattice, *,
                        weight: float = 4.0, backward_penalty: float = 20.0,
-                       margin: int = 6) -> np.ndarray:
+                       margin: int = 6, start_orientation: int | None = None) -> np.ndarray:
     """Lattice path (L, 3) of [row, col, orientation] nearest to the trajectory.
 
     ``trajectory`` is (K, 2) continuous grid coordinates (col, row), cell [r, c] covering
     col in [c, c+1), row in [r, r+1); its first and last points must lie inside the grid.
+    The path starts in the orientation nearest the trajectory's first heading, or in
+    ``start_orientation`` where given. On a lattice whose moves sweep cells (the turning
+    lattice) a move also pays the distance term of every cell it sweeps, so a long move
+    follows the trajectory along its whole length, not only at its end.
     """
     traj = np.asarray(trajectory, dtype=np.float64)
     h, w = shape
@@ -84,9 +89,20 @@ def project_to_lattice(trajectory: np.ndarray, shape: tuple[int, int], lattice: 
     act, src, dst = state_moves(lattice, hh, ww)
     n = lattice.n_actions
     wgt = cell_cost.ravel()[dst % (hh * ww)] + step_cost[act // n, act % n]
+    if lattice.sweeps:
+        cell = src % (hh * ww)
+        r, c = cell // ww, cell % ww
+        for a in np.unique(act):
+            pick = act == a
+            for dr, dc in lattice.swept[a // n][a % n]:
+                wgt[pick] += cell_cost[r[pick] + dr, c[pick] + dc]
     drow, dcol = (traj[min(len(traj) - 1, 3), 1] - traj[0, 1],
                   traj[min(len(traj) - 1, 3), 0] - traj[0, 0])
-    j0 = lattice.heading_orientation(drow, dcol)
+    j0 = (lattice.heading_orientation(drow, dcol) if start_orientation is None
+          else int(start_orientation))
+    if not 0 <= j0 < lattice.n_orientations:
+        raise OffroadDataError(f"start orientation {j0} is not one of the {lattice.name} "
+                               f"lattice's {lattice.n_orientations}")
     start_node = (j0 * hh + start_cell[0] - r0) * ww + (start_cell[1] - c0)
     goals = (np.arange(lattice.n_orientations) * hh + goal_cell[0] - r0) * ww + goal_cell[1] - c0
     got = shortest_path(lattice.n_orientations * hh * ww, src, dst, wgt, start_node, goals,

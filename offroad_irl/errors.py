@@ -1,4 +1,4 @@
-"""The exception root of the learning package, and the planner's error under it."""
+"""The exception root of the learning package, and the planner's and training's errors under it."""
 
 from __future__ import annotations
 
@@ -11,4 +11,8 @@ class PlanningError(OffroadIrlError, ValueError):
     """A start that cannot reach its goal, or states outside the grid; names the scene."""
 
 
-__all__ = ["OffroadIrlError", "PlanningError"]
+class DivergedError(OffroadIrlError):
+    """Training produced NaN or inf costs or loss; names the run, step and learning rate."""
+
+
+__all__ = ["DivergedError", "OffroadIrlError", "PlanningError"]

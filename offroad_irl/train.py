@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 import pickle  # for its error type only: checkpoints are read with weights_only=True
+import sys
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -26,7 +27,7 @@ from offroad_data.lattice import Lattice
 from offroad_irl import __version__
 from offroad_irl.choices import DEVICES, MODELS, PLANNING_LATTICES
 from offroad_irl.data import SceneSet, load_scenes
-from offroad_irl.errors import OffroadIrlError, PlanningError
+from offroad_irl.errors import DivergedError, OffroadIrlError, PlanningError
 from offroad_irl.metrics import expert_visitation, hausdorff, path_reward
 from offroad_irl.model import CostNet
 from offroad_irl.paths import sample_paths
@@ -93,9 +94,9 @@ class TrainConfig:
                                       f"{getattr(self, name)}")
         if not 0.5 < self.discount <= 1:
             raise OffroadIrlError(f"discount must be in (0.5, 1], got {self.discount}")
-        if not self.lr > 0 or not 0 < self.lr_decay <= 1:
-            raise OffroadIrlError(f"lr must be > 0 and lr_decay in (0, 1], got {self.lr} and "
-                                  f"{self.lr_decay}")
+        if not (math.isfinite(self.lr) and self.lr > 0) or not 0 < self.lr_decay <= 1:
+            raise OffroadIrlError(f"lr must be finite and > 0 and lr_decay in (0, 1], got "
+                                  f"{self.lr} and {self.lr_decay}")
         if self.lattice not in PLANNING_LATTICES:
             raise OffroadIrlError(f"lattice must be one of {', '.join(PLANNING_LATTICES)}, got "
                                   f"{self.lattice!r}")
@@ -166,33 +167,84 @@ class Batch:
     start: torch.Tensor  # (B, 3) on the planning lattice
     goal: torch.Tensor  # (B, 2)
     mu_d: torch.Tensor  # (B, H, W), goal cell zero
-    paths: list[np.ndarray]
+    paths: list[np.ndarray]  # the demonstrations as stored (the dataset's lattice)
+    demos: list[np.ndarray]  # the cells they cover on the planning lattice (give mu_d)
+
+
+def start_states(scenes: SceneSet, lattice: Lattice) -> np.ndarray:
+    """(S, 3) the scenes' start states on the planning lattice: the stored cell, and the
+    planning lattice's orientation nearest the stored start heading."""
+    start = scenes.start.copy()
+    if lattice.n_orientations == 1:
+        start[:, 2] = 0
+    elif not lattice.same_as(scenes.lattice):
+        heads = scenes.lattice.headings[start[:, 2]]
+        start[:, 2] = [lattice.heading_orientation(-np.sin(a), np.cos(a)) for a in heads]
+    return start
+
+
+def planning_demos(scenes: SceneSet, lattice: Lattice) -> list[np.ndarray | None]:
+    """Each scene's demonstration on the planning lattice, as the cells its moves cover.
+
+    A stored demonstration is a path of the dataset's lattice (one-cell moves), which the
+    position-only grid can drive as it is. A lattice whose moves sweep several cells (the
+    turning lattice) cannot: mu_D from such a path lies outside what any of its paths
+    visits, and the likelihood has no maximum (training diverges). There the demonstration
+    is projected onto the planning lattice (``project_to_lattice`` of its cell centres, from
+    the scene's start state, ``margin`` 24 cells), and the projection's covered cells give
+    mu_D. None for a scene whose start cannot reach its goal on that lattice.
+    """
+    if not lattice.sweeps:
+        return list(scenes.paths)
+    from offroad_data.errors import OffroadDataError
+    from offroad_data.projection import project_to_lattice
+
+    h, w = scenes.features.shape[-2:]
+    starts = start_states(scenes, lattice)
+    out: list[np.ndarray | None] = []
+    for path, start in zip(scenes.paths, starts, strict=True):
+        centres = path[:, [1, 0]].astype(np.float64) + 0.5
+        try:
+            p = project_to_lattice(centres, (h, w), lattice, margin=24,
+                                   start_orientation=int(start[2]))
+        except OffroadDataError:
+            out.append(None)
+            continue
+        out.append(lattice.expand(p))
+    return out
 
 
 def make_batch(scenes: SceneSet, index: list[int], lattice: Lattice,
-               device: torch.device, move_reward: str = "state") -> Batch:
+               device: torch.device, move_reward: str = "state",
+               demos: list[np.ndarray | None] | None = None) -> Batch:
     """Scenes ``index`` on the planning lattice; ``mu_d`` their demonstrations' visits, each
-    weighted by the length of the move that leaves it where ``move_reward`` is "length"."""
+    weighted by the length of the move that leaves it where ``move_reward`` is "length".
+    ``demos`` (aligned with ``scenes``, from ``planning_demos``) gives the demonstrations on
+    the planning lattice; without it, the stored paths."""
     sub = scenes.subset(index)
     h, w = sub.features.shape[-2:]
-    start = sub.start.copy()
-    if lattice.n_orientations == 1:
-        start[:, 2] = 0
-    elif not lattice.same_as(scenes.lattice):  # the start heading on the planning lattice
-        heads = scenes.lattice.headings[start[:, 2]]
-        start[:, 2] = [lattice.heading_orientation(-np.sin(a), np.cos(a)) for a in heads]
+    start = start_states(sub, lattice)
+    own = list(sub.paths) if demos is None else [demos[k] for k in index]
+    if any(p is None for p in own):
+        bad = [sub.ids[k] for k, p in enumerate(own) if p is None]
+        raise OffroadIrlError(f"scene {bad[0]}: its demonstration has no path on the "
+                              f"{lattice.name} lattice")
     mu = np.stack([expert_visitation(p, (h, w), weighted=move_reward == "length")
-                   for p in sub.paths])
+                   for p in own])
     mu[np.arange(len(sub)), sub.goal[:, 0], sub.goal[:, 1]] = 0.0
     return Batch(sub.ids, torch.from_numpy(sub.features).to(device),
                  torch.from_numpy(start).to(device), torch.from_numpy(sub.goal).to(device),
-                 torch.from_numpy(mu).float().to(device), sub.paths)
+                 torch.from_numpy(mu).float().to(device), sub.paths, own)
 
 
 def plan(net: CostNet, batch: Batch, lattice: Lattice, cfg: TrainConfig
          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """cost (B, H, W) with autograd, soft values V and log-policy (no autograd)."""
     cost = net(batch.features)
+    bad = ~torch.isfinite(cost.detach()).flatten(1).all(1)
+    if bad.any():
+        raise DivergedError(f"scene {batch.ids[int(bad.nonzero()[0, 0])]}: the cost network "
+                            "gives NaN or inf costs")
     v, _, log_policy = soft_value_iteration(-cost.detach(), batch.goal, lattice,
                                             n_iter=cfg.n_iter, discount=cfg.discount,
                                             move_reward=cfg.move_reward)
@@ -232,7 +284,7 @@ def train_step(net: CostNet, optimizer: torch.optim.Optimizer, batch: Batch, lat
     reward = (-c).cpu().numpy()
     sampled = sample_paths(log_policy, batch.start, batch.goal, lattice, n=cfg.samples,
                            max_steps=cfg.n_steps, generator=generator)
-    expert_r = [path_reward(reward[k], batch.paths[k], cfg.discount) for k in range(b)]
+    expert_r = [path_reward(reward[k], batch.demos[k], cfg.discount) for k in range(b)]
     policy_r = [np.mean([path_reward(reward[k], p, cfg.discount) for p in sampled[k]])
                 for k in range(b)]
     return {"loss": float(nll.mean()), "expert_reward": float(np.mean(expert_r)),
@@ -356,6 +408,20 @@ def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: 
         raise OffroadIrlError(f"{', '.join(map(str, data))}: no scenes in split 'train' "
                               f"({counts})")
     lattice = planning_lattice(cfg, scenes.lattice, scenes.resolution)
+    demos, left_out = None, []
+    if lattice.sweeps:  # the demonstrations on the planning lattice (planning_demos)
+        demos = [None] * len(scenes)
+        for k, p in zip(train_idx, planning_demos(scenes.subset(train_idx), lattice),
+                        strict=True):
+            demos[k] = p
+        left_out = [scenes.ids[k] for k in train_idx if demos[k] is None]
+        train_idx = [k for k in train_idx if demos[k] is not None]
+        if left_out:
+            print(f"train: {len(left_out)} training scenes have no path on the {lattice.name} "
+                  f"lattice and are left out (first: {left_out[0]})", file=sys.stderr)
+        if not train_idx:
+            raise OffroadIrlError(f"{', '.join(map(str, data))}: no training scene's "
+                                  f"demonstration has a path on the {lattice.name} lattice")
     state: dict[str, Any] | None = None
     if resume:
         state = load_checkpoint(out)
@@ -385,8 +451,8 @@ def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: 
         step = int(state["step"])
         _truncate_metrics(out / METRICS, step)
     atomic_write(out / CONFIG, json.dumps({"train": cfg.to_dict(), "data": [str(d) for d in data],
-                                           "device": str(dev), "tool": f"offroad-irl {__version__}"},
-                                          indent=2) + "\n")
+                                           "device": str(dev), "tool": f"offroad-irl {__version__}",
+                                           "left_out": left_out}, indent=2) + "\n")
     val = _validation(scenes, cfg)
     per_epoch = math.ceil(len(train_idx) / cfg.batch_size)
     best_hd = min((json.loads(ln).get("val_hd_cells", math.inf)  # a resumed run's best so far
@@ -413,11 +479,17 @@ def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: 
             order = _order(cfg.seed, epoch, len(train_idx))
             pick = [train_idx[i] for i in order[k * cfg.batch_size:(k + 1) * cfg.batch_size]]
             gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
-            batch = make_batch(scenes, pick, lattice, dev, cfg.move_reward)
+            batch = make_batch(scenes, pick, lattice, dev, cfg.move_reward, demos)
             try:
                 rec: dict[str, Any] = train_step(net, optimizer, batch, lattice, cfg, gen)
+            except DivergedError as err:
+                raise DivergedError(f"{out}: training diverged at step {step + 1}: {err}; lower "
+                                    f"train.lr (now {cfg.lr:g})") from err
             except PlanningError as err:
                 raise PlanningError(f"{err}; raise train.n_iter / train.n_steps") from err
+            if not math.isfinite(rec["loss"]):
+                raise DivergedError(f"{out}: training diverged at step {step + 1}: the loss is "
+                                    f"{rec['loss']}; lower train.lr (now {cfg.lr:g})")
             step += 1
             rec = {"step": step, "epoch": epoch, "lr": optimizer.param_groups[0]["lr"], **rec}
             if val is not None and (step % cfg.eval_every == 0 or step == cfg.iterations):

@@ -466,7 +466,7 @@ def test_length_weighted_visitation_is_the_gradient_of_the_soft_value(name):
     start = torch.tensor([[3, 1, 0]])
     v, _, lp = soft_value_iteration(reward, goal, lattice, n_iter=80, move_reward="length")
     v[0, 0, 3, 1].backward()
-    batch = Batch(["s"], None, start, goal, None, None)
+    batch = Batch(["s"], None, start, goal, None, None, None)
     cfg = TrainConfig(move_reward="length", n_steps=120)
     mu = policy_visitation(lp.detach(), batch, lattice, cfg)
     grad = reward.grad[0].numpy().copy()

@@ -125,3 +125,60 @@ def test_a_swept_table_of_the_wrong_shape_is_refused():
     for bad in ([[()] * 6] * 7, [[()] * 5] * 8, [[()] * 7] * 8):
         with pytest.raises(ValueError, match="swept must be 8 x 6"):
             Lattice("bad", k.offsets, k.next_orientation, k.action_names, swept=bad)
+
+
+def test_demonstrations_are_projected_onto_the_turning_lattice(tmp_path):
+    """A stored demonstration (one-cell moves) is no path of the turning lattice, so its
+    likelihood under the turning planner can exceed 1 (NLL < 0: training diverges). Its
+    projection is a path of that lattice: it starts in the scene's start state, ends at the
+    goal, covers an 8-connected chain of cells, stays near the stored path, and its NLL
+    -R(path) + V(start) is never negative (V is the log-sum over every path)."""
+    from irl_scenes import write_block_dataset
+
+    from offroad_irl.data import load_scenes
+    from offroad_irl.metrics import path_reward
+    from offroad_irl.train import planning_demos, start_states
+
+    scenes = load_scenes([write_block_dataset(tmp_path / "b", n_train=8, n_test=0, seed=2)])
+    lat = Lattice.turning(4.0)
+    demos = planning_demos(scenes, lat)
+    starts = start_states(scenes, lat)
+    # any reward gives the projection NLL >= 0: a random one, and the one the learner drifts
+    # to on the stored paths (cheap on their cells, dear elsewhere), for which theirs is < 0
+    rng = np.random.default_rng(5)
+    noise = torch.tensor(rng.uniform(-1.5, -0.5, (len(scenes), 32, 32)))
+    onto = torch.full((len(scenes), 32, 32), -20.0, dtype=torch.float64)
+    for k, p in enumerate(scenes.paths):
+        onto[k, p[:, 0], p[:, 1]] = -0.1
+    stored_nll = []
+    for reward in (noise, onto):
+        v, _, _ = soft_value_iteration(reward, torch.tensor(scenes.goal), lat, n_iter=150)
+        for k, demo in enumerate(demos):
+            assert demo is not None
+            assert tuple(demo[0]) == tuple(starts[k])
+            assert tuple(demo[-1, :2]) == tuple(scenes.goal[k])
+            assert all(_chebyshev(a, b) == 1 for a, b in zip(demo[:-1, :2], demo[1:, :2],
+                                                              strict=True))
+            stored = scenes.paths[k][:, :2]
+            gap = np.abs(demo[:, None, :2] - stored[None]).max(-1).min(1)  # Chebyshev, cells
+            assert gap.max() <= 3
+            v0 = float(v[k, starts[k, 2], starts[k, 0], starts[k, 1]])
+            rew = reward[k].numpy()
+            assert -path_reward(rew, demo[:-1]) + v0 >= -1e-6
+            stored_nll.append(-path_reward(rew, scenes.paths[k][:-1]) + v0)
+    assert min(stored_nll) < 0  # the failure the projection removes
+
+
+def test_a_diverging_training_says_so(tmp_path):
+    """NaN costs stop training with the step and the learning rate, not with 'cannot reach
+    the goal'."""
+    from irl_scenes import write_block_dataset
+
+    from offroad_irl.errors import DivergedError
+    from offroad_irl.train import TrainConfig, train
+
+    data = write_block_dataset(tmp_path / "b", n_train=5, n_test=0, seed=3)
+    cfg = TrainConfig(batch_size=5, n_iter=60, n_steps=60, hidden=8, samples=2,
+                      eval_every=1000, checkpoint_every=1000, iterations=5, lr=1e30)
+    with pytest.raises(DivergedError, match=r"training diverged at step \d: .*lower train.lr"):
+        train([data], tmp_path / "run", cfg, progress=False)
