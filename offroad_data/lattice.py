@@ -229,6 +229,29 @@ class Lattice:
                    tuple(data["action_names"]), backward=np.array(data.get("backward")),
                    swept=data.get("swept"), headings=data.get("headings"))
 
+    def builtin(self) -> Lattice:
+        """The toolkit's own lattice of this name (``kinematic`` with as many orientations,
+        ``holonomic``, ``turning-r<cells>``); ValueError when the name is none of those or its
+        tables are not that lattice's (an edited offset under the same name)."""
+        m = self.n_orientations
+        if self.name == "kinematic":
+            ref = Lattice.kinematic(m)
+        elif self.name == "holonomic":
+            ref = Lattice.holonomic()
+        elif self.name.startswith("turning-r"):
+            try:
+                ref = Lattice.turning(float(self.name.removeprefix("turning-r")))
+            except ValueError as err:
+                raise ValueError(f"lattice {self.name!r}: {err}") from None
+        else:
+            raise ValueError(f"lattice {self.name!r} is not one of this toolkit's (kinematic, "
+                             "holonomic, turning-r<cells>)")
+        if not (self.same_as(ref) and np.array_equal(self.backward, ref.backward)
+                and tuple(self.action_names) == tuple(ref.action_names)):
+            raise ValueError(f"lattice {self.name!r}: its tables differ from the {self.name} "
+                             "lattice's (edited by hand?)")
+        return ref
+
     def same_as(self, other: Lattice) -> bool:
         return (self.offsets.shape == other.offsets.shape
                 and np.array_equal(self.offsets, other.offsets)

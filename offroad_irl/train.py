@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from offroad_data.atomic import atomic_path, atomic_write
+from offroad_data.atomic import atomic_path, atomic_write, locked, staged
 from offroad_data.config import from_dict, load_section
 from offroad_data.lattice import Lattice
 from offroad_irl import __version__
@@ -395,11 +395,24 @@ def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: 
     """Train a cost network on the datasets; writes checkpoint, metrics and config to ``out``.
 
     ``resume`` continues the run in ``out`` from its checkpoint (the same steps, batches and
-    samples as an uninterrupted run); ``overwrite`` replaces a run there.
+    samples as an uninterrupted run); ``overwrite`` replaces a run there: the new run is
+    trained in a folder beside it and swapped in when it is complete, so a run that fails
+    leaves the old one as it was. ``out`` is locked while training runs.
     """
+    out = Path(out)
+    with locked(out):
+        if overwrite and not resume and (out / CHECKPOINT).exists():
+            with staged([out]) as (new,):
+                return _train(data, new, cfg, device=device, resume=False, overwrite=False,
+                              progress=progress)
+        return _train(data, out, cfg, device=device, resume=resume, overwrite=overwrite,
+                      progress=progress)
+
+
+def _train(data: list[str | Path], out: Path, cfg: TrainConfig, *, device: str, resume: bool,
+           overwrite: bool, progress: bool) -> dict[str, Any]:
     from tqdm import tqdm
 
-    out = Path(out)
     dev = resolve_device(device)
     scenes = load_scenes(data).with_label_channels(cfg.label_channels)
     train_idx = [k for k, s in enumerate(scenes.split) if s == "train"]

@@ -171,11 +171,11 @@ def test_a_killed_build_resumes_to_the_same_dataset(second_drive, tmp_path):
     cmd = [sys.executable, "-m", "cli.data", "build", *bags, "--out", str(killed), "--quiet"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
-    while not list((killed / ".build-cache").glob("*.pkl")) and time.time() < deadline:
+    while not list((killed / ".build-cache").glob("*.json")) and time.time() < deadline:
         time.sleep(0.05)
     proc.kill()
     proc.wait()
-    assert list((killed / ".build-cache").glob("*.pkl")), "the build never finished a bag"
+    assert list((killed / ".build-cache").glob("*.json")), "the build never finished a bag"
     assert not (killed / "info.json").exists()  # never a partial dataset that looks whole
     r = CliRunner().invoke(main, ["validate", str(killed)])
     assert r.exit_code == 1 and "is not a dataset" in r.output

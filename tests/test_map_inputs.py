@@ -103,7 +103,7 @@ def _cloud(n=2000, rng=None):
 
 
 def _write_drive(sink, steps, *, gnss_status=0, jump_at=None, imu_gap=None, clouds_every=5,
-                 lidar_topic="/velodyne_points", back_in_time_at=None):
+                 lidar_topic="/velodyne_points", back_in_time_at=None, step_from=None):
     """A vehicle going east at 2 m/s: GNSS at 10 Hz, IMU at 10 Hz here, a cloud every 0.5 s."""
     import pymap3d
 
@@ -116,6 +116,8 @@ def _write_drive(sink, steps, *, gnss_status=0, jump_at=None, imu_gap=None, clou
         x = 0.2 * k
         if jump_at is not None and k == jump_at:
             x += 500.0
+        if step_from is not None and k >= step_from:  # a lasting 1 km step
+            x += 1000.0
         lat, lon, alt = pymap3d.enu2geodetic(x, 0.0, 0.0, *DATUM)
         fix = sink.navsatfix(t, "base_link", "/gnss/fix", lat, lon, alt, np.full(3, 0.01))
         fix.status.status = gnss_status
@@ -192,6 +194,32 @@ def test_recoverable_faults_are_skipped_and_counted(tmp_path, kwargs, line):
     r = _map(tmp_path, [_bag(tmp_path, **kwargs)], "--no-register")
     assert r.exit_code == 0, r.output
     assert line in r.output
+
+
+def test_a_bad_first_fix_is_dropped_not_trusted(tmp_path):
+    """The first fix 500 m off: it alone is skipped, every cloud after it is placed (the one
+    at its time is outside the span of good fixes), and the datum is the first good fix (the
+    map's origin lies on the drive, not 500 m away)."""
+    r = _map(tmp_path, [_bag(tmp_path, jump_at=0)], "--no-register")
+    assert r.exit_code == 0, r.output
+    assert "/gnss/fix: fixes jumping faster than 40 m/s, skipped: 1" in r.output
+    assert "mapped 4 scans" in r.output
+    assert "clouds outside the GNSS/IMU time span, skipped: 1" in r.output
+    info = json.loads((tmp_path / "m" / "map.json").read_text())
+    import pymap3d
+
+    e, n, _ = pymap3d.geodetic2enu(*info["datum"].values(), *DATUM)
+    assert abs(e - 0.2) < 0.01 and abs(n) < 0.01  # the fix of step 1, 0.2 m east
+
+
+def test_a_drive_that_loses_most_of_its_fixes_is_an_error(tmp_path):
+    """A lasting 1 km step from step 10 of 21: the larger consistent part (steps 10-20) is
+    kept, and losing the other 10 of 21 fixes (over the 25 % allowed) is an error naming
+    the topic."""
+    r = _map(tmp_path, [_bag(tmp_path, step_from=10)], "--no-register")
+    assert r.exit_code == 1
+    assert "/gnss/fix: 10 of 21 GNSS fixes are unusable" in r.output, r.output
+    assert not (tmp_path / "m").exists()
 
 
 def test_point_step_that_does_not_fit_the_fields(tmp_path):
@@ -370,3 +398,18 @@ def test_ros2_mcap_bags_map(tmp_path):
     assert r.exit_code == 0, r.output
     result = build_map([out], MapConfig(datum=DATUM))
     assert len(result.records) == 3 and result.heightmap.chunks > 0
+
+
+@pytest.mark.parametrize("bad", [[0], [0, 1, 2], [5], [7, 8], [0, 30, 31, 59]])
+def test_consistent_fixes_drop_exactly_the_outliers(bad):
+    """A 6 m/s drive with fixes 300-900 m off at the given indices (the first ones
+    included): exactly those are dropped."""
+    from offroad_data.mapping.poses import consistent_fixes
+
+    rng = np.random.default_rng(len(bad))
+    t = (np.arange(60) * 1e8).astype(np.int64)
+    xyz = np.column_stack([0.6 * np.arange(60), rng.normal(0, 0.05, 60), np.zeros(60)])
+    for k in bad:
+        xyz[k, :2] += rng.uniform(300, 900) * np.array([np.cos(k), np.sin(k)])
+    keep = consistent_fixes(t, xyz)
+    assert np.flatnonzero(~keep).tolist() == bad

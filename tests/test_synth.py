@@ -374,3 +374,35 @@ def test_block_rule_road_crosses_where_the_vehicle_cannot_pass_on_the_road(tmp_p
     assert avoid[sorted(avoid)[4]][1].path is not None  # the narrow gap can be driven
     with pytest.raises(OffroadDataError, match="block_rule must be one of"):
         SynthConfig(block_rule="shortest")
+
+
+def test_synth_reads_channels_by_the_datasets_names_not_by_position(tmp_path):
+    """The same scenes with their channels stored in reverse order (and named so in
+    info.json): the same masks and the same demonstrations as in the build's order."""
+    from dataclasses import replace as dc_replace
+
+    from offroad_data.dataset.scenes import CHANNELS
+    from offroad_data.dataset.shards import write_dataset
+
+    kinds = [None, "side", "gap", "blocking", "two"]
+    rows = [synth_scenes.scene(k, kind, y0=100.0 * k) for k, kind in enumerate(kinds)]
+    for r in rows:  # a rock on the road: a positive obstacle that only max_height shows
+        r.features[CHANNELS.index("max_height"), 30:33, synth_scenes.MID - 3:synth_scenes.MID] \
+            += 0.6
+    plain = synth_scenes.write(tmp_path / "plain", rows)
+    names = list(CHANNELS)[::-1]
+    flipped = tmp_path / "flipped"
+    write_dataset(flipped, [dc_replace(r, features=r.features[::-1].copy()) for r in rows],
+                  channels=names, labels=synth_scenes.LABELS, lattice=Lattice.kinematic(),
+                  resolution=synth_scenes.RES, provenance={})
+    cfg = SynthConfig()
+    for a, b in zip(read_rows(plain), read_rows(flipped), strict=True):
+        ma = behaviour_masks(a, synth_scenes.LABELS, synth_scenes.RES, "detected", cfg)
+        mb = behaviour_masks(b, synth_scenes.LABELS, synth_scenes.RES, "detected", cfg,
+                             channels=names)
+        assert ma.positive.any() and np.array_equal(ma.positive, mb.positive)
+        assert np.array_equal(ma.negative, mb.negative)
+    synth_dataset(plain, tmp_path / "pa", "avoid")
+    synth_dataset(flipped, tmp_path / "pb", "avoid")
+    got = [[r.lattice_path.tolist() for r in read_rows(tmp_path / p)] for p in ("pa", "pb")]
+    assert got[0] and got[0] == got[1]

@@ -4,15 +4,18 @@
     as the vehicle enters them -> trajectory pieces and their lattice paths -> labels (the
     simulator's ground truth where the bag has it) and tags -> one dataset of Parquet shards
 
-A build that is interrupted leaves no info.json (the folder is not a dataset) and a cache of
-the bags it finished; run the same command again and it resumes from there.
+A build that is interrupted leaves no info.json (the folder is not a dataset), or the old
+dataset untouched where it overwrites one, and a cache of the bags it finished; run the same
+command again and it resumes from there. A cache entry is a Parquet file of the bag's scenes
+(the shards' schema) and a JSON file, named by a key over the bag's sha256, the effective
+build config, the labels and the tool version: an entry of another config, another version
+or that does not parse is built again, never read as it stands.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import pickle
 import shutil
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -21,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from offroad_data.atomic import atomic_write
+from offroad_data import __version__
+from offroad_data.atomic import atomic_write, locked
 from offroad_data.config import load_section
 from offroad_data.dataset.labels import (
     DETECTED_LABEL,
@@ -32,16 +36,23 @@ from offroad_data.dataset.labels import (
     truth_offset,
 )
 from offroad_data.dataset.scenes import CHANNELS, Scene, SceneConfig, WindowCutter, assemble_scenes
-from offroad_data.dataset.shards import SceneRow, check_output, write_dataset
+from offroad_data.dataset.shards import (
+    SceneRow,
+    check_output,
+    read_rows_file,
+    write_dataset,
+    write_rows_file,
+)
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
 from offroad_data.mapping.chain import MapConfig, build_map
 from offroad_data.mapping.negobs import detect_negative_obstacles
 from offroad_data.sim.truthfile import has_truth
 
-# Scenes of each finished bag are kept here (by the bag's sha256) until the dataset is
-# written, so an interrupted build resumes where it stopped; the folder is removed at the end.
+# Scenes of each finished bag are kept here (by ``cache_key``) until the dataset is written,
+# so an interrupted build resumes where it stopped; the folder is removed at the end.
 CACHE = ".build-cache"
+CACHE_VERSION = 2  # 2: Parquet and JSON (1 was a pickle, never read)
 
 
 @dataclass(frozen=True)
@@ -100,9 +111,15 @@ def build_dataset(bags: Sequence[str | Path], out: str | Path, config: BuildConf
     """Build one dataset from the bags (each a ROS1 .bag file or a ROS2 folder).
 
     ``jobs`` > 1 maps that many bags at once in separate processes; the dataset is the same.
+    The output folder is locked while the build runs (``atomic.locked``).
     """
-    cfg = config or BuildConfig()
-    out = Path(out)
+    with locked(out):
+        return _build(bags, Path(out), config or BuildConfig(), overwrite=overwrite,
+                      progress=progress, jobs=jobs)
+
+
+def _build(bags: Sequence[str | Path], out: Path, cfg: BuildConfig, *, overwrite: bool,
+           progress: bool, jobs: int) -> BuildSummary:
     lattice = Lattice.kinematic()
     summary = BuildSummary()
     truth = [has_truth(Path(b)) for b in bags]
@@ -113,7 +130,7 @@ def build_dataset(bags: Sequence[str | Path], out: str | Path, config: BuildConf
     check_output(out, overwrite)
     cache = out / CACHE
     seen: dict[str, str] = {}
-    sources, todo = [], []
+    sources, todo, keys = [], [], []
     for bag in map(Path, bags):
         digest = sha256_of(bag)
         if digest in seen:
@@ -121,23 +138,30 @@ def build_dataset(bags: Sequence[str | Path], out: str | Path, config: BuildConf
         seen[digest] = str(bag)
         sources.append({"bag": str(bag), "sha256": digest})
         summary.bags.append(str(bag))
-        if not (cache / f"{digest}.pkl").exists():  # else: finished by an interrupted build
-            todo.append((bag, digest))
+        key = cache_key(digest, cfg, labels)
+        keys.append(key)
+        if read_cached(cache, key, labels) is None:  # else: finished by an interrupted build
+            todo.append((bag, digest, key))
     cache.mkdir(parents=True, exist_ok=True)
     if jobs > 1 and len(todo) > 1:
         from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [pool.submit(build_bag, bag, digest, cfg, labels, cache, False)
-                       for bag, digest in todo]
-            for f in futures:
-                f.result()
+            futures = [(bag, pool.submit(build_bag, bag, digest, cfg, labels, cache, False, key))
+                       for bag, digest, key in todo]
+            for bag, f in futures:
+                _named(bag, f.result)
     else:
-        for bag, digest in todo:
-            build_bag(bag, digest, cfg, labels, cache, progress)
+        for bag, digest, key in todo:
+            _named(bag, lambda b=bag, d=digest, k=key: build_bag(b, d, cfg, labels, cache,
+                                                                  progress, k))
     rows: list[SceneRow] = []
-    for src in sources:  # in the order the bags were given, however they were computed
-        bag_rows, bag_skipped = pickle.loads((cache / f"{src['sha256']}.pkl").read_bytes())
+    for src, key in zip(sources, keys, strict=True):  # in the order the bags were given
+        got = read_cached(cache, key, labels)
+        if got is None:
+            raise OffroadDataError(f"{cache}: the scenes of {src['bag']} were written but "
+                                   "cannot be read back (another build in this folder?)")
+        bag_rows, bag_skipped = got
         rows.extend(bag_rows)
         for why, n in bag_skipped.items():
             summary.skipped[why] = summary.skipped.get(why, 0) + n
@@ -159,8 +183,45 @@ def build_dataset(bags: Sequence[str | Path], out: str | Path, config: BuildConf
     return summary
 
 
+def cache_key(digest: str, cfg: BuildConfig, labels: list[str]) -> str:
+    """The resume cache's key of one bag: its sha256, the effective build config, the labels,
+    the tool's version and the cache's format."""
+    doc = {"bag_sha256": digest, "config": _jsonable(asdict(cfg)), "labels": list(labels),
+           "tool": __version__, "cache": CACHE_VERSION}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+
+
+def read_cached(cache: Path, key: str, labels: list[str]
+                ) -> tuple[list[SceneRow], dict[str, int]] | None:
+    """A bag's rows and skip counts from the resume cache; None where the entry is missing,
+    of another key, or does not parse (it is then built again)."""
+    meta_path, rows_path = cache / f"{key}.json", cache / f"{key}.parquet"
+    if not (meta_path.is_file() and rows_path.is_file()):
+        return None
+    try:
+        meta = json.loads(meta_path.read_text())
+        if meta.get("key") != key or not isinstance(meta.get("skipped"), dict):
+            return None
+        rows = read_rows_file(rows_path, len(CHANNELS), len(labels))
+    except (OSError, ValueError, OffroadDataError):
+        return None
+    if len(rows) != meta.get("rows"):
+        return None
+    return rows, {str(k): int(v) for k, v in meta["skipped"].items()}
+
+
+def _named(bag: Path, call: Any) -> Any:
+    """Run ``call``; an error of the toolkit raised inside says which bag it came from."""
+    try:
+        return call()
+    except OffroadDataError as err:
+        if str(bag) in str(err):
+            raise
+        raise OffroadDataError(f"{bag}: {err}") from err
+
+
 def build_bag(bag: Path, digest: str, cfg: BuildConfig, labels: list[str], cache: Path,
-              progress: bool) -> None:
+              progress: bool, key: str) -> None:
     """Map one bag, cut and assemble its scenes, and keep them in the build cache."""
     lattice = Lattice.kinematic()
     map_cfg = cfg.map
@@ -183,7 +244,9 @@ def build_bag(bag: Path, digest: str, cfg: BuildConfig, labels: list[str], cache
     truth = ((load_truth_grid(bag), truth_offset(bag, result))
              if TRUTH_LABELS[0] in labels else None)
     rows = [_row(sc, bag, stem, digest, rmse, detected, truth) for sc in scenes]
-    atomic_write(cache / f"{digest}.pkl", pickle.dumps((rows, skipped)))
+    write_rows_file(cache / f"{key}.parquet", rows, len(CHANNELS), len(labels))
+    atomic_write(cache / f"{key}.json", json.dumps({"key": key, "bag": str(bag), "sha256": digest,
+                                                   "rows": len(rows), "skipped": skipped}) + "\n")
 
 
 def _row(sc: Scene, bag: Path, stem: str, digest: str, rmse: np.ndarray, detected: Any,

@@ -26,7 +26,7 @@ import pyarrow.parquet as pq
 
 import schemas
 from offroad_data import __version__
-from offroad_data.atomic import atomic_path, atomic_write
+from offroad_data.atomic import atomic_path, atomic_write, staged
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
 
@@ -124,18 +124,27 @@ def check_output(out: Path, overwrite: bool) -> None:
 def write_dataset(out: Path, rows: list[SceneRow], *, channels: list[str], labels: list[str],
                   lattice: Lattice, resolution: float, provenance: dict[str, Any],
                   shard_size: int = 64, overwrite: bool = False) -> dict[str, Any]:
-    """Write rows as shards, stats.json and (last) info.json; returns the info."""
+    """Write rows as shards, stats.json and (last) info.json; returns the info.
+
+    The dataset is written into a folder beside ``out`` and swapped in when complete
+    (``atomic.staged``): a write that fails leaves what ``out`` held (an older dataset
+    included) as it was."""
     out = Path(out)
     check_output(out, overwrite)
     if not rows:
         raise OffroadDataError("no scenes to write")
+    with staged([out]) as (new,):
+        return _write_into(new, rows, channels=channels, labels=labels, lattice=lattice,
+                           resolution=resolution, provenance=provenance,
+                           shard_size=shard_size, where=out)
+
+
+def _write_into(out: Path, rows: list[SceneRow], *, channels: list[str], labels: list[str],
+                lattice: Lattice, resolution: float, provenance: dict[str, Any],
+                shard_size: int, where: Path) -> dict[str, Any]:
     size = rows[0].features.shape[-1]
     schema = arrow_schema(len(channels), len(labels), size)
     (out / DATA).mkdir(parents=True, exist_ok=True)
-    if (out / INFO).exists():
-        (out / INFO).unlink()  # an overwrite: the folder stops being a dataset until the end
-    for old in (out / DATA).glob("*.parquet"):
-        old.unlink()
     shards = []
     for k in range(0, len(rows), shard_size):
         table = _table(rows[k:k + shard_size], schema)
@@ -164,7 +173,7 @@ def write_dataset(out: Path, rows: list[SceneRow], *, channels: list[str], label
         "channels": channels, "labels": labels, "lattice": lattice.to_dict(),
         "counts": counts, "shards": shards, "provenance": provenance,
     }
-    schemas.check("dataset", info, str(out / INFO))
+    schemas.check("dataset", info, str(where / INFO))
     atomic_write(out / INFO, json.dumps(info, indent=2) + "\n")
     return info
 
@@ -185,13 +194,29 @@ def read_info(folder: Path) -> dict[str, Any]:
     try:
         info = json.loads(path.read_text())
         schemas.check("dataset", info, str(path))
-    except (ValueError, json.JSONDecodeError) as err:
+    except (ValueError, json.JSONDecodeError, UnicodeDecodeError) as err:
         raise OffroadDataError(f"bad dataset {path}: {err}") from err
+    try:
+        Lattice.from_dict(info["lattice"]).builtin()
+    except (ValueError, KeyError, TypeError) as err:
+        raise OffroadDataError(f"bad dataset {path}: lattice: {err}") from err
+    if not info["shards"]:
+        raise OffroadDataError(f"bad dataset {path}: it lists no shards")
+    for k, shard in enumerate(info["shards"]):
+        if not (isinstance(shard, dict) and {"file", "rows", "sha256"} <= shard.keys()
+                and isinstance(shard["rows"], int)):
+            raise OffroadDataError(f"bad dataset {path}: shards[{k}] needs a file, a row count "
+                                   "and a sha256")
+    total = sum(s["rows"] for s in info["shards"])
+    if total != info["counts"]["scenes"]:
+        raise OffroadDataError(f"bad dataset {path}: its shards list {total} rows, its counts "
+                               f"{info['counts']['scenes']} scenes")
     return info
 
 
 def read_scenes(folder: Path) -> pa.Table:
-    """All shards of a dataset as one Arrow table, each shard's schema checked."""
+    """All shards of a dataset as one Arrow table, each shard's checksum, row count and
+    schema checked against info.json."""
     info = read_info(folder)
     expected = arrow_schema(len(info["channels"]), len(info["labels"]), info["grid"]["height"])
     tables = []
@@ -199,7 +224,16 @@ def read_scenes(folder: Path) -> pa.Table:
         path = Path(folder) / shard["file"]
         if not path.exists():
             raise OffroadDataError(f"{path} is missing (listed in {INFO})")
-        table = pq.read_table(path)
+        data = path.read_bytes()
+        if hashlib.sha256(data).hexdigest() != shard["sha256"]:
+            raise OffroadDataError(f"{path}: sha256 differs from {INFO}: the shard changed "
+                                   "or belongs to another dataset (offroad-data validate)")
+        try:
+            table = pq.read_table(pa.BufferReader(data))
+        except (OSError, pa.ArrowException) as err:
+            raise OffroadDataError(f"{path}: not a readable Parquet shard ({err})") from err
+        if table.num_rows != shard["rows"]:
+            raise OffroadDataError(f"{path}: {table.num_rows} rows, {INFO} says {shard['rows']}")
         if not table.schema.equals(expected, check_metadata=False):
             raise OffroadDataError(f"{path}: its schema differs from the dataset's "
                                    f"({len(info['channels'])} channels, {len(info['labels'])} "
@@ -210,7 +244,37 @@ def read_scenes(folder: Path) -> pa.Table:
 
 def read_rows(folder: Path) -> list[SceneRow]:
     """Every scene of a dataset as a SceneRow (the inverse of write_dataset's rows)."""
-    table = read_scenes(folder)
+    return rows_of_table(read_scenes(folder))
+
+
+def write_rows_file(path: Path, rows: list[SceneRow], channels: int, labels: int) -> None:
+    """Rows as one Parquet file with the shards' schema (the build's resume cache), written
+    atomically; ``read_rows_file`` reads them back as a dataset's shards would give them."""
+    size = rows[0].features.shape[-1] if rows else 1
+    table = _table(rows, arrow_schema(channels, labels, size)) if rows else \
+        arrow_schema(channels, labels, size).empty_table()
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, compression="zstd")
+
+
+def read_rows_file(path: Path, channels: int, labels: int) -> list[SceneRow]:
+    """The rows of ``write_rows_file``; OffroadDataError when the file does not parse or has
+    another schema."""
+    try:
+        table = pq.read_table(path)
+    except (OSError, pa.ArrowException) as err:
+        raise OffroadDataError(f"{path}: not a readable Parquet file ({err})") from err
+    if table.num_rows:
+        size = table.schema.field("features").type.shape[-1]
+        if not table.schema.equals(arrow_schema(channels, labels, size), check_metadata=False):
+            raise OffroadDataError(f"{path}: its schema is not that of this build's scenes")
+    return rows_of_table(table)
+
+
+def rows_of_table(table: pa.Table) -> list[SceneRow]:
+    """The rows of a table with the shards' schema."""
+    if not table.num_rows:
+        return []
     feats = table.column("features").combine_chunks().to_numpy_ndarray()
     labels = table.column("labels").combine_chunks().to_numpy_ndarray()
     rows = []

@@ -146,8 +146,15 @@ def _distance_to_line(points: np.ndarray, line: np.ndarray, step: float = 0.1) -
     return cKDTree(dense).query(points)[0]
 
 
+def _channel(row: SceneRow, channels: list[str], name: str) -> np.ndarray:
+    if name not in channels:
+        raise OffroadDataError(f"scene {row.scene_id}: the dataset has no {name!r} channel "
+                               f"(channels: {', '.join(channels) or 'none'})")
+    return row.features[channels.index(name)]
+
+
 def behaviour_masks(row: SceneRow, names: list[str], resolution: float, labels: str,
-                    cfg: SynthConfig) -> Masks:
+                    cfg: SynthConfig, channels: list[str] | None = None) -> Masks:
     """Road, positive and negative obstacle masks of a scene, and its on-road obstacles."""
     size = row.features.shape[-1]
     rr, cc = np.mgrid[0:size, 0:size]
@@ -164,11 +171,11 @@ def behaviour_masks(row: SceneRow, names: list[str], resolution: float, labels: 
     else:
         road = near <= cfg.road_half_width_m
         centre_offset = near  # the road is the band round the expert's line
-        f = row.features
-        obs = f[CHANNELS.index("observed")] > 0
-        mean = f[CHANNELS.index("mean_height")]
+        chans = list(CHANNELS) if channels is None else list(channels)
+        obs = _channel(row, chans, "observed") > 0
+        mean = _channel(row, chans, "mean_height")
         ground = local_ground(mean, obs, round(cfg.ground_window_m / resolution))
-        positive = obs & (f[CHANNELS.index("max_height")] - ground > cfg.max_step_m)
+        positive = obs & (_channel(row, chans, "max_height") - ground > cfg.max_step_m)
         negative = _label(row, names, "negative_obstacle")
     groups, n = ndimage.label(negative, structure=np.ones((3, 3)))
     keep = np.zeros(n + 1, bool)
@@ -279,13 +286,15 @@ class SynthResult:
 
 def synthesize(row: SceneRow, names: list[str], behavior: str, lattice: Lattice,
                resolution: float, *, labels: str = "detected",
-               cfg: SynthConfig | None = None) -> SynthResult:
-    """The demonstration of ``behavior`` for one scene, or the reason it cannot be made."""
+               cfg: SynthConfig | None = None, channels: list[str] | None = None
+               ) -> SynthResult:
+    """The demonstration of ``behavior`` for one scene, or the reason it cannot be made.
+    ``channels`` are the dataset's channel names (its info.json; default: this build's)."""
     cfg = cfg or SynthConfig()
     if behavior not in SYNTH_BEHAVIORS:
         raise OffroadDataError(f"behaviour must be one of {', '.join(SYNTH_BEHAVIORS)}, got "
                                f"{behavior!r}")
-    masks = behaviour_masks(row, names, resolution, labels, cfg)
+    masks = behaviour_masks(row, names, resolution, labels, cfg, channels)
     if not masks.negative.any():
         return SynthResult(None, "no negative obstacle in the scene")
     start, goal = tuple(int(x) for x in row.start), tuple(int(x) for x in row.goal)

@@ -69,7 +69,7 @@ def synth_rows(rows: list[SceneRow], info: dict[str, Any], behavior: str, *,
             summary.skip("not an expert demonstration")
             continue
         res = synthesize(row, info["labels"], behavior, lattice, resolution, labels=labels,
-                         cfg=cfg)
+                         cfg=cfg, channels=list(info["channels"]))
         if res.path is None:
             summary.skip(res.reason or "no path")
             continue

@@ -57,11 +57,18 @@ class MapConfig:
     imu_topic: str | None = None
     odom_topic: str | None = None
     calib: str | None = None  # TOML file of extrinsics, overriding /tf_static
-    datum: tuple[float, float, float] | None = None  # lat, lon, alt; default: first fix
+    datum: tuple[float, float, float] | None = None  # lat, lon, alt; default: first fix kept
     deskew: bool = True
     sweep_s: float = 0.1  # sweep period assumed for clouds without a time field
+    # a drive that loses more than this share of its GNSS fixes, or of its clouds (empty,
+    # back in time, outside the GNSS/IMU span), is an error rather than a thinner map
+    max_lost_share: float = 0.25
     register: RegisterConfig = field(default_factory=RegisterConfig)
     heightmap: HeightMapConfig = field(default_factory=HeightMapConfig)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.max_lost_share <= 1.0:
+            raise OffroadDataError(f"max_lost_share must be in [0, 1], got {self.max_lost_share}")
 
 
 @dataclass(frozen=True)
@@ -122,7 +129,8 @@ def build_map(bags: Sequence[str | Path], config: MapConfig | None = None, *,
                   "imu": side[topics.imu][0][2].header.frame_id if topics.imu else None}
         datum = Datum(*cfg.datum) if cfg.datum else None
         if topics.gnss is not None:
-            positions = read_gnss(side[topics.gnss], topics.gnss, report, datum)
+            positions = read_gnss(side[topics.gnss], topics.gnss, report, datum,
+                                  cfg.max_lost_share)
             position_frame = resolve_extrinsic(frames["gnss"], tf, cfg.calib, topics.gnss)
         else:
             positions, _ = read_odometry(side[topics.odom], topics.odom, report)
@@ -186,6 +194,11 @@ def build_map(bags: Sequence[str | Path], config: MapConfig | None = None, *,
     if not records:
         raise OffroadDataError(f"{topics.lidar}: no cloud could be placed (see the summary: "
                                f"{'; '.join(report.lines()) or 'none'})")
+    if total - len(records) > cfg.max_lost_share * total:
+        raise OffroadDataError(
+            f"{topics.lidar}: {total - len(records)} of {total} clouds could not be placed "
+            f"(more than {cfg.max_lost_share:.0%}; {'; '.join(report.lines())}): raise "
+            "map.max_lost_share to accept a drive this thin")
     topics_info = {**asdict(topics), "frames": frames}
     return MapResult(records, heightmap, stream.datum, topics_info, report, timings, bag_seconds,
                      stream)

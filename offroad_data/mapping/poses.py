@@ -48,10 +48,16 @@ class OrientationTrack:
 
 
 def read_gnss(msgs: Iterable[tuple[int, int, Any]], topic: str, report: IngestReport,
-              datum: Datum | None = None) -> PositionTrack:
-    """Valid fixes in ENU; fixes without a fix, NaN, out of order or jumping are skipped."""
+              datum: Datum | None = None, max_lost_share: float = 1.0) -> PositionTrack:
+    """Valid fixes in ENU; fixes without a fix, NaN, out of order or jumping are skipped.
+
+    Jumps are found without trusting any one fix (``consistent_fixes``); the datum, where not
+    given, is the first fix kept. More than ``max_lost_share`` of the fixes skipped is an
+    error naming the topic."""
     t, lat, lon, alt = [], [], [], []
+    received = 0
     for _, _, msg in msgs:
+        received += 1
         if msg.status.status < 0:
             report.add(f"{topic}: fixes without a fix (status < 0), skipped")
             continue
@@ -68,15 +74,24 @@ def read_gnss(msgs: Iterable[tuple[int, int, Any]], topic: str, report: IngestRe
         alt.append(msg.altitude)
     if len(t) < 2:
         raise OffroadDataError(f"{topic}: {len(t)} usable GNSS fix(es); at least 2 are needed")
-    if datum is None:
-        datum = Datum(lat[0], lon[0], alt[0])
-    enu = geodetic_to_enu(np.array(lat), np.array(lon), np.array(alt), datum.lat, datum.lon,
-                          datum.alt)
+    lat_a, lon_a, alt_a = np.array(lat), np.array(lon), np.array(alt)
+    first = datum or Datum(lat[0], lon[0], alt[0])
+    enu = geodetic_to_enu(lat_a, lon_a, alt_a, first.lat, first.lon, first.alt)
     t_arr = np.array(t, dtype=np.int64)
-    keep = _drop_jumps(t_arr, enu)
+    keep = consistent_fixes(t_arr, enu)
     if (~keep).any():
         report.add(f"{topic}: fixes jumping faster than {MAX_SPEED:g} m/s, skipped",
                    int((~keep).sum()))
+    lost = received - int(keep.sum())
+    if lost > max_lost_share * received:
+        raise OffroadDataError(
+            f"{topic}: {lost} of {received} GNSS fixes are unusable (no fix, NaN, out of "
+            f"order or jumping; more than {max_lost_share:.0%}): the position track cannot be "
+            "trusted (raise map.max_lost_share to accept it)")
+    if datum is None:  # the first fix kept, not the first received
+        k0 = int(np.flatnonzero(keep)[0])
+        datum = Datum(lat[k0], lon[k0], alt[k0])
+        enu = geodetic_to_enu(lat_a, lon_a, alt_a, datum.lat, datum.lon, datum.alt)
     gaps = np.diff(t_arr[keep]) > GAP_S * 1e9
     if gaps.any():
         report.add(f"{topic}: gaps longer than {GAP_S} s (bridged by interpolation)",
@@ -84,15 +99,42 @@ def read_gnss(msgs: Iterable[tuple[int, int, Any]], topic: str, report: IngestRe
     return PositionTrack(t_arr[keep], enu[keep], datum)
 
 
-def _drop_jumps(t_ns: np.ndarray, xyz: np.ndarray) -> np.ndarray:
-    keep = np.ones(len(t_ns), bool)
-    last = 0
-    for k in range(1, len(t_ns)):
-        dt = (t_ns[k] - t_ns[last]) * 1e-9
-        if np.linalg.norm(xyz[k, :2] - xyz[last, :2]) > MAX_SPEED * dt + 2.0:
-            keep[k] = False
-        else:
-            last = k
+def consistent_fixes(t_ns: np.ndarray, xyz: np.ndarray) -> np.ndarray:
+    """Which fixes to keep: the largest set that a vehicle could have driven, no fix trusted
+    on its own (the first included).
+
+    Consecutive fixes no faster apart than MAX_SPEED (plus 2 m of noise) form runs; the kept
+    fixes are the chain of runs, in time order, with the most fixes in all whose joins (the
+    last fix of one run to the first of the next) are also no faster apart. A bad first fix
+    is a run of one, a lasting step two runs that cannot be joined: the larger one wins.
+    """
+    n = len(t_ns)
+    if n < 2:
+        return np.ones(n, bool)
+
+    def feasible(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        dt = (t_ns[b] - t_ns[a]) * 1e-9
+        return np.linalg.norm(xyz[b, :2] - xyz[a, :2], axis=-1) <= MAX_SPEED * dt + 2.0
+
+    cuts = np.flatnonzero(~feasible(np.arange(n - 1), np.arange(1, n))) + 1
+    starts = np.concatenate([[0], cuts])
+    ends = np.concatenate([cuts, [n]])  # exclusive
+    size = ends - starts
+    best = size.astype(np.int64).copy()  # most fixes of a chain that ends with run i
+    prev = np.full(len(starts), -1)
+    for i in range(1, len(starts)):
+        j = np.arange(i)
+        ok = feasible(ends[j] - 1, np.full(i, starts[i]))
+        if ok.any():
+            cand = np.where(ok, best[j], -1)
+            k = int(np.argmax(cand))
+            best[i] = size[i] + cand[k]
+            prev[i] = k
+    keep = np.zeros(n, bool)
+    i = int(np.argmax(best))
+    while i >= 0:
+        keep[starts[i]:ends[i]] = True
+        i = int(prev[i])
     return keep
 
 

@@ -1,0 +1,233 @@
+"""Nothing lost, nothing stale, nothing run from the output folder: the build's resume cache,
+writes that replace, and the lock on an output folder."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import pytest
+
+from conftest import REPO
+from offroad_data.atomic import locked
+from offroad_data.dataset import build as build_mod
+from offroad_data.dataset.build import CACHE, BuildConfig, build_dataset, load_build_config, sha256_of
+from offroad_data.dataset.shards import read_info
+from offroad_data.errors import OffroadDataError
+
+SAMPLE = REPO / "sample_data" / "sample.bag"
+
+
+def _shards(folder):
+    return [s["sha256"] for s in read_info(folder)["shards"]]
+
+
+@pytest.fixture(scope="module")
+def spaced(tmp_path_factory):
+    """The sample bag built with windows 10 m apart, uninterrupted."""
+    out = tmp_path_factory.mktemp("rel") / "spaced"
+    build_dataset([SAMPLE], out, load_build_config(None, spacing=10.0))
+    return out
+
+
+def _interrupt_after_cache(monkeypatch):
+    """A build that stops after the bag's scenes reached the cache, before the dataset."""
+    def stop(*args, **kwargs):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(build_mod, "write_dataset", stop)
+
+
+def test_a_resumed_build_with_another_config_does_not_reuse_the_old_scenes(
+        spaced, tmp_path, monkeypatch):
+    """Interrupted with the default spacing, rerun with --spacing 10: the dataset is the
+    clean spacing-10 one, not the first run's windows under the second run's info.json."""
+    out = tmp_path / "d"
+    with monkeypatch.context() as m:
+        _interrupt_after_cache(m)
+        with pytest.raises(KeyboardInterrupt):
+            build_dataset([SAMPLE], out, BuildConfig())
+    assert list((out / CACHE).glob("*.json")), "the first run left no cache entry"
+    build_dataset([SAMPLE], out, load_build_config(None, spacing=10.0))
+    assert _shards(out) == _shards(spaced)
+    assert not (out / CACHE).exists()
+
+
+def test_a_pickle_in_the_cache_is_never_loaded(spaced, tmp_path):
+    """A file planted in the output folder's cache, named as the old cache named the bag's
+    entry, is not unpickled (it would write a marker file when loaded)."""
+    out, marker = tmp_path / "d", tmp_path / "ran"
+    (out / CACHE).mkdir(parents=True)
+
+    class Payload:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    import pickle
+
+    (out / CACHE / f"{sha256_of(SAMPLE)}.pkl").write_bytes(pickle.dumps(Payload()))
+    build_dataset([SAMPLE], out, load_build_config(None, spacing=10.0))
+    assert not marker.exists()
+    assert _shards(out) == _shards(spaced)
+
+
+@pytest.mark.parametrize("damage", ["truncate", "garble_json", "other_key"])
+def test_a_damaged_cache_entry_is_built_again(spaced, tmp_path, monkeypatch, damage):
+    out = tmp_path / "d"
+    cfg = load_build_config(None, spacing=10.0)
+    with monkeypatch.context() as m:
+        _interrupt_after_cache(m)
+        with pytest.raises(KeyboardInterrupt):
+            build_dataset([SAMPLE], out, cfg)
+    (meta,) = (out / CACHE).glob("*.json")
+    rows = meta.with_suffix(".parquet")
+    if damage == "truncate":
+        rows.write_bytes(rows.read_bytes()[: rows.stat().st_size // 2])
+    elif damage == "garble_json":
+        meta.write_text("{not json")
+    else:
+        doc = json.loads(meta.read_text())
+        meta.write_text(json.dumps({**doc, "key": "0" * 64}))
+    build_dataset([SAMPLE], out, cfg)
+    assert _shards(out) == _shards(spaced)
+
+
+def test_a_failed_overwrite_leaves_the_old_dataset(spaced, tmp_path, monkeypatch):
+    import shutil
+
+    from offroad_data.dataset import shards as shards_mod
+
+    out = tmp_path / "d"
+    shutil.copytree(spaced, out)
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    calls = []
+    real = shards_mod._table
+
+    def fail_second(*args, **kwargs):  # the first shard is written, then the write fails
+        calls.append(1)
+        if len(calls) > 1:
+            raise OSError("disk full")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(shards_mod, "_table", fail_second)
+    cfg = load_build_config(None, spacing=5.0)
+    cfg = BuildConfig(map=cfg.map, scenes=cfg.scenes, shard_size=1)
+    with pytest.raises(OSError, match="disk full"):
+        build_dataset([SAMPLE], out, cfg, overwrite=True)
+    after = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()
+             and CACHE not in p.parts}
+    assert after == before
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".d.")]  # no staging left
+
+
+def test_a_second_writer_is_refused_naming_the_holder(tmp_path):
+    out = tmp_path / "d"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time\nfrom offroad_data.atomic import locked\n"
+         f"with locked({str(out)!r}):\n    print('held', flush=True)\n    time.sleep(60)\n"],
+        stdout=subprocess.PIPE, text=True, cwd=REPO)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(OffroadDataError, match=rf"being written by process {holder.pid}"):
+            build_dataset([SAMPLE], out)
+    finally:
+        holder.kill()
+        holder.wait()
+    assert not out.exists()  # the refused build wrote nothing
+
+
+def test_a_lock_left_by_a_dead_process_is_taken_over(tmp_path):
+    out = tmp_path / "d"
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    lock = tmp_path / ".d.lock"
+    lock.write_text(f"{dead.pid}\n")
+    time.sleep(0.05)
+    with locked(out) as held:
+        assert held == lock and lock.read_text().split()[0] != str(dead.pid)
+    assert not lock.exists()
+
+
+# ---- metadata and shards that do not belong: every reader refuses them, naming the file
+
+
+@pytest.fixture
+def small(tmp_path):
+    import synth_scenes
+
+    rows = [synth_scenes.scene(k, kind, y0=100.0 * k)
+            for k, kind in enumerate([None, "side", "gap", "blocking", "two"])]
+    a = synth_scenes.write(tmp_path / "a", rows[:3])
+    b = synth_scenes.write(tmp_path / "b", rows[3:])
+    return a, b
+
+
+def _edit_info(folder, change):
+    info = json.loads((folder / "info.json").read_text())
+    change(info)
+    (folder / "info.json").write_text(json.dumps(info))
+
+
+def _readers(folder):
+    """Every command that opens a dataset, as the user runs it: (name, exit code, output)."""
+    from click.testing import CliRunner
+
+    from cli.data import main as data_cli
+    from cli.irl import main as irl_cli
+
+    out = []
+    for name, cli, args in [
+            ("validate", data_cli, ["validate", str(folder)]),
+            ("inspect", data_cli, ["inspect", str(folder)]),
+            ("synth", data_cli, ["synth", str(folder), "--behavior", "avoid", "--out",
+                                 str(folder.parent / f"{folder.name}-synth")]),
+            ("train", irl_cli, ["train", str(folder), "--out", str(folder.parent / "run"),
+                                "--iterations", "1", "--quiet"])]:
+        r = CliRunner().invoke(cli, args)
+        out.append((name, r.exit_code, r.output, r.exception))
+    return out
+
+
+def _all_refuse(folder, message):
+    for name, code, output, exc in _readers(folder):
+        assert code == 1, f"{name}: exit {code}: {output} {exc!r}"
+        assert message in output and "Traceback" not in output, f"{name}: {output}"
+
+
+def test_an_edited_lattice_offset_is_refused(small):
+    a, _ = small
+    _edit_info(a, lambda i: i["lattice"]["offsets"][0][0].__setitem__(0, 2))
+    _all_refuse(a, "its tables differ from the kinematic lattice's")
+
+
+def test_a_renamed_lattice_is_refused(small):
+    a, _ = small
+    _edit_info(a, lambda i: i["lattice"].__setitem__("name", "my-lattice"))
+    _all_refuse(a, "lattice 'my-lattice' is not one of this toolkit's")
+
+
+def test_wrong_shard_row_counts_are_refused(small):
+    a, _ = small
+    _edit_info(a, lambda i: i["shards"][0].__setitem__("rows", 7))
+    _all_refuse(a, "its shards list 7 rows, its counts 3 scenes")
+
+
+def test_a_dataset_without_shards_is_refused(small):
+    a, _ = small
+    _edit_info(a, lambda i: i.__setitem__("shards", []))
+    _all_refuse(a, "it lists no shards")
+
+
+def test_a_shard_of_another_dataset_is_refused(small):
+    a, b = small
+    (a / "data" / "shard-00000.parquet").write_bytes((b / "data" / "shard-00000.parquet")
+                                                     .read_bytes())
+    _all_refuse(a, "shard-00000.parquet: sha256 differs from info.json")
+
+
+def test_a_truncated_shard_is_refused(small):
+    a, _ = small
+    shard = a / "data" / "shard-00000.parquet"
+    shard.write_bytes(shard.read_bytes()[:1000])
+    _all_refuse(a, "shard-00000.parquet: sha256 differs from info.json")
