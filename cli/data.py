@@ -147,6 +147,10 @@ def build(bags: tuple[Path, ...], out: Path, map_mode: str | None, spacing: floa
                f"(tags: {tags})")
     for why, n in sorted(summary.skipped.items()):
         click.echo(f"  windows skipped, {why}: {n}")
+    for bag, counts in summary.ingest.items():
+        for what, n in sorted(counts.items()):
+            if n:
+                click.echo(f"  {bag}: skipped or fixed: {what}: {n}")
 
 
 @main.command()

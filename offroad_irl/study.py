@@ -22,7 +22,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from offroad_data.atomic import atomic_write
+from offroad_data.atomic import atomic_write, locked
 from offroad_data.choices import LABEL_SOURCES, MAP_MODES
 from offroad_data.config import check_sections, from_dict, read_toml, to_dict
 from offroad_data.errors import OffroadDataError
@@ -508,10 +508,16 @@ def run_study(config: str | Path, out: str | Path, *, quick: bool = False,
     (another study's output, of the same drives, split and synth config), its datasets are
     used as they are and only training, evaluation and the report are this study's (an
     ablation of the training config on the same data)."""
-    from offroad_irl.report import results_table, stage_timing, write_report
-
     doc = load_study(config, quick)
     out = Path(out)
+    with locked(out):  # one study writes a folder at a time
+        return _run_study(doc, config, out, quick=quick, data_from=data_from)
+
+
+def _run_study(doc: dict[str, Any], config: str | Path, out: Path, *, quick: bool,
+               data_from: str | Path | None) -> Path:
+    from offroad_irl.report import results_table, stage_timing, write_report
+
     out.mkdir(parents=True, exist_ok=True)
     stamp = out / "study.json"
     meta = {"config": str(config), "quick": quick, "doc": study_dict(doc),

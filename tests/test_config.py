@@ -157,6 +157,7 @@ def _study(path):
     (_train, "[train]\nbatch_size = 2.7", r"cfg.toml \[train\]: batch_size must be an integer"),
     (_train, "[train]\nlr = true", r"cfg.toml \[train\]: lr must be a number, got True"),
     (_train, "[train]\nlr = nan", r"cfg.toml \[train\]: lr must be a finite number"),
+    (_train, "[train]\nlr = inf", r"cfg.toml \[train\]: lr must be a finite number"),
     (_train, "[train]\ninit_cost = -3.0", r"cfg.toml \[train\]: init_cost must be > 0"),
     (_train, "[trian]\nlr = 0.1", r"cfg.toml: unknown section \[trian\]"),
     (_study, "[study]\nflat_seed = [1]", r"cfg.toml \[study\]: unknown key\(s\) flat_seed"),

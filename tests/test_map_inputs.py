@@ -413,3 +413,11 @@ def test_consistent_fixes_drop_exactly_the_outliers(bad):
         xyz[k, :2] += rng.uniform(300, 900) * np.array([np.cos(k), np.sin(k)])
     keep = consistent_fixes(t, xyz)
     assert np.flatnonzero(~keep).tolist() == bad
+
+
+def test_build_reports_what_mapping_skipped(tmp_path):
+    """build says what the mapping stage skipped, as map does (here in its error: the 4 m
+    drive gives no window)."""
+    r = CliRunner().invoke(main, ["build", "--bag", str(_bag(tmp_path, jump_at=7)), "--out",
+                                  str(tmp_path / "d"), "--no-register", "--quiet"])
+    assert "/gnss/fix: fixes jumping faster than 40 m/s, skipped: 1" in r.output, r.output

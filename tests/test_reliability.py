@@ -3,10 +3,12 @@ writes that replace, and the lock on an output folder."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -231,3 +233,62 @@ def test_a_truncated_shard_is_refused(small):
     shard = a / "data" / "shard-00000.parquet"
     shard.write_bytes(shard.read_bytes()[:1000])
     _all_refuse(a, "shard-00000.parquet: sha256 differs from info.json")
+
+
+def test_a_lattice_with_a_next_orientation_out_of_range_is_refused(small):
+    a, _ = small
+    _edit_info(a, lambda i: i["lattice"]["next_orientation"][0].__setitem__(0, 9))
+    _all_refuse(a, "next_orientation values must be in [0, 8)")
+
+
+def test_a_failed_train_overwrite_leaves_the_old_run(tmp_path, monkeypatch):
+    """train --overwrite trains beside the old run: one that fails leaves it byte for byte."""
+    from irl_scenes import write_block_dataset
+
+    from offroad_irl import train as train_mod
+    from offroad_irl.train import TrainConfig, train
+
+    data = write_block_dataset(tmp_path / "b", n_train=5, n_test=0, seed=4)
+    cfg = TrainConfig(batch_size=5, n_iter=60, n_steps=60, hidden=8, samples=2,
+                      eval_every=1000, checkpoint_every=1000, iterations=2)
+    run = tmp_path / "run"
+    train([data], run, cfg, progress=False)
+    before = {p.name: p.read_bytes() for p in run.iterdir()}
+
+    def fail(*args, **kwargs):
+        raise train_mod.OffroadIrlError("the new run failed")
+
+    monkeypatch.setattr(train_mod, "train_step", fail)
+    with pytest.raises(train_mod.OffroadIrlError, match="the new run failed"):
+        train([data], run, cfg, overwrite=True, progress=False)
+    assert {p.name: p.read_bytes() for p in run.iterdir()} == before
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".run")] == []
+    monkeypatch.undo()
+    train([data], run, replace_cfg(cfg, seed=1), overwrite=True, progress=False)
+    assert (run / "checkpoint.pt").read_bytes() != before["checkpoint.pt"]  # replaced now
+
+
+def replace_cfg(cfg, **kw):
+    from dataclasses import replace
+
+    return replace(cfg, **kw)
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_an_error_inside_one_bag_of_several_names_that_bag(tmp_path, monkeypatch, jobs):
+    import shutil
+
+    second = tmp_path / "second.bag"
+    shutil.copy(SAMPLE, second)  # a second bag of its own name (its digest is faked below)
+    real = build_mod.build_map
+
+    def fail_on_second(bags, *args, **kwargs):
+        if Path(bags[0]).name == "second.bag":
+            raise OffroadDataError("the mapping failed")
+        return real(bags, *args, **kwargs)
+
+    monkeypatch.setattr(build_mod, "build_map", fail_on_second)
+    monkeypatch.setattr(build_mod, "sha256_of", lambda p: hashlib.sha256(str(p).encode())
+                        .hexdigest())
+    with pytest.raises(OffroadDataError, match=rf"{second}: the mapping failed"):
+        build_dataset([second, SAMPLE], tmp_path / "d", jobs=jobs)

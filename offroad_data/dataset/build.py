@@ -92,6 +92,8 @@ class BuildSummary:
     by_tag: dict[str, int] = field(default_factory=dict)
     skipped: dict[str, int] = field(default_factory=dict)
     bags: list[str] = field(default_factory=list)
+    # per bag: what mapping skipped or fixed (points dropped, fixes skipped), as map prints
+    ingest: dict[str, dict[str, int]] = field(default_factory=dict)
 
 
 def sha256_of(path: Path) -> str:
@@ -161,7 +163,8 @@ def _build(bags: Sequence[str | Path], out: Path, cfg: BuildConfig, *, overwrite
         if got is None:
             raise OffroadDataError(f"{cache}: the scenes of {src['bag']} were written but "
                                    "cannot be read back (another build in this folder?)")
-        bag_rows, bag_skipped = got
+        bag_rows, bag_skipped, ingest = got
+        summary.ingest[src["bag"]] = ingest
         rows.extend(bag_rows)
         for why, n in bag_skipped.items():
             summary.skipped[why] = summary.skipped.get(why, 0) + n
@@ -170,13 +173,16 @@ def _build(bags: Sequence[str | Path], out: Path, cfg: BuildConfig, *, overwrite
             summary.by_tag[t] = summary.by_tag.get(t, 0) + 1
     summary.scenes = len(rows)
     if not rows:
+        mapped = "; ".join(f"{b}: {w}: {n}" for b, c in summary.ingest.items()
+                           for w, n in sorted(c.items()) if n)
         raise OffroadDataError(f"no scene could be cut from {', '.join(summary.bags)} "
-                               f"(skipped: {summary.skipped or 'none'})")
+                               f"(windows skipped: {summary.skipped or 'none'}; mapping "
+                               f"skipped or fixed: {mapped or 'nothing'})")
     write_dataset(out, rows, channels=list(CHANNELS), labels=labels, lattice=lattice,
                   resolution=cfg.scenes.windows.resolution, shard_size=cfg.shard_size,
                   overwrite=True,
                   provenance={"sources": sources, "config": _jsonable(asdict(cfg)),
-                              "skipped": summary.skipped,
+                              "skipped": summary.skipped, "ingest": summary.ingest,
                               "label_source": {name: "detected" if name == DETECTED_LABEL
                                                else "truth" for name in labels}})
     shutil.rmtree(cache, ignore_errors=True)
@@ -192,22 +198,24 @@ def cache_key(digest: str, cfg: BuildConfig, labels: list[str]) -> str:
 
 
 def read_cached(cache: Path, key: str, labels: list[str]
-                ) -> tuple[list[SceneRow], dict[str, int]] | None:
-    """A bag's rows and skip counts from the resume cache; None where the entry is missing,
-    of another key, or does not parse (it is then built again)."""
+                ) -> tuple[list[SceneRow], dict[str, int], dict[str, int]] | None:
+    """A bag's rows, window skip counts and mapping's skip counts from the resume cache; None
+    where the entry is missing, of another key, or does not parse (it is built again)."""
     meta_path, rows_path = cache / f"{key}.json", cache / f"{key}.parquet"
     if not (meta_path.is_file() and rows_path.is_file()):
         return None
     try:
         meta = json.loads(meta_path.read_text())
-        if meta.get("key") != key or not isinstance(meta.get("skipped"), dict):
+        if meta.get("key") != key or not isinstance(meta.get("skipped"), dict) \
+                or not isinstance(meta.get("ingest"), dict):
             return None
         rows = read_rows_file(rows_path, len(CHANNELS), len(labels))
-    except (OSError, ValueError, OffroadDataError):
+        if len(rows) != meta.get("rows"):
+            return None
+        return (rows, {str(k): int(v) for k, v in meta["skipped"].items()},
+                {str(k): int(v) for k, v in meta["ingest"].items()})
+    except (OSError, ValueError, TypeError, AttributeError, OffroadDataError):
         return None
-    if len(rows) != meta.get("rows"):
-        return None
-    return rows, {str(k): int(v) for k, v in meta["skipped"].items()}
 
 
 def _named(bag: Path, call: Any) -> Any:
@@ -246,7 +254,8 @@ def build_bag(bag: Path, digest: str, cfg: BuildConfig, labels: list[str], cache
     rows = [_row(sc, bag, stem, digest, rmse, detected, truth) for sc in scenes]
     write_rows_file(cache / f"{key}.parquet", rows, len(CHANNELS), len(labels))
     atomic_write(cache / f"{key}.json", json.dumps({"key": key, "bag": str(bag), "sha256": digest,
-                                                   "rows": len(rows), "skipped": skipped}) + "\n")
+                                                   "rows": len(rows), "skipped": skipped,
+                                                   "ingest": result.report.counts}) + "\n")
 
 
 def _row(sc: Scene, bag: Path, stem: str, digest: str, rmse: np.ndarray, detected: Any,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +55,12 @@ def validate_dataset(folder: Path) -> str:
     """Every check a reader relies on; raises OffroadDataError at the first failure."""
     folder = Path(folder)
     info = read_info(folder)
+    stats = folder / "stats.json"
+    try:
+        json.loads(stats.read_text())["channels"]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise OffroadDataError(f"{stats}: missing or unreadable ({type(err).__name__}: {err}); "
+                               "every reader needs the channel statistics") from err
     for shard in info["shards"]:
         path = folder / shard["file"]
         if not path.exists():

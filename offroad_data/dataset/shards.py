@@ -133,6 +133,9 @@ def write_dataset(out: Path, rows: list[SceneRow], *, channels: list[str], label
     check_output(out, overwrite)
     if not rows:
         raise OffroadDataError("no scenes to write")
+    if not channels or not labels:
+        raise OffroadDataError(f"{out}: a dataset needs at least one channel and one label "
+                               f"(got {len(channels)} and {len(labels)})")
     with staged([out]) as (new,):
         return _write_into(new, rows, channels=channels, labels=labels, lattice=lattice,
                            resolution=resolution, provenance=provenance,
@@ -202,6 +205,9 @@ def read_info(folder: Path) -> dict[str, Any]:
         raise OffroadDataError(f"bad dataset {path}: lattice: {err}") from err
     if not info["shards"]:
         raise OffroadDataError(f"bad dataset {path}: it lists no shards")
+    if not (folder / STATS).is_file():
+        raise OffroadDataError(f"bad dataset {folder}: {STATS} is missing (a build writes it "
+                               f"before {INFO})")
     for k, shard in enumerate(info["shards"]):
         if not (isinstance(shard, dict) and {"file", "rows", "sha256"} <= shard.keys()
                 and isinstance(shard["rows"], int)):

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from offroad_data.atomic import atomic_write
+from offroad_data.atomic import atomic_write, locked, staged
 from offroad_data.config import load_section
 from offroad_data.dataset.shards import SceneRow, check_output, read_info, read_rows, write_dataset
 from offroad_data.demos.synth import SynthConfig
@@ -193,19 +193,24 @@ def split_experiments(folders: list[str | Path], out: str | Path, *,
         "flat_test_scenes": len(flat_test), "shared_test_scenes": len(shared),
         "dropped_overlapping_held_out": dropped, "synth": summaries, "datasets": {}}
     lattice = Lattice.from_dict(info0["lattice"])
-    for name, dataset_rows in made.items():
-        counts = {s: sum(r.split == s for r in dataset_rows) for s in ("train", "val", "test")}
-        report["datasets"][name] = counts
-        if counts["train"] == 0:
-            report["datasets"][name]["written"] = False
-            continue
-        write_dataset(out / name, dataset_rows, channels=info0["channels"],
-                      labels=info0["labels"], lattice=lattice,
-                      resolution=float(info0["grid"]["resolution"]), overwrite=overwrite,
-                      provenance={"experiment": name, "split": report,
-                                  "synth_config": (synth or SynthConfig()).to_dict()})
-        report["datasets"][name]["written"] = True
-    atomic_write(out / "split.json", json.dumps(report, indent=2) + "\n")
+    # E1-E4 and split.json are written beside --out and swapped in together: a split that
+    # fails half-way leaves the old E1-E4 as they were, never a mix of old and new
+    with locked(out), staged([out]) as (new,):
+        new.mkdir()
+        for name, dataset_rows in made.items():
+            counts = {s: sum(r.split == s for r in dataset_rows)
+                      for s in ("train", "val", "test")}
+            report["datasets"][name] = counts
+            if counts["train"] == 0:
+                report["datasets"][name]["written"] = False
+                continue
+            write_dataset(new / name, dataset_rows, channels=info0["channels"],
+                          labels=info0["labels"], lattice=lattice,
+                          resolution=float(info0["grid"]["resolution"]),
+                          provenance={"experiment": name, "split": report,
+                                      "synth_config": (synth or SynthConfig()).to_dict()})
+            report["datasets"][name]["written"] = True
+        atomic_write(new / "split.json", json.dumps(report, indent=2) + "\n")
     return report
 
 

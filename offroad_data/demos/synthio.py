@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from offroad_data.atomic import locked
 from offroad_data.choices import LABEL_SOURCES, SYNTH_BEHAVIORS
 from offroad_data.config import load_section
 from offroad_data.dataset.shards import INFO, SceneRow, check_output, read_info, read_rows, write_dataset
@@ -103,14 +104,16 @@ def synth_dataset(src: str | Path, dst: str | Path, behavior: str, *,
     if not rows:
         raise OffroadDataError(f"{src}: no scene allows {behavior} (skipped: "
                                f"{summary.skipped or 'none'}); nothing written")
-    write_dataset(dst, rows, channels=info["channels"], labels=info["labels"],
-                  lattice=Lattice.from_dict(info["lattice"]),
-                  resolution=float(info["grid"]["resolution"]), overwrite=overwrite,
-                  provenance={"synth": {"source_dataset": str(src),
-                                        "source_info_sha256": _sha_of_info(src),
-                                        "behavior": behavior, "labels": labels,
-                                        "config": cfg.to_dict(), "summary": summary.to_dict()},
-                              "source_provenance": info["provenance"]})
+    with locked(dst):
+        write_dataset(dst, rows, channels=info["channels"], labels=info["labels"],
+                      lattice=Lattice.from_dict(info["lattice"]),
+                      resolution=float(info["grid"]["resolution"]), overwrite=overwrite,
+                      provenance={"synth": {"source_dataset": str(src),
+                                            "source_info_sha256": _sha_of_info(src),
+                                            "behavior": behavior, "labels": labels,
+                                            "config": cfg.to_dict(),
+                                            "summary": summary.to_dict()},
+                                  "source_provenance": info["provenance"]})
     return summary
 
 

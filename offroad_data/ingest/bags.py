@@ -133,10 +133,9 @@ def open_bag(paths: Sequence[str | Path]) -> Iterator[AnyReader]:
         reader = AnyReader(files, default_typestore=typestore(fmt))
         reader.open()
     except AnyReaderError as err:
-        raise OffroadDataError(
-            f"cannot open bag {names}: {err} (a truncated ROS1 bag can be repaired with "
-            "'rosbag reindex')"
-        ) from err
+        hint = (" (a truncated ROS1 bag can be repaired with 'rosbag reindex')"
+                if fmt == "ros1" else "")
+        raise OffroadDataError(f"cannot open bag {names}: {err}{hint}") from err
     except BAG_ERRORS as err:  # on a damaged file
         raise OffroadDataError(f"cannot open bag {names}: {type(err).__name__}: {err}") from err
     try:
@@ -209,14 +208,21 @@ def messages_of(reader: AnyReader, topics: Sequence[str]
                 msg = reader.deserialize(raw, conn.msgtype)
             except BAG_ERRORS as err:
                 raise OffroadDataError(
-                    f"{topic} message {index[topic]}: cannot be decoded as {conn.msgtype} ({err})"
-                ) from err
+                    f"{_names(reader)}: {topic} message {index[topic]}: cannot be decoded as "
+                    f"{conn.msgtype} ({err})") from err
             yield topic, index[topic], t, msg
     except BAG_ERRORS as err:
+        where = (f"after message {index[topic]}" if index.get(topic, -1) >= 0
+                 else "before its first message")
         raise OffroadDataError(
-            f"{topic}: the bag breaks off after message {index.get(topic)} "
+            f"{_names(reader)}: {topic}: the bag breaks off {where} "
             f"({type(err).__name__}: {err}); it is truncated or corrupt"
         ) from err
+
+
+def _names(reader: AnyReader) -> str:
+    """The bag file(s) a reader reads, for error messages."""
+    return ", ".join(str(p) for p in getattr(reader, "paths", [])) or "the bag"
 
 
 def stamp_ns(msg: Any) -> int:

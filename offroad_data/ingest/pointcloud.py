@@ -38,7 +38,8 @@ def cloud_to_array(msg: Any) -> np.ndarray:
     dtype = cloud_dtype(msg.fields, int(msg.point_step), bool(msg.is_bigendian))
     width, height = int(msg.width), int(msg.height)
     row_step = int(msg.row_step)
-    data = np.asarray(msg.data, dtype=np.uint8)
+    data = (np.frombuffer(msg.data, np.uint8) if isinstance(msg.data, (bytes, bytearray, memoryview))
+            else np.asarray(msg.data, dtype=np.uint8))
     if row_step < width * dtype.itemsize or data.size < row_step * height:
         raise OffroadDataError(
             f"PointCloud2 of {width} x {height} points, point_step {msg.point_step}, row_step "

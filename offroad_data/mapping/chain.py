@@ -22,7 +22,7 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from offroad_data import __version__
-from offroad_data.atomic import staged
+from offroad_data.atomic import locked, staged
 from offroad_data.errors import OffroadDataError
 from offroad_data.ingest.bags import (
     IngestReport,
@@ -114,7 +114,19 @@ class MapResult:
 def build_map(bags: Sequence[str | Path], config: MapConfig | None = None, *,
               progress: bool = False,
               on_scan: Callable[[ScanRecord, HeightMap], None] | None = None) -> MapResult:
-    """Run ingest, poses, deskew, registration and accumulation over the bag(s)."""
+    """Run ingest, poses, deskew, registration and accumulation over the bag(s). An error
+    of bad input names the bag(s)."""
+    try:
+        return _build_map(bags, config, progress=progress, on_scan=on_scan)
+    except OffroadDataError as err:
+        names = [str(b) for b in bags]
+        if any(n in str(err) for n in names):
+            raise
+        raise OffroadDataError(f"{', '.join(names)}: {err}") from err
+
+
+def _build_map(bags: Sequence[str | Path], config: MapConfig | None, *, progress: bool,
+               on_scan: Callable[[ScanRecord, HeightMap], None] | None) -> MapResult:
     cfg = config or MapConfig()
     report = IngestReport()
     timings = dict.fromkeys(("decode", "poses", "deskew", "registration", "accumulation"), 0.0)
@@ -277,11 +289,13 @@ def write_map(result: MapResult, out: Path, config: MapConfig, *, sources: list[
 def map_bags(bags: Sequence[str | Path], out: str | Path, config: MapConfig | None = None, *,
              overwrite: bool = False, progress: bool = False) -> MapResult:
     """``offroad-data map``: map the bag(s) and write the result into ``out``; an output that
-    exists without ``overwrite`` is refused before the (long) mapping starts."""
+    exists without ``overwrite`` is refused before the (long) mapping starts; ``out`` is
+    locked while the command runs and replaced only when the new map is complete."""
     out = Path(out)
     if out.exists() and not overwrite:
         raise OffroadDataError(f"{out} already exists; pass --overwrite to replace it")
     config = config or MapConfig()
-    result = build_map(bags, config, progress=progress)
-    write_map(result, out, config, sources=[str(b) for b in bags], overwrite=overwrite)
+    with locked(out):
+        result = build_map(bags, config, progress=progress)
+        write_map(result, out, config, sources=[str(b) for b in bags], overwrite=overwrite)
     return result
