@@ -421,3 +421,21 @@ def test_build_reports_what_mapping_skipped(tmp_path):
     r = CliRunner().invoke(main, ["build", "--bag", str(_bag(tmp_path, jump_at=7)), "--out",
                                   str(tmp_path / "d"), "--no-register", "--quiet"])
     assert "/gnss/fix: fixes jumping faster than 40 m/s, skipped: 1" in r.output, r.output
+
+
+def test_points_no_lidar_returns_are_dropped_and_counted():
+    """A damaged cloud's points 5 km away, or timed NaN or 3 s from the stamp, are dropped
+    and counted before deskewing (whose time bins they would blow up)."""
+    from offroad_data.ingest.bags import IngestReport, Scan
+    from offroad_data.mapping.chain import _plausible
+
+    xyz = np.array([[1.0, 2, 0], [5000.0, 0, 0], [3.0, 0, 1], [4.0, 1, 0], [2.0, 2, 2]])
+    t = np.array([0.01, 0.02, np.nan, 3.0, 0.05])
+    scan = Scan(index=0, stamp_ns=0, xyz=xyz, intensity=np.arange(5.0, dtype=np.float32),
+                ring=np.arange(5, dtype=np.uint16), time=t, dropped=0)
+    report = IngestReport()
+    out = _plausible(scan, "/pts", report)
+    np.testing.assert_array_equal(out.xyz, xyz[[0, 4]])
+    np.testing.assert_array_equal(out.ring, [0, 4])
+    assert report.counts == {"/pts: points farther than 1000 m, dropped": 1,
+                             "/pts: points timed over 1 s from the stamp, dropped": 2}

@@ -247,6 +247,11 @@ _TIME_FIELDS = (("time", 1.0), ("t", 1e-9), ("timestamp", 1.0), ("time_stamp", 1
 
 def decode_scan(msg: Any, index: int, topic: str) -> Scan:
     """A PointCloud2 message as a Scan; per-point times made relative to the stamp."""
+    with np.errstate(invalid="ignore", over="ignore"):  # damaged values: counted later
+        return _decode_scan(msg, index, topic)
+
+
+def _decode_scan(msg: Any, index: int, topic: str) -> Scan:
     try:
         pts = cloud_to_array(msg)
     except OffroadDataError as err:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +48,8 @@ from offroad_data.mapping.register import RegisterConfig, Registrar
 
 MAP_FORMAT = "offroad-map"
 MAP_VERSION = 1
+MAX_RANGE_M = 1000.0  # points farther than this are no return of a vehicle LiDAR
+MAX_POINT_TIME_S = 1.0  # per-point times further than this from the stamp are damage
 
 
 @dataclass(frozen=True)
@@ -172,6 +174,7 @@ def _build_map(bags: Sequence[str | Path], config: MapConfig | None, *, progress
             timings["decode"] += time.perf_counter() - t
             if scan.dropped:
                 report.add(f"{topics.lidar}: NaN or infinite points, dropped", scan.dropped)
+            scan = _plausible(scan, topics.lidar, report)
             if len(scan.xyz) == 0:
                 report.add(f"{topics.lidar}: empty clouds, skipped")
                 continue
@@ -214,6 +217,29 @@ def _build_map(bags: Sequence[str | Path], config: MapConfig | None, *, progress
     topics_info = {**asdict(topics), "frames": frames}
     return MapResult(records, heightmap, stream.datum, topics_info, report, timings, bag_seconds,
                      stream)
+
+
+def _plausible(scan: Any, topic: str, report: IngestReport) -> Any:
+    """The scan without points no LiDAR of this kind returns (farther than MAX_RANGE_M) or
+    whose time lies more than MAX_POINT_TIME_S from the stamp (a damaged cloud: deskewing
+    such times would span gigabytes of time bins); each kind dropped and counted."""
+    xyz = scan.xyz
+    ok = np.einsum("ij,ij->i", xyz, xyz) <= MAX_RANGE_M ** 2
+    if not ok.all():
+        report.add(f"{topic}: points farther than {MAX_RANGE_M:g} m, dropped", int((~ok).sum()))
+    if scan.time is not None:
+        bad_t = ~(np.abs(scan.time) <= MAX_POINT_TIME_S)  # NaN is bad too
+        if (bad_t & ok).any():
+            report.add(f"{topic}: points timed over {MAX_POINT_TIME_S:g} s from the stamp, "
+                       "dropped", int((bad_t & ok).sum()))
+        ok &= ~bad_t
+    if ok.all():
+        return scan
+    def pick(a: np.ndarray | None) -> np.ndarray | None:
+        return None if a is None else a[ok]
+
+    return replace(scan, xyz=xyz[ok], intensity=pick(scan.intensity), ring=pick(scan.ring),
+                   time=pick(scan.time))
 
 
 def read_side_topics(reader: Any, topics: Any) -> dict[str, list]:
