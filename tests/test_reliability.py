@@ -280,6 +280,7 @@ def test_an_error_inside_one_bag_of_several_names_that_bag(tmp_path, monkeypatch
 
     second = tmp_path / "second.bag"
     shutil.copy(SAMPLE, second)  # a second bag of its own name (its digest is faked below)
+    shutil.copytree(SAMPLE.with_suffix(".truth"), second.with_suffix(".truth"))
     real = build_mod.build_map
 
     def fail_on_second(bags, *args, **kwargs):
