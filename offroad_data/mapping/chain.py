@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +22,7 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from offroad_data import __version__
-from offroad_data.atomic import staged
+from offroad_data.atomic import locked, staged
 from offroad_data.errors import OffroadDataError
 from offroad_data.ingest.bags import (
     IngestReport,
@@ -48,6 +48,8 @@ from offroad_data.mapping.register import RegisterConfig, Registrar
 
 MAP_FORMAT = "offroad-map"
 MAP_VERSION = 1
+MAX_RANGE_M = 1000.0  # points farther than this are no return of a vehicle LiDAR
+MAX_POINT_TIME_S = 1.0  # per-point times further than this from the stamp are damage
 
 
 @dataclass(frozen=True)
@@ -57,11 +59,18 @@ class MapConfig:
     imu_topic: str | None = None
     odom_topic: str | None = None
     calib: str | None = None  # TOML file of extrinsics, overriding /tf_static
-    datum: tuple[float, float, float] | None = None  # lat, lon, alt; default: first fix
+    datum: tuple[float, float, float] | None = None  # lat, lon, alt; default: first fix kept
     deskew: bool = True
     sweep_s: float = 0.1  # sweep period assumed for clouds without a time field
+    # a drive that loses more than this share of its GNSS fixes, or of its clouds (empty,
+    # back in time, outside the GNSS/IMU span), is an error rather than a thinner map
+    max_lost_share: float = 0.25
     register: RegisterConfig = field(default_factory=RegisterConfig)
     heightmap: HeightMapConfig = field(default_factory=HeightMapConfig)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.max_lost_share <= 1.0:
+            raise OffroadDataError(f"max_lost_share must be in [0, 1], got {self.max_lost_share}")
 
 
 @dataclass(frozen=True)
@@ -107,7 +116,19 @@ class MapResult:
 def build_map(bags: Sequence[str | Path], config: MapConfig | None = None, *,
               progress: bool = False,
               on_scan: Callable[[ScanRecord, HeightMap], None] | None = None) -> MapResult:
-    """Run ingest, poses, deskew, registration and accumulation over the bag(s)."""
+    """Run ingest, poses, deskew, registration and accumulation over the bag(s). An error
+    of bad input names the bag(s)."""
+    try:
+        return _build_map(bags, config, progress=progress, on_scan=on_scan)
+    except OffroadDataError as err:
+        names = [str(b) for b in bags]
+        if any(n in str(err) for n in names):
+            raise
+        raise OffroadDataError(f"{', '.join(names)}: {err}") from err
+
+
+def _build_map(bags: Sequence[str | Path], config: MapConfig | None, *, progress: bool,
+               on_scan: Callable[[ScanRecord, HeightMap], None] | None) -> MapResult:
     cfg = config or MapConfig()
     report = IngestReport()
     timings = dict.fromkeys(("decode", "poses", "deskew", "registration", "accumulation"), 0.0)
@@ -122,7 +143,8 @@ def build_map(bags: Sequence[str | Path], config: MapConfig | None = None, *,
                   "imu": side[topics.imu][0][2].header.frame_id if topics.imu else None}
         datum = Datum(*cfg.datum) if cfg.datum else None
         if topics.gnss is not None:
-            positions = read_gnss(side[topics.gnss], topics.gnss, report, datum)
+            positions = read_gnss(side[topics.gnss], topics.gnss, report, datum,
+                                  cfg.max_lost_share)
             position_frame = resolve_extrinsic(frames["gnss"], tf, cfg.calib, topics.gnss)
         else:
             positions, _ = read_odometry(side[topics.odom], topics.odom, report)
@@ -152,6 +174,7 @@ def build_map(bags: Sequence[str | Path], config: MapConfig | None = None, *,
             timings["decode"] += time.perf_counter() - t
             if scan.dropped:
                 report.add(f"{topics.lidar}: NaN or infinite points, dropped", scan.dropped)
+            scan = _plausible(scan, topics.lidar, report)
             if len(scan.xyz) == 0:
                 report.add(f"{topics.lidar}: empty clouds, skipped")
                 continue
@@ -186,9 +209,37 @@ def build_map(bags: Sequence[str | Path], config: MapConfig | None = None, *,
     if not records:
         raise OffroadDataError(f"{topics.lidar}: no cloud could be placed (see the summary: "
                                f"{'; '.join(report.lines()) or 'none'})")
+    if total - len(records) > cfg.max_lost_share * total:
+        raise OffroadDataError(
+            f"{topics.lidar}: {total - len(records)} of {total} clouds could not be placed "
+            f"(more than {cfg.max_lost_share:.0%}; {'; '.join(report.lines())}): raise "
+            "map.max_lost_share to accept a drive this thin")
     topics_info = {**asdict(topics), "frames": frames}
     return MapResult(records, heightmap, stream.datum, topics_info, report, timings, bag_seconds,
                      stream)
+
+
+def _plausible(scan: Any, topic: str, report: IngestReport) -> Any:
+    """The scan without points no LiDAR of this kind returns (farther than MAX_RANGE_M) or
+    whose time lies more than MAX_POINT_TIME_S from the stamp (a damaged cloud: deskewing
+    such times would span gigabytes of time bins); each kind dropped and counted."""
+    xyz = scan.xyz
+    ok = np.einsum("ij,ij->i", xyz, xyz) <= MAX_RANGE_M ** 2
+    if not ok.all():
+        report.add(f"{topic}: points farther than {MAX_RANGE_M:g} m, dropped", int((~ok).sum()))
+    if scan.time is not None:
+        bad_t = ~(np.abs(scan.time) <= MAX_POINT_TIME_S)  # NaN is bad too
+        if (bad_t & ok).any():
+            report.add(f"{topic}: points timed over {MAX_POINT_TIME_S:g} s from the stamp, "
+                       "dropped", int((bad_t & ok).sum()))
+        ok &= ~bad_t
+    if ok.all():
+        return scan
+    def pick(a: np.ndarray | None) -> np.ndarray | None:
+        return None if a is None else a[ok]
+
+    return replace(scan, xyz=xyz[ok], intensity=pick(scan.intensity), ring=pick(scan.ring),
+                   time=pick(scan.time))
 
 
 def read_side_topics(reader: Any, topics: Any) -> dict[str, list]:
@@ -264,11 +315,13 @@ def write_map(result: MapResult, out: Path, config: MapConfig, *, sources: list[
 def map_bags(bags: Sequence[str | Path], out: str | Path, config: MapConfig | None = None, *,
              overwrite: bool = False, progress: bool = False) -> MapResult:
     """``offroad-data map``: map the bag(s) and write the result into ``out``; an output that
-    exists without ``overwrite`` is refused before the (long) mapping starts."""
+    exists without ``overwrite`` is refused before the (long) mapping starts; ``out`` is
+    locked while the command runs and replaced only when the new map is complete."""
     out = Path(out)
     if out.exists() and not overwrite:
         raise OffroadDataError(f"{out} already exists; pass --overwrite to replace it")
     config = config or MapConfig()
-    result = build_map(bags, config, progress=progress)
-    write_map(result, out, config, sources=[str(b) for b in bags], overwrite=overwrite)
+    with locked(out):
+        result = build_map(bags, config, progress=progress)
+        write_map(result, out, config, sources=[str(b) for b in bags], overwrite=overwrite)
     return result
