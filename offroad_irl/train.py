@@ -10,6 +10,7 @@ visitations: its reward is not part of any path's value (V(goal) = 0).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import pickle  # for its error type only: checkpoints are read with weights_only=True
@@ -44,7 +45,7 @@ BEST = "best.pt"  # the checkpoint of the lowest validation Hausdorff distance s
 METRICS = "metrics.jsonl"
 CONFIG = "config.json"
 CKPT_FORMAT = "offroad-irl-checkpoint"
-CKPT_VERSION = 2  # 2: the network pads by replication
+CKPT_VERSION = 3  # 2: the network pads by replication; 3: carries a sha256 of its content
 # What torch.load(weights_only=True) raises on a damaged or foreign file (measured on
 # truncated, zeroed, bit-flipped and non-torch files); anything else is a bug.
 CHECKPOINT_ERRORS = (RuntimeError, OSError, EOFError, ValueError, KeyError,
@@ -317,8 +318,37 @@ def hausdorff_of(net: CostNet, scenes: SceneSet, lattice: Lattice, cfg: TrainCon
 
 # ---- checkpoints ----
 
+def state_digest(state: Any) -> str:
+    """sha256 of a checkpoint's content: every key, value and tensor (dtype, shape, bytes),
+    in a fixed order. torch.load checks no checksum: a flipped byte in a tensor or a config
+    value loads without complaint, so the checkpoint carries this digest of itself."""
+    h = hashlib.sha256()
+
+    def feed(x: Any) -> None:
+        if isinstance(x, torch.Tensor):
+            t = x.detach().cpu().contiguous()
+            h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
+            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+        elif isinstance(x, dict):
+            h.update(f"D{len(x)}".encode())
+            for k in sorted(x, key=repr):
+                feed(k)
+                feed(x[k])
+        elif isinstance(x, (list, tuple)):
+            h.update(f"L{len(x)}".encode())
+            for v in x:
+                feed(v)
+        else:
+            h.update(f"V{type(x).__name__}:{x!r};".encode())
+
+    feed({k: v for k, v in state.items() if k != "sha256"})
+    return h.hexdigest()
+
+
 def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
-    """Write atomically: a temporary file in the same folder, then rename."""
+    """Write atomically (a temporary file in the same folder, then rename), with the
+    state's sha256 (``state_digest``) inside."""
+    state = {**state, "sha256": state_digest(state)}
     with atomic_path(path) as tmp:
         torch.save(state, tmp)
 
@@ -339,6 +369,13 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     if state.get("version") != CKPT_VERSION:
         raise OffroadIrlError(f"{path}: checkpoint version {state.get('version')}; this "
                               f"toolkit reads {CKPT_VERSION}")
+    try:
+        digest = state_digest(state)
+    except (TypeError, RuntimeError, ValueError) as err:
+        raise OffroadIrlError(f"{path}: damaged checkpoint ({err})") from err
+    if state.get("sha256") != digest:
+        raise OffroadIrlError(f"{path}: damaged checkpoint: its content does not match the "
+                              "sha256 it was saved with")
     return state
 
 

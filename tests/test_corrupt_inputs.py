@@ -177,7 +177,17 @@ def small_dataset(tmp_path_factory):
     return synth_scenes.write(root / "d", rows)
 
 
-def test_damaged_datasets(small_dataset, tmp_path):
+@pytest.fixture(scope="module")
+def small_run(small_dataset, tmp_path_factory):
+    """A run trained for one step on the small dataset: what eval and plan read."""
+    out = tmp_path_factory.mktemp("run") / "r"
+    r = CliRunner().invoke(irl_cli, ["train", str(small_dataset), "--out", str(out),
+                                     "--iterations", "1", "--quiet"])
+    assert r.exit_code == 0, r.output
+    return out
+
+
+def test_damaged_datasets(small_dataset, small_run, tmp_path):
     shard = small_dataset / "data" / "shard-00000.parquet"
     data = shard.read_bytes()
     cases = [(n, "shard", d) for n, d in _damages(data, metadata=False)]
@@ -201,10 +211,44 @@ def test_damaged_datasets(small_dataset, tmp_path):
                                      str(tmp_path / name / "s")]),
                 ("split", data_cli, ["split", str(ds), "--out", str(tmp_path / name / "e")]),
                 ("train", irl_cli, ["train", str(ds), "--out", str(tmp_path / name / "r"),
-                                    "--iterations", "1", "--quiet"])]:
+                                    "--iterations", "1", "--quiet"]),
+                ("eval", irl_cli, ["eval", str(small_run), str(ds), "--samples", "2"]),
+                ("plan", irl_cli, ["plan", str(small_run), str(ds), "--samples", "2",
+                                   "--out", str(tmp_path / name / "p.png")])]:
             r = CliRunner().invoke(cli, args)
             _check(r, f"{cmd} on {name}", str(ds))
             assert r.exit_code == 1, f"{cmd} read a damaged dataset ({name}): {r.output}"
             assert _digests(ds) == before, f"{cmd} changed its input ({name})"
             runs += 1
-    assert runs == len(cases) * 5
+    assert runs == len(cases) * 7
+
+
+def test_damaged_runs(small_dataset, small_run, tmp_path):
+    """A run whose checkpoint or config is damaged: eval, plan and export say which file."""
+    ckpt = small_run / "checkpoint.pt"
+    data = ckpt.read_bytes()
+    cases = [(n, ckpt.name, d) for n, d in _damages(data, metadata=False)]
+    cases += [("no-checkpoint", ckpt.name, None), ("no-config", "config.json", None),
+              ("garbled-config", "config.json", b"{\"lr\": ")]
+    runs = 0
+    for name, which, damaged in cases:
+        run = tmp_path / name / "r"
+        shutil.copytree(small_run, run)
+        for extra in run.glob("best.pt"):  # the checkpoint under test is the one read
+            extra.unlink()
+        target = run / which
+        if damaged is None:
+            target.unlink()
+        else:
+            target.write_bytes(damaged)
+        before = _digests(run)
+        for cmd, args in [
+                ("eval", ["eval", str(run), str(small_dataset), "--samples", "2"]),
+                ("plan", ["plan", str(run), str(small_dataset), "--samples", "2",
+                          "--out", str(tmp_path / name / "p.png")]),
+                ("export", ["export", str(run), "--out", str(tmp_path / name / "x")])]:
+            r = CliRunner().invoke(irl_cli, args)
+            _check(r, f"{cmd} on {name}", str(run))
+            assert _digests(run) == before, f"{cmd} changed its input ({name})"
+            runs += 1
+    assert runs == len(cases) * 3

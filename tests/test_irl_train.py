@@ -17,7 +17,7 @@ from offroad_data.dataset.shards import write_dataset
 from offroad_data.lattice import Lattice
 from offroad_irl.errors import OffroadIrlError
 from offroad_irl.evaluate import evaluate
-from offroad_irl.train import TrainConfig, load_checkpoint, train
+from offroad_irl.train import TrainConfig, load_checkpoint, save_checkpoint, train
 
 SMALL = dict(batch_size=5, n_iter=90, n_steps=90, hidden=16, samples=10, eval_every=1000,
              checkpoint_every=1000)
@@ -240,7 +240,7 @@ def test_export_ships_a_cost_function_that_plans_like_the_run(tiny, tmp_path):
     assert r.exit_code == 0 and load_checkpoint(tmp_path / "last")["step"] == 2  # no best.pt
     best = load_checkpoint(tmp_path / "run")
     best["step"] = 1  # a best.pt of an earlier step: export takes it
-    torch.save(best, tmp_path / "run" / "best.pt")
+    save_checkpoint(tmp_path / "run" / "best.pt", best)
     r = CliRunner().invoke(irl_cli, ["export", str(tmp_path / "run"), "--out",
                                      str(tmp_path / "model")])
     assert r.exit_code == 0, r.output

@@ -268,6 +268,30 @@ def test_a_failed_train_overwrite_leaves_the_old_run(tmp_path, monkeypatch):
     assert (run / "checkpoint.pt").read_bytes() != before["checkpoint.pt"]  # replaced now
 
 
+def test_a_checkpoint_edited_after_it_was_saved_is_refused(tmp_path):
+    """torch.load checks no checksum: one changed weight, or one changed config value, in a
+    checkpoint written back with torch.save loads unless the checkpoint checks its digest."""
+    import torch
+    from irl_scenes import write_block_dataset
+
+    from offroad_irl.errors import OffroadIrlError
+    from offroad_irl.train import TrainConfig, load_checkpoint, train
+
+    data = write_block_dataset(tmp_path / "b", n_train=3, n_test=0, seed=4)
+    run = tmp_path / "run"
+    train([data], run, TrainConfig(batch_size=3, n_iter=60, n_steps=60, hidden=8, samples=2,
+                                   eval_every=1000, iterations=1), progress=False)
+    load_checkpoint(run)  # as saved: accepted
+    for edit in (lambda s: s["model"][next(iter(s["model"]))].view(-1)[0].add_(1e-3),
+                 lambda s: s["config"].__setitem__("lr", 0.5),
+                 lambda s: s.pop("sha256")):
+        state = torch.load(run / "checkpoint.pt", weights_only=True)
+        edit(state)
+        torch.save(state, tmp_path / "edited.pt")
+        with pytest.raises(OffroadIrlError, match="edited.pt: damaged checkpoint"):
+            load_checkpoint(tmp_path / "edited.pt")
+
+
 def replace_cfg(cfg, **kw):
     from dataclasses import replace
 
