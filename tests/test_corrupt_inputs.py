@@ -156,6 +156,7 @@ def test_random_bytes_are_not_a_bag(tmp_path, earlier):
         r = CliRunner().invoke(data_cli, args)
         _check(r, cmd, str(junk))
         assert r.exit_code == 1
+        assert f"{junk}: not a ROS bag" in r.output and "UnicodeDecodeError" not in r.output
 
 
 def test_ros2_errors_give_no_ros1_hint(ros2_bags, tmp_path):

@@ -10,7 +10,7 @@ import numpy as np
 from rosbags.highlevel import AnyReader
 
 from offroad_data.errors import OffroadDataError
-from offroad_data.ingest.bags import BAG_ERRORS, bag_paths
+from offroad_data.ingest.bags import BAG_ERRORS, one_line, bag_paths
 from offroad_data.ingest.rostypes import typestore
 from offroad_data.sim.truthfile import read_truth_info, truth_dir_for
 
@@ -67,7 +67,8 @@ def bag_info(path: str | Path, *, scan_points: bool = True) -> BagInfo:
                 topics.append(info)
             start, end = reader.start_time, reader.end_time
     except BAG_ERRORS as err:
-        raise OffroadDataError(f"cannot read bag {path}: {type(err).__name__}: {err}") from err
+        raise OffroadDataError(f"cannot read bag {path}: damaged ({type(err).__name__}: "
+                               f"{one_line(err)})") from err
     truth = _truth_summary(path)
     return BagInfo(path=str(path), format=fmt, start_ns=start, end_ns=end,
                    duration_s=(end - start) * 1e-9, topics=topics, truth=truth)

@@ -92,6 +92,9 @@ class IngestReport:
         return [f"{what}: {n}" for what, n in sorted(self.counts.items()) if n]
 
 
+ROS1_MAGIC = b"#ROSBAG V2.0\n"
+
+
 def expand_bags(paths: Sequence[str | Path]) -> list[Path]:
     """The bags named, with quoted globs (``'runs/*.bag'``) expanded in name order."""
     out: list[Path] = []
@@ -121,7 +124,21 @@ def bag_paths(paths: Sequence[str | Path]) -> tuple[list[Path], str]:
         if not (dirs[0] / "metadata.yaml").exists():
             raise OffroadDataError(f"{dirs[0]} is a folder without metadata.yaml: not a ROS2 bag")
         return out, "ros2"
+    for p in out:
+        with open(p, "rb") as f:
+            head = f.read(len(ROS1_MAGIC))
+        if head != ROS1_MAGIC:
+            raise OffroadDataError(f"{p}: not a ROS bag (a ROS1 bag starts with "
+                                   f"{ROS1_MAGIC.decode().strip()!r}, a ROS2 bag is a folder "
+                                   "with metadata.yaml)")
     return out, "ros1"
+
+
+def one_line(err: BaseException) -> str:
+    """An error message on one line (YAML errors span several), at most 300 characters."""
+    text = "; ".join(ln.strip() for ln in str(err).splitlines() if ln.strip() and
+                     ln.strip() != "^")
+    return text if len(text) <= 300 else text[:297] + "..."
 
 
 @contextmanager
@@ -135,9 +152,10 @@ def open_bag(paths: Sequence[str | Path]) -> Iterator[AnyReader]:
     except AnyReaderError as err:
         hint = (" (a truncated ROS1 bag can be repaired with 'rosbag reindex')"
                 if fmt == "ros1" else "")
-        raise OffroadDataError(f"cannot open bag {names}: {err}{hint}") from err
+        raise OffroadDataError(f"cannot open bag {names}: {one_line(err)}{hint}") from err
     except BAG_ERRORS as err:  # on a damaged file
-        raise OffroadDataError(f"cannot open bag {names}: {type(err).__name__}: {err}") from err
+        raise OffroadDataError(f"cannot open bag {names}: damaged ({type(err).__name__}: "
+                               f"{one_line(err)})") from err
     try:
         yield reader
     finally:
