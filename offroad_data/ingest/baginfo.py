@@ -10,7 +10,7 @@ import numpy as np
 from rosbags.highlevel import AnyReader
 
 from offroad_data.errors import OffroadDataError
-from offroad_data.ingest.bags import BAG_ERRORS, one_line, bag_paths
+from offroad_data.ingest.bags import BAG_ERRORS, bag_paths, one_line
 from offroad_data.ingest.rostypes import typestore
 from offroad_data.sim.truthfile import read_truth_info, truth_dir_for
 
