@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -10,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from offroad_data.dataset.labels import COST_LABEL
-from offroad_data.dataset.shards import FORMAT, STATS, VERSION, read_info, read_scenes
+from offroad_data.dataset.shards import FORMAT, VERSION, read_info, read_scenes, read_stats
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
 from offroad_irl.errors import OffroadIrlError
@@ -92,13 +91,11 @@ class SceneSet:
 def _read_one(folder: Path) -> tuple[dict[str, Any], dict[str, Any], Any]:
     try:
         info = read_info(folder)
+        stats = read_stats(folder, info)
         table = read_scenes(folder)
     except OffroadDataError as err:
         raise OffroadIrlError(str(err)) from err
-    stats_path = folder / STATS
-    if not stats_path.exists():
-        raise OffroadIrlError(f"{stats_path} is missing: the dataset has no channel statistics")
-    return info, json.loads(stats_path.read_text()), table
+    return info, stats, table
 
 
 def pooled_stats(parts: list[tuple[int, dict[str, dict[str, float]]]]) -> dict[str, dict[str, float]]:

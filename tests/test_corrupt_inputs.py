@@ -194,6 +194,7 @@ def test_damaged_datasets(small_dataset, small_run, tmp_path):
     cases = [(n, "shard", d) for n, d in _damages(data, metadata=False)]
     cases += [("no-info", "info.json", None), ("no-stats", "stats.json", None),
               ("garbled-info", "info.json", b"{\"format\": 3"),
+              ("garbled-stats", "stats.json", b"{\"channels\": {\"height\": "),
               ("binary-info", "info.json", bytes(range(256)))]
     runs = 0
     for name, which, damaged in cases:

@@ -235,6 +235,27 @@ def test_a_truncated_shard_is_refused(small):
     _all_refuse(a, "shard-00000.parquet: sha256 differs from info.json")
 
 
+def test_channel_statistics_that_do_not_match_the_channels_are_refused(small):
+    """The network normalises channel k by stats entry k: reordered, renamed or garbled
+    statistics would silently mis-scale every input."""
+    a, _ = small
+    stats_path = a / "stats.json"
+    good = stats_path.read_text()
+    stats = json.loads(good)
+    names = list(stats["channels"])
+    stats["channels"] = {n: stats["channels"][n] for n in reversed(names)}
+    stats_path.write_text(json.dumps(stats))
+    _all_refuse(a, f"stats.json: its channels {names[::-1]} are not info.json's")
+    stats_path.write_text(good[: len(good) // 2])
+    _all_refuse(a, "stats.json: unreadable channel statistics")
+
+
+def test_repeated_label_names_are_refused(small):
+    a, _ = small
+    _edit_info(a, lambda i: i["labels"].__setitem__(1, i["labels"][0]))
+    _all_refuse(a, "labels must be distinct, non-empty names")
+
+
 def test_a_lattice_with_a_next_orientation_out_of_range_is_refused(small):
     a, _ = small
     _edit_info(a, lambda i: i["lattice"]["next_orientation"][0].__setitem__(0, 9))

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import hashlib
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from offroad_data.choices import SCENE_BEHAVIORS
-from offroad_data.dataset.shards import SceneRow, read_info, read_rows, read_scenes
+from offroad_data.dataset.shards import SceneRow, read_info, read_rows, read_scenes, read_stats
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
 
@@ -55,12 +54,7 @@ def validate_dataset(folder: Path) -> str:
     """Every check a reader relies on; raises OffroadDataError at the first failure."""
     folder = Path(folder)
     info = read_info(folder)
-    stats = folder / "stats.json"
-    try:
-        json.loads(stats.read_text())["channels"]
-    except (OSError, ValueError, KeyError, TypeError) as err:
-        raise OffroadDataError(f"{stats}: missing or unreadable ({type(err).__name__}: {err}); "
-                               "every reader needs the channel statistics") from err
+    read_stats(folder, info)
     for shard in info["shards"]:
         path = folder / shard["file"]
         if not path.exists():

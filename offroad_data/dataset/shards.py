@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -213,11 +214,41 @@ def read_info(folder: Path) -> dict[str, Any]:
                 and isinstance(shard["rows"], int)):
             raise OffroadDataError(f"bad dataset {path}: shards[{k}] needs a file, a row count "
                                    "and a sha256")
+    for key in ("channels", "labels"):
+        names = info[key]
+        if not (isinstance(names, list) and names and all(isinstance(n, str) and n for n in names)
+                and len(set(names)) == len(names)):
+            raise OffroadDataError(f"bad dataset {path}: {key} must be distinct, non-empty "
+                                   f"names, got {names!r}")
     total = sum(s["rows"] for s in info["shards"])
     if total != info["counts"]["scenes"]:
         raise OffroadDataError(f"bad dataset {path}: its shards list {total} rows, its counts "
                                f"{info['counts']['scenes']} scenes")
+    read_stats(folder, info)
     return info
+
+
+def read_stats(folder: Path, info: dict[str, Any] | None = None) -> dict[str, Any]:
+    """stats.json of a dataset, checked: its channels are info.json's, by name and in order
+    (the network normalises channel k by entry k), each with a finite mean and std >= 0."""
+    folder = Path(folder)
+    info = read_info(folder) if info is None else info
+    path = folder / STATS
+    try:
+        stats = json.loads(path.read_text())
+        chans = stats["channels"]
+        names = list(chans)
+        values = [(float(chans[c]["mean"]), float(chans[c]["std"])) for c in names]
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
+        raise OffroadDataError(f"bad dataset {path}: unreadable channel statistics "
+                               f"({type(err).__name__}: {err})") from err
+    if names != list(info["channels"]):
+        raise OffroadDataError(f"bad dataset {path}: its channels {names} are not info.json's "
+                               f"{info['channels']} (in that order)")
+    for c, (mean, std) in zip(names, values, strict=True):
+        if not (math.isfinite(mean) and math.isfinite(std) and std >= 0):
+            raise OffroadDataError(f"bad dataset {path}: channel {c}: mean {mean}, std {std}")
+    return stats
 
 
 def read_scenes(folder: Path) -> pa.Table:
