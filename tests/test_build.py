@@ -306,3 +306,42 @@ def test_cost_truth_label_holds_the_true_cost_by_place(dataset, map_drive):
         plain = road & ~neg & known & (cost < dr.pit_cost)
         assert plain.sum() > 500
         assert cost[plain].min() >= 1.0 and cost[plain].max() <= (1 + dr.centre_weight) * 1.013
+
+
+def _move_first_fix(src, dst, metres_north=1000.0):
+    """A copy of a ROS1 bag whose first GNSS fix lies ``metres_north`` off."""
+    from rosbags.rosbag1 import Reader, Writer
+
+    from offroad_data.ingest.rostypes import typestore
+
+    ts = typestore("ros1")
+    moved = False
+    with Reader(src) as r, Writer(dst) as w:
+        conns = {c.id: w.add_connection(c.topic, c.msgtype, typestore=ts, msgdef=c.msgdef.data,
+                                        md5sum=c.digest, callerid=c.ext.callerid,
+                                        latching=c.ext.latching) for c in r.connections}
+        for c, t, raw in r.messages():
+            if c.msgtype == "sensor_msgs/msg/NavSatFix" and not moved:
+                msg = ts.deserialize_ros1(raw, c.msgtype)
+                msg.latitude += metres_north / 111_000.0
+                raw, moved = ts.serialize_ros1(msg, c.msgtype), True
+            w.write(conns[c.id], t, raw)
+    truth = src.with_suffix(".truth")
+    if truth.exists():
+        import shutil
+
+        shutil.copytree(truth, dst.with_suffix(".truth"))
+    return dst
+
+
+def test_build_reports_what_mapping_skipped(second_drive, tmp_path):
+    """The mapping stage's summary (a bad first fix skipped) is printed by build, as by map,
+    and recorded in info.json's provenance."""
+    bag = _move_first_fix(second_drive, tmp_path / "moved.bag")
+    r = CliRunner().invoke(main, ["build", "--bag", str(bag), "--out", str(tmp_path / "d"),
+                                  "--quiet"])
+    assert r.exit_code == 0, r.output
+    line = "/gnss/fix: fixes jumping faster than 40 m/s, skipped: 1"
+    assert f"moved.bag: skipped or fixed: {line}" in r.output, r.output
+    info = json.loads((tmp_path / "d" / "info.json").read_text())
+    assert info["provenance"]["ingest"][str(bag)][line.removesuffix(": 1")] == 1
