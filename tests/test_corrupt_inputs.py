@@ -251,6 +251,8 @@ def test_damaged_runs(small_dataset, small_run, tmp_path):
                 ("export", ["export", str(run), "--out", str(tmp_path / name / "x")])]:
             r = CliRunner().invoke(irl_cli, args)
             _check(r, f"{cmd} on {name}", str(run))
+            if which == ckpt.name:  # a damaged checkpoint never loads (its sha256)
+                assert r.exit_code == 1, f"{cmd} read a damaged checkpoint ({name}): {r.output}"
             assert _digests(run) == before, f"{cmd} changed its input ({name})"
             runs += 1
     assert runs == len(cases) * 3
