@@ -233,7 +233,12 @@ def test_a_shard_with_other_channels_is_refused(tmp_path):
     info = json.loads((copy / "info.json").read_text())
     info["channels"] = info["channels"][:-1]
     (copy / "info.json").write_text(json.dumps(info))
-    r = CliRunner().invoke(main, ["validate", str(copy)])
+    r = CliRunner().invoke(main, ["validate", str(copy)])  # stats.json lists 7 channels
+    assert r.exit_code == 1 and "stats.json: its channels" in r.output
+    stats = json.loads((copy / "stats.json").read_text())
+    stats["channels"].pop(list(stats["channels"])[-1])
+    (copy / "stats.json").write_text(json.dumps(stats))
+    r = CliRunner().invoke(main, ["validate", str(copy)])  # now the shard's schema differs
     assert r.exit_code == 1 and "schema differs from the dataset's (6 channels" in r.output
     info["channels"] = json.loads((golden / "info.json").read_text())["channels"]
     info["version"] = 7

@@ -65,7 +65,8 @@ def test_the_oracle_ablation_runs_on_the_main_study_data(tmp_path):
     assert replace(oracle["train"], label_channels=[]) == paper["train"]
     _fake_study(tmp_path / "main", paper)
     datasets, exp = _data_of(oracle, tmp_path / "main")
-    assert len(datasets) == 28 and exp == tmp_path / "main" / "experiments"
+    drives = len(paper["study"].flat_seeds) + len(paper["study"].negative_seeds)
+    assert len(datasets) == drives and exp == tmp_path / "main" / "experiments"
     other = dict(paper, study=replace(paper["study"], duration=60.0))
     _fake_study(tmp_path / "other", other)
     with pytest.raises(OffroadIrlError, match=r"\[study\] duration \(60.0\) differs"):
