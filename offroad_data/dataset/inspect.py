@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from offroad_data.choices import SCENE_BEHAVIORS
-from offroad_data.dataset.shards import SceneRow, read_info, read_rows, read_scenes, read_stats
+from offroad_data.dataset.shards import SceneRow, read_info, read_rows, read_scenes
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
 
@@ -53,8 +53,7 @@ def format_dataset_summary(s: dict[str, Any]) -> str:
 def validate_dataset(folder: Path) -> str:
     """Every check a reader relies on; raises OffroadDataError at the first failure."""
     folder = Path(folder)
-    info = read_info(folder)
-    read_stats(folder, info)
+    info = read_info(folder)  # checks stats.json too (read_stats)
     for shard in info["shards"]:
         path = folder / shard["file"]
         if not path.exists():
