@@ -7,9 +7,12 @@ process (so peak memory is that of the mapping alone), and prints the time per s
 (decode, poses, deskew, registration, accumulation), the real-time factor (bag seconds over
 wall seconds, registration included) and peak memory. The decode rate is measured on clouds
 already read from the bag (deserialisation, field decoding and NaN filtering), next to the
-rate with the bag reading included. Last line:
-``rtf=<bag seconds / wall seconds> peak_mb=<float> decode_clouds_per_s=<float>``
-for the 60 s drive.
+rate with the bag reading included. A 10 s drive written as raw HDL-64E packets
+(velodyne_msgs/VelodyneScan, 348 packets a sweep) gives the packet decode rate the same way
+(deserialisation, velodyne-decoder, times and rings), with its ratio to the PointCloud2 rate
+of the same process; target: at least 20 sweeps/s, twice the sensor's 10 Hz. Last line:
+``rtf=<bag seconds / wall seconds> peak_mb=<float> decode_clouds_per_s=<float>
+packets_decode_sweeps_per_s=<float>`` for the 60 s drive and the packet drive.
 """
 
 from __future__ import annotations
@@ -43,12 +46,15 @@ def map_in_child(bag: Path) -> dict:
 
 
 def decode_rates(bag: Path, n: int = 100) -> tuple[float, float]:
-    """Clouds per second: (decode of in-memory messages, read from the bag plus decode)."""
-    from offroad_data.ingest.bags import decode_scan, open_bag
+    """Sweeps per second: (decode of in-memory messages, read from the bag plus decode), for
+    the bag's LiDAR topic (PointCloud2 or raw packets)."""
+    from offroad_data.ingest.bags import LIDAR_TYPES, open_bag, scan_decoder
     from offroad_data.ingest.bags import messages as topic_messages
 
     with open_bag([bag]) as reader:
-        conn = next(c for c in reader.connections if c.msgtype.endswith("PointCloud2"))
+        conn = next(c for c in reader.connections if c.msgtype in LIDAR_TYPES)
+        decode_scan = scan_decoder(reader, conn.topic)
+        n = min(n, conn.msgcount)
         raws = []
         t0 = time.perf_counter()
         for k, (_, _, msg) in enumerate(topic_messages(reader, conn.topic)):
@@ -68,13 +74,14 @@ def decode_rates(bag: Path, n: int = 100) -> tuple[float, float]:
     return pure, with_read
 
 
-def simulate(work: Path, seconds: float) -> Path:
+def simulate(work: Path, seconds: float, lidar_format: str = "pointcloud2") -> Path:
     from offroad_data.sim.config import SimConfig
     from offroad_data.sim.simulate import simulate as run
 
-    bag = work / f"drive{seconds:g}s.bag"
+    bag = work / f"drive{seconds:g}s-{lidar_format}.bag"
     if not bag.exists():
-        cfg = SimConfig(duration=seconds, scan_rate=10.0, compression="none", seed=11)
+        cfg = SimConfig.from_dict({"duration": seconds, "scan_rate": 10.0, "compression": "none",
+                                   "seed": 11, "lidar": {"format": lidar_format}})
         run(cfg, bag, progress=False)
     return bag
 
@@ -109,8 +116,15 @@ def main() -> None:
     print(f"peak memory 30 s -> 60 s: {m30:.0f} -> {m60:.0f} MB (ratio {m60 / m30:.2f})")
     pure, with_read = decode_rates(bags[60.0])
     print(f"decode: {pure:.0f} clouds/s from memory, {with_read:.0f} clouds/s with the bag reading")
+    packet_bag = simulate(work, 10.0, "packets")
+    rp = map_in_child(packet_bag)
+    print(line("10 s drive as raw packets (velodyne_msgs/VelodyneScan)", rp))
+    ppure, pwith_read = decode_rates(packet_bag)
+    print(f"packet decode: {ppure:.1f} sweeps/s from memory ({ppure / pure:.2f} x the PointCloud2 "
+          f"rate), {pwith_read:.1f} sweeps/s with the bag reading; target 20")
     r = results[60.0]
-    print(f"rtf={r['bag'] / r['wall']:.2f} peak_mb={r['peak_mb']:.1f} decode_clouds_per_s={pure:.1f}")
+    print(f"rtf={r['bag'] / r['wall']:.2f} peak_mb={r['peak_mb']:.1f} decode_clouds_per_s={pure:.1f} "
+          f"packets_decode_sweeps_per_s={ppure:.1f}")
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ library function and turns the package's error into ``ERROR: ...`` and exit code
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -12,7 +13,7 @@ import click
 from cli.common import config_option, fail, labels_option, overwrite_option, quiet_option
 from offroad_data import OffroadDataError, __version__
 from offroad_data.choices import MAP_MODES, SYNTH_BEHAVIORS
-from offroad_data.sim.config import COMPRESSIONS, FORMATS, SCENARIOS, STORAGES
+from offroad_data.sim.config import COMPRESSIONS, FORMATS, LIDAR_FORMATS, SCENARIOS, STORAGES
 
 ALL_COMPRESSIONS = sorted({c for cs in COMPRESSIONS.values() for c in cs})
 
@@ -38,12 +39,16 @@ def main() -> None:
               help="Chunk compression: lz4 or bz2 for ros1, zstd for ros2.")
 @click.option("--storage", type=click.Choice(STORAGES), default=None,
               help="ROS2 storage plugin (default sqlite3).")
+@click.option("--lidar-format", type=click.Choice(LIDAR_FORMATS), default=None,
+              help="LiDAR sweeps as sensor_msgs/PointCloud2 on /velodyne_points (default) or "
+                   "as raw HDL-64E packets (velodyne_msgs/VelodyneScan) on /velodyne_packets.")
 @config_option("[terrain], [road], [lidar], ... sections")
 @overwrite_option("an existing bag and truth folder")
 @quiet_option
 def simulate(out: Path, seed: int | None, scenario: str | None, duration: float | None,
              fmt: str | None, scan_rate: float | None, compression: str | None,
-             storage: str | None, config_file: Path | None, overwrite: bool, quiet: bool) -> None:
+             storage: str | None, lidar_format: str | None, config_file: Path | None,
+             overwrite: bool, quiet: bool) -> None:
     """Simulate an off-road drive: a bag with HDL-64E clouds, GNSS, IMU, and ground truth."""
     from offroad_data.sim.config import load_config, with_options
     from offroad_data.sim.simulate import simulate as run
@@ -51,7 +56,8 @@ def simulate(out: Path, seed: int | None, scenario: str | None, duration: float 
     try:
         config = with_options(load_config(config_file), seed=seed, scenario=scenario,
                               duration=duration, scan_rate=scan_rate, format=fmt,
-                              storage=storage, compression=compression)
+                              storage=storage, compression=compression,
+                              lidar_format=lidar_format)
         summary = run(config, out, overwrite=overwrite, progress=not quiet)
     except OffroadDataError as err:
         fail(err)
@@ -63,88 +69,152 @@ def simulate(out: Path, seed: int | None, scenario: str | None, duration: float 
     click.echo(f"ground truth in {summary.truth}")
 
 
-def _datum(value: str | None) -> tuple[float, float, float] | None:
+def _datum(ctx: click.Context, param: click.Parameter, value: str | None
+           ) -> tuple[float, float, float] | None:
+    """``--datum LAT,LON,ALT``: degrees and metres, checked."""
     if value is None:
         return None
     try:
         lat, lon, alt = (float(v) for v in value.split(","))
     except ValueError as err:
         raise click.BadParameter(f"expected LAT,LON,ALT in degrees and metres, got {value!r}",
-                                 param_hint="--datum") from err
+                                 ctx, param) from err
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180 and abs(alt) < 1e5):
+        raise click.BadParameter(f"latitude must be in [-90, 90], longitude in [-180, 180] "
+                                 f"degrees and the altitude finite metres, got {value!r}",
+                                 ctx, param)
     return lat, lon, alt
 
 
-@main.command("map")
-@click.option("--bag", "bags", required=True, multiple=True, type=click.Path(path_type=Path),
-              help="A ROS1 .bag (repeat for the parts of a split bag) or a ROS2 bag folder.")
-@click.option("--out", required=True, type=click.Path(path_type=Path), help="Output folder.")
-@click.option("--lidar-topic", default=None, help="PointCloud2 topic (default: the only one).")
-@click.option("--gnss-topic", default=None, help="NavSatFix topic.")
-@click.option("--imu-topic", default=None, help="Imu topic (orientation).")
-@click.option("--odom-topic", default=None, help="nav_msgs/Odometry topic (another pose source).")
-@click.option("--calib", type=click.Path(path_type=Path), default=None,
-              help="TOML file of extrinsics; overrides /tf_static.")
-@click.option("--datum", default=None, help="LAT,LON,ALT of the world origin (default: first fix).")
-@click.option("--no-register", is_flag=True, help="Keep the GNSS/IMU poses (no ICP).")
-@click.option("--no-deskew", is_flag=True, help="Use the clouds as they are (no motion correction).")
-@overwrite_option("an existing output folder")
-@quiet_option
-def map_command(bags: tuple[Path, ...], out: Path, lidar_topic: str | None,
-                gnss_topic: str | None, imu_topic: str | None, odom_topic: str | None,
-                calib: Path | None, datum: str | None, no_register: bool, no_deskew: bool,
-                overwrite: bool, quiet: bool) -> None:
-    """Registered poses (TUM) and a height map from a bag."""
-    from offroad_data.mapping.chain import MapConfig, map_bags
+def _map_options(f):
+    """The mapping stage's options, shared by ``map``, ``build`` and ``inspect BAG --png``;
+    the command gets them as one ``map_options`` dict of ``MapConfig`` fields (None where
+    not given) and ``no_register``."""
+    options = [
+        click.option("--lidar-topic", default=None,
+                     help="PointCloud2 topic (default: the only one)."),
+        click.option("--gnss-topic", default=None, help="NavSatFix topic."),
+        click.option("--imu-topic", default=None, help="Imu topic (orientation)."),
+        click.option("--odom-topic", default=None,
+                     help="nav_msgs/Odometry topic (another pose source)."),
+        click.option("--calib", type=click.Path(path_type=Path), default=None,
+                     help="TOML file of extrinsics; overrides /tf_static."),
+        click.option("--lidar-calib", type=click.Path(path_type=Path), default=None,
+                     help="Per-laser calibration YAML of the Velodyne (for raw packets)."),
+        click.option("--datum", default=None, callback=_datum,
+                     help="LAT,LON,ALT of the world origin (default: first fix)."),
+        click.option("--no-register", is_flag=True, help="Keep the GNSS/IMU poses (no ICP)."),
+        click.option("--no-deskew", is_flag=True,
+                     help="Use the clouds as they are (no motion correction)."),
+    ]
+    names = ("lidar_topic", "gnss_topic", "imu_topic", "odom_topic", "calib", "lidar_calib",
+             "datum", "no_deskew")
+
+    @functools.wraps(f)
+    def collect(**kwargs):
+        got = {k: kwargs.pop(k) for k in names}
+        for key in ("calib", "lidar_calib"):
+            got[key] = str(got[key]) if got[key] is not None else None
+        got["deskew"] = False if got.pop("no_deskew") else None
+        return f(map_options=got, **kwargs)
+
+    for option in reversed(options):
+        collect = option(collect)
+    return collect
+
+
+def _map_config(map_options: dict, no_register: bool):
+    """``MapConfig`` of the defaults and the mapping options given."""
+    from dataclasses import replace
+
+    from offroad_data.mapping.chain import MapConfig
     from offroad_data.mapping.register import RegisterConfig
 
-    config = MapConfig(lidar_topic=lidar_topic, gnss_topic=gnss_topic, imu_topic=imu_topic,
-                       odom_topic=odom_topic, calib=str(calib) if calib else None,
-                       datum=_datum(datum), deskew=not no_deskew,
-                       register=RegisterConfig(enabled=not no_register))
+    given = {k: v for k, v in map_options.items() if v is not None}
+    return replace(MapConfig(register=RegisterConfig(enabled=not no_register)), **given)
+
+
+@main.command("map")
+@click.option("--bag", "bags", multiple=True, type=click.Path(path_type=Path),
+              help="A ROS1 .bag (repeat for the parts of a split bag) or a ROS2 bag folder.")
+@click.option("--kitti", type=click.Path(path_type=Path), default=None,
+              help="A KITTI raw drive folder (YYYY_MM_DD_drive_NNNN_sync or _extract) instead "
+                   "of a bag; --calib names its calib_imu_to_velo.txt (default: the date "
+                   "folder's).")
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="Output folder.")
+@_map_options
+@overwrite_option("an existing output folder")
+@quiet_option
+def map_command(bags: tuple[Path, ...], kitti: Path | None, out: Path, map_options: dict,
+                no_register: bool, overwrite: bool, quiet: bool) -> None:
+    """Registered poses (TUM) and a height map from a bag or a KITTI raw drive."""
+    from offroad_data.mapping.chain import map_bags
+
+    if bool(bags) == (kitti is not None):
+        fail(OffroadDataError("give the bag (--bag) or a KITTI raw drive (--kitti), one of "
+                              "them"))
     try:
-        result = map_bags(list(bags), out, config, overwrite=overwrite, progress=not quiet)
+        config = _map_config(map_options, no_register)
+        if kitti is not None:
+            from offroad_data.ingest.kitti import open_drive
+
+            inputs = open_drive(kitti, config.calib)
+        else:
+            inputs = list(bags)
+        result = map_bags(inputs, out, config, overwrite=overwrite, progress=not quiet)
     except OffroadDataError as err:
         fail(err)
     recs = result.records
     used = sum(r.used_icp for r in recs)
+    what = "KITTI drive" if kitti is not None else "bag"
     click.echo(f"mapped {len(recs)} scans ({used} refined by ICP) of {result.bag_seconds:.1f} s "
-               f"of bag into {out}: {result.heightmap.chunks} map chunks")
+               f"of {what} into {out}: {result.heightmap.chunks} map chunks")
     for line in result.report.lines():
         click.echo(f"  skipped or fixed: {line}")
 
 
 @main.command()
-@click.option("--bag", "bags", required=True, multiple=True, type=click.Path(path_type=Path),
+@click.option("--bag", "bags", multiple=True, type=click.Path(path_type=Path),
               help="A ROS1 .bag or a ROS2 bag folder; repeat for several drives.")
+@click.option("--kitti", "drives", multiple=True, type=click.Path(path_type=Path),
+              help="A KITTI raw drive folder (YYYY_MM_DD_drive_NNNN_sync or _extract); repeat "
+                   "for several drives.")
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="Dataset folder.")
 @click.option("--map", "map_mode", type=click.Choice(MAP_MODES), default=None,
               help="Window content as seen on entering (online, the default) or from the whole "
                    "drive.")
 @click.option("--spacing", type=click.FloatRange(min=0.5), default=None,
               help="Metres of travel between windows (default 5).")
-@config_option("a [build] section (see docs/dataset.md)")
-@click.option("--no-register", is_flag=True, help="Keep the GNSS/IMU poses (no ICP).")
+@config_option("[build], [build.map], [build.detector], [build.scenes.windows] ... sections "
+               "(see docs/dataset.md); the options override it")
+@_map_options
 @click.option("--jobs", type=click.IntRange(min=1), default=1,
               help="Bags mapped at once, in separate processes.")
 @overwrite_option("an existing dataset")
 @quiet_option
-def build(bags: tuple[Path, ...], out: Path, map_mode: str | None, spacing: float | None,
-          config_file: Path | None, no_register: bool, jobs: int, overwrite: bool,
-          quiet: bool) -> None:
+def build(bags: tuple[Path, ...], drives: tuple[Path, ...], out: Path, map_mode: str | None,
+          spacing: float | None, config_file: Path | None, map_options: dict,
+          no_register: bool, jobs: int, overwrite: bool, quiet: bool) -> None:
     """Scene windows with the expert's demonstrations, as Parquet shards."""
     from offroad_data.dataset.build import build_dataset, load_build_config
     from offroad_data.ingest.bags import expand_bags
 
+    if not bags and not drives:
+        fail(OffroadDataError("give at least one bag (--bag) or KITTI raw drive (--kitti)"))
     try:
         cfg = load_build_config(config_file, map_mode=map_mode, spacing=spacing,
-                                register=False if no_register else None)
+                                register=False if no_register else None,
+                                map_options=map_options)
         summary = build_dataset(expand_bags(bags), out, cfg, overwrite=overwrite,
-                                progress=not quiet, jobs=jobs)
+                                progress=not quiet, jobs=jobs,
+                                kitti=expand_bags(drives, "--kitti"))
     except OffroadDataError as err:
         fail(err)
     tags = ", ".join(f"{k} {v}" for k, v in sorted(summary.by_tag.items())) or "none"
-    click.echo(f"wrote {summary.scenes} scenes from {len(summary.bags)} bag(s) to {out} "
-               f"(tags: {tags})")
+    inputs = " and ".join(f"{n} {what}" for n, what in
+                          ((len(summary.bags), "bag(s)"), (len(summary.drives), "KITTI drive(s)"))
+                          if n) or "0 bag(s)"
+    click.echo(f"wrote {summary.scenes} scenes from {inputs} to {out} (tags: {tags})")
     for why, n in sorted(summary.skipped.items()):
         click.echo(f"  windows skipped, {why}: {n}")
     for bag, counts in summary.ingest.items():
@@ -267,21 +337,31 @@ def _summary(make, fmt, as_json: bool) -> None:
 @click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
 @click.option("--png", type=click.Path(path_type=Path), default=None,
-              help="Also draw the drive (ground truth and LiDAR points) to this PNG.")
+              help="With a bag: also map it and draw its LiDAR height map (beside the ground "
+                   "truth where the bag has it) to this PNG; the mapping options below apply.")
 @click.option("--scene", "scene_id", default=None,
               help="With datasets: one scene's demonstrations of every behaviour in them.")
 @click.option("--separability", is_flag=True,
               help="With a dataset with truth labels: each channel's AUC of pit against road "
                    "cells (and positive obstacles against road).")
+@_map_options
+@quiet_option
 def inspect(paths: tuple[Path, ...], as_json: bool, png: Path | None,
-            scene_id: str | None, separability: bool) -> None:
-    """Summarise a dataset folder, or a bag: topics, rates, point-cloud layout, ground truth.
+            scene_id: str | None, separability: bool, map_options: dict, no_register: bool,
+            quiet: bool) -> None:
+    """Summarise a dataset folder, a bag (topics, rates, point-cloud layout, ground truth), or
+    a KITTI raw drive (scans, OXTS records, rates, duration, calibration).
 
     With --scene (and one or more datasets, say shards/ and its synth outputs): that scene's
-    demonstrations side by side, one line per behaviour.
+    demonstrations side by side, one line per behaviour. With a bag and --png: the LiDAR
+    height map the mapping stage makes from the bag's own poses, and the ground truth beside
+    it where the bag has one.
     """
     from offroad_data.ingest.baginfo import bag_info, format_bag_info
 
+    if png is None and (no_register or any(v is not None for v in map_options.values())):
+        fail(OffroadDataError("the mapping options (--lidar-topic, --calib, ...) apply to "
+                              "inspect BAG --png only"))
     if scene_id is not None:
         from offroad_data.dataset.inspect import behaviour_summary, format_behaviour_summary
 
@@ -305,12 +385,20 @@ def inspect(paths: tuple[Path, ...], as_json: bool, png: Path | None,
 
         _summary(lambda: dataset_summary(path), format_dataset_summary, as_json)
         return
+    from offroad_data.ingest.kitti import drive_info, format_drive_info, is_kitti_drive
+
+    if is_kitti_drive(path):
+        if png is not None:
+            fail(OffroadDataError(f"{path}: --png draws bags only; map the KITTI drive with "
+                                  "offroad-data map --kitti"))
+        _summary(lambda: drive_info(path), format_drive_info, as_json)
+        return
     try:
         info = bag_info(path)
         if png is not None:
-            from offroad_data.sim.picture import render_drive
+            from offroad_data.dataset.bagpicture import render_bag
 
-            render_drive(path, png)
+            render_bag(path, png, _map_config(map_options, no_register), progress=not quiet)
     except OffroadDataError as err:
         fail(err)
     if as_json:

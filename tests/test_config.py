@@ -149,6 +149,7 @@ def _study(path):
     (_build, "[build.map.register]\nenabled = 1",
      r"cfg.toml \[build.map.register\]: enabled must be true or false"),
     (_build, '[build.scenes]\nmap_mode = "later"', r"\[build.scenes\]: map_mode must be one of"),
+    (_build, "[build.detector]\ndeph = 0.2", r"cfg.toml \[build.detector\]: unknown key\(s\) deph"),
     (_synth, "[synth]\nturn_cst = 1.0", r"cfg.toml \[synth\]: unknown key\(s\) turn_cst"),
     (_synth, "[synth]\nmargin_m = -1.0", r"cfg.toml \[synth\]: margin_m must not be negative"),
     (_split, "[split]\nstretch = 10.0", r"cfg.toml \[split\]: unknown key\(s\) stretch"),
@@ -186,7 +187,14 @@ def test_the_documented_build_config_loads(tmp_path):
             break  # the indented block ends
         lines.append(line[4:])
     path = _file(tmp_path, "\n".join(lines) + "\n")
+    with pytest.raises(OffroadDataError, match=r"\[build.map\]: calib: extrinsics file .* does "):
+        load_build_config(path)  # the files it names must exist, beside it
+    for name in ("extrinsics.toml", "hdl64e.yaml"):
+        (tmp_path / name).write_text("")
     cfg = load_build_config(path, spacing=7.5)
     assert cfg.scenes.windows.spacing == 7.5  # the option overrides the file
-    assert cfg.map.datum == (39.99, 116.30, 50.0) and cfg.map.calib == "extrinsics.toml"
+    assert cfg.map.datum == (39.99, 116.30, 50.0)
+    assert cfg.map.calib == str(tmp_path / "extrinsics.toml")
+    assert cfg.map.lidar_calib == str(tmp_path / "hdl64e.yaml")
     assert cfg.map.register.enabled and cfg.scenes.map_mode == "online"
+    assert cfg.detector.min_cells == 3 and cfg.detector.ground_window == 4.25

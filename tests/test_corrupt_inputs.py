@@ -133,7 +133,13 @@ def _run_bag(src: Path, tmp_path: Path, earlier: Path, full_for) -> int:
             runs += 1
             assert _digests(bag) == before, f"{cmd} changed its input ({name})"
             if r.exit_code == 1:
-                assert _digests(earlier) == kept, f"{cmd} lost an earlier output ({name})"
+                # Nothing earlier is lost or changed; a build that failed after mapping a bag
+                # may leave that bag's scenes in the resume cache (.build-cache), as designed.
+                after = _digests(earlier)
+                new = {k: v for k, v in after.items() if k not in kept}
+                assert {k: after.get(k) for k in kept} == kept, \
+                    f"{cmd} lost an earlier output ({name})"
+                assert all("/.build-cache/" in k for k in new), f"{cmd} left {sorted(new)}"
             else:  # a damage it read through (a counted skip or a harmless byte): restore
                 kept = _digests(earlier)
         shutil.rmtree(bag.parent)

@@ -178,7 +178,8 @@ def test_bag_without_point_clouds(tmp_path):
     sink.close()
     r = _map(tmp_path, [path])
     assert r.exit_code == 1
-    assert f"{path}: no point cloud topic (sensor_msgs/msg/PointCloud2) in the bag" in r.output
+    assert (f"{path}: no point cloud topic (sensor_msgs/msg/PointCloud2 or "
+            "velodyne_msgs/msg/VelodyneScan) in the bag") in r.output
 
 
 @pytest.mark.parametrize(

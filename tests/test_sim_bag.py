@@ -7,6 +7,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 
 from offroad_data.ingest.rostypes import typestore
+from offroad_data.ingest.velodyne import read_calibration
 from offroad_data.sim.lidar import hdl64e_calibration
 
 TYPES = {
@@ -77,9 +78,18 @@ def test_every_cloud_has_64_rings_and_every_downward_ray_returns(drive):
 
 
 def test_ring_follows_elevation(drive):
+    """Seen from its own laser (about 20 cm above or below the head's centre: the
+    calibration's vert_offset_correction), each ring's points lie at its elevation, and the
+    rings go up with it."""
     _, pts = drive.clouds()[0]
-    elev = np.degrees(np.arctan2(pts["z"], np.hypot(pts["x"], pts["y"])))
+    calib = read_calibration(None)
+    lift = np.empty(64)
+    lift[calib.ring()] = (calib.values("vert_offset_correction")
+                          * np.cos(calib.values("vert_correction")))
+    elev = np.degrees(np.arctan2(pts["z"] - lift[pts["ring"]], np.hypot(pts["x"], pts["y"])))
     med = np.array([np.median(elev[pts["ring"] == r]) for r in range(64)])
+    expect = np.sort(np.degrees(calib.values("vert_correction")))
+    assert np.abs(med - expect).max() < 0.15  # the offsets move near points by a few cm more
     assert (np.diff(med) > 0).all()
     assert -25.5 < med[0] < -24 and 4 < med[-1] < 5.5
 

@@ -215,9 +215,11 @@ def test_sample_bag_regenerates_with_the_same_content(tmp_path):
     _assert_truth_close(tmp_path / "sample.truth", SAMPLE / "sample.truth")
 
 
-def test_sample_holds_a_flat_stretch_and_pits_within_20_mb():
+def test_sample_holds_a_flat_stretch_and_pits_within_22_mb():
+    # 22 MB: the sweeps of the calibrated beams (per-laser offsets, decoder-timed points)
+    # compress less than the earlier centre-ray ones did (21.6 MB now, 18.6 MB before)
     total = sum(p.stat().st_size for p in SAMPLE.rglob("*") if p.is_file())
-    assert total <= 20_000_000
+    assert total <= 22_000_000
     info = json.loads((SAMPLE / "sample.truth" / "truth.json").read_text())
     assert info["summary"]["distance_m"] >= 50
     import pandas as pd

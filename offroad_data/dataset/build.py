@@ -1,15 +1,18 @@
-"""``offroad-data build``: bags -> mapped drives -> scene windows with demonstrations -> shards.
+"""``offroad-data build``: bags (or KITTI raw drives) -> mapped drives -> scene windows with
+demonstrations -> shards.
 
-    for each bag: map it (ingest, poses, deskew, registration, height map), cutting windows
+    for each bag or drive: map it (ingest, poses, deskew, registration, height map), cutting windows
     as the vehicle enters them -> trajectory pieces and their lattice paths -> labels (the
     simulator's ground truth where the bag has it) and tags -> one dataset of Parquet shards
 
 A build that is interrupted leaves no info.json (the folder is not a dataset), or the old
 dataset untouched where it overwrites one, and a cache of the bags it finished; run the same
 command again and it resumes from there. A cache entry is a Parquet file of the bag's scenes
-(the shards' schema) and a JSON file, named by a key over the bag's sha256, the effective
-build config, the labels and the tool version: an entry of another config, another version
-or that does not parse is built again, never read as it stands.
+(the shards' schema) and a JSON file, named by a key over the bag's sha256 (a KITTI drive's:
+``ingest.kitti.drive_digest``, over every file of it that is read), the effective
+build config (every option of every stage), the sha256 of each file it names (extrinsics,
+per-laser calibration), the labels and the tool version: an entry of another config, another
+calibration, another version or that does not parse is built again, never read as it stands.
 """
 
 from __future__ import annotations
@@ -44,9 +47,11 @@ from offroad_data.dataset.shards import (
     write_rows_file,
 )
 from offroad_data.errors import OffroadDataError
+from offroad_data.ingest.kitti import KittiDrive, drive_digest, open_drive
 from offroad_data.lattice import Lattice
-from offroad_data.mapping.chain import MapConfig, build_map
-from offroad_data.mapping.negobs import detect_negative_obstacles
+from offroad_data.mapping.chain import MAP_FILES, MapConfig, build_map, check_map_files
+from offroad_data.mapping.negobs import DetectorConfig, detect_negative_obstacles
+from offroad_data.mapping.sources import BAG_ONLY
 from offroad_data.sim.truthfile import has_truth
 
 # Scenes of each finished bag are kept here (by ``cache_key``) until the dataset is written,
@@ -58,10 +63,12 @@ CACHE_VERSION = 2  # 2: Parquet and JSON (1 was a pickle, never read)
 @dataclass(frozen=True)
 class BuildConfig:
     """The ``[build]`` section: ``[build.map]`` (with ``[build.map.register]`` and
-    ``[build.map.heightmap]``), ``[build.scenes]`` (with ``[build.scenes.windows]``)."""
+    ``[build.map.heightmap]``), ``[build.scenes]`` (with ``[build.scenes.windows]``) and
+    ``[build.detector]`` (the negative-obstacle detector of the ``negative_obstacle`` label)."""
 
     map: MapConfig = field(default_factory=MapConfig)
     scenes: SceneConfig = field(default_factory=SceneConfig)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
     shard_size: int = 64  # scenes per Parquet shard
 
     def __post_init__(self) -> None:
@@ -70,20 +77,41 @@ class BuildConfig:
 
 
 def load_build_config(path: str | Path | None, *, map_mode: str | None = None,
-                      spacing: float | None = None, register: bool | None = None
-                      ) -> BuildConfig:
+                      spacing: float | None = None, register: bool | None = None,
+                      map_options: dict[str, Any] | None = None) -> BuildConfig:
     """Defaults, then the ``[build]`` section of a TOML file, then the command line's
-    ``--map``, ``--spacing`` and ``--no-register`` (None: not given)."""
+    ``--map``, ``--spacing``, ``--no-register`` and ``map_options`` (fields of ``MapConfig``:
+    ``--lidar-topic``, ``--calib``, ``--datum``, ``--no-deskew`` ...); None: not given.
+
+    A relative file name in the TOML file (``calib``, ``lidar_calib``) is relative to the
+    file's folder; on the command line, to the working folder. A file named in the TOML file
+    and not overridden must exist (the error names the file, section and key)."""
     cfg = load_section(path, "build", BuildConfig)
+    given = {k: v for k, v in (map_options or {}).items() if v is not None}
+    map_cfg = cfg.map
+    if path is not None:
+        files = {key: str(Path(path).parent / getattr(map_cfg, key)) for key in MAP_FILES
+                 if getattr(map_cfg, key) is not None and key not in given}
+        map_cfg = replace(map_cfg, **files)
+        check_map_files(replace(map_cfg, **dict.fromkeys(given.keys() & MAP_FILES.keys())),
+                        where=f"{path} [build.map]")
     scenes = cfg.scenes
     if map_mode is not None:
         scenes = replace(scenes, map_mode=map_mode)
     if spacing is not None:
         scenes = replace(scenes, windows=replace(scenes.windows, spacing=spacing))
-    map_cfg = cfg.map
+    map_cfg = replace(map_cfg, **given)
     if register is not None:
         map_cfg = replace(map_cfg, register=replace(map_cfg.register, enabled=register))
     return replace(cfg, map=map_cfg, scenes=scenes)
+
+
+def map_file_digests(cfg: MapConfig) -> dict[str, str]:
+    """sha256 of every file the mapping config names, by key: part of the cache key, so an
+    edited calibration under the same name builds the bags again."""
+    check_map_files(cfg)
+    return {key: sha256_of(Path(getattr(cfg, key))) for key in MAP_FILES
+            if getattr(cfg, key) is not None}
 
 
 @dataclass
@@ -92,7 +120,9 @@ class BuildSummary:
     by_tag: dict[str, int] = field(default_factory=dict)
     skipped: dict[str, int] = field(default_factory=dict)
     bags: list[str] = field(default_factory=list)
-    # per bag: what mapping skipped or fixed (points dropped, fixes skipped), as map prints
+    drives: list[str] = field(default_factory=list)  # KITTI raw drive folders
+    # per bag or drive: what mapping skipped or fixed (points dropped, fixes skipped), as map
+    # prints
     ingest: dict[str, dict[str, int]] = field(default_factory=dict)
 
 
@@ -108,39 +138,71 @@ def sha256_of(path: Path) -> str:
 
 
 def build_dataset(bags: Sequence[str | Path], out: str | Path, config: BuildConfig | None = None,
-                  *, overwrite: bool = False, progress: bool = False,
-                  jobs: int = 1) -> BuildSummary:
-    """Build one dataset from the bags (each a ROS1 .bag file or a ROS2 folder).
+                  *, overwrite: bool = False, progress: bool = False, jobs: int = 1,
+                  kitti: Sequence[str | Path] = ()) -> BuildSummary:
+    """Build one dataset from the bags (each a ROS1 .bag file or a ROS2 folder) and the KITTI
+    raw drives (``kitti``: drive folders), in that order.
 
-    ``jobs`` > 1 maps that many bags at once in separate processes; the dataset is the same.
-    The output folder is locked while the build runs (``atomic.locked``).
+    ``jobs`` > 1 maps that many drives at once in separate processes; the dataset is the
+    same. The output folder is locked while the build runs (``atomic.locked``).
     """
     with locked(out):
         return _build(bags, Path(out), config or BuildConfig(), overwrite=overwrite,
-                      progress=progress, jobs=jobs)
+                      progress=progress, jobs=jobs, kitti=kitti)
+
+
+def open_drives(folders: Sequence[str | Path], cfg: MapConfig, with_bags: bool
+                ) -> list[KittiDrive]:
+    """The KITTI drives checked (layout, stamps, calibration), and the mapping options that
+    cannot apply to them refused: topics without bags, and one ``--calib`` for both kinds
+    (a TOML file of extrinsics for bags, calib_imu_to_velo.txt for a drive)."""
+    if not folders:
+        return []
+    given = [opt for key, opt in BAG_ONLY.items() if getattr(cfg, key) is not None]
+    if given and not with_bags:
+        raise OffroadDataError(f"{', '.join(given)} name bag topics or raw packets; KITTI "
+                               "drives have none")
+    if with_bags and cfg.calib is not None:
+        raise OffroadDataError("--calib is a TOML file of extrinsics for bags and "
+                               "calib_imu_to_velo.txt for KITTI drives: build bags and drives "
+                               "with --calib separately")
+    return [open_drive(f, cfg.calib) for f in folders]
 
 
 def _build(bags: Sequence[str | Path], out: Path, cfg: BuildConfig, *, overwrite: bool,
-           progress: bool, jobs: int) -> BuildSummary:
+           progress: bool, jobs: int, kitti: Sequence[str | Path] = ()) -> BuildSummary:
     lattice = Lattice.kinematic()
     summary = BuildSummary()
-    truth = [has_truth(Path(b)) for b in bags]
+    files = map_file_digests(cfg.map)  # before hashing the bags: a wrong name fails at once
+    drives = open_drives(kitti, cfg.map, with_bags=bool(bags))
+    if not bags and not drives:
+        raise OffroadDataError("no bag or KITTI drive given")
+    # simulator truth never exists for a KITTI drive
+    truth = [has_truth(Path(b)) for b in bags] + [False] * len(drives)
     if any(truth) and not all(truth):
-        raise OffroadDataError("some bags have simulator ground truth and some do not; build "
-                               "them into separate datasets")
+        raise OffroadDataError("some bags have simulator ground truth and some do not (KITTI "
+                               "drives never have it); build them into separate datasets")
     labels = [DETECTED_LABEL] + (list(TRUTH_LABELS) if truth and all(truth) else [])
     check_output(out, overwrite)
     cache = out / CACHE
     seen: dict[str, str] = {}
     sources, todo, keys = [], [], []
-    for bag in map(Path, bags):
-        digest = sha256_of(bag)
+    inputs: list[Path | KittiDrive] = [*map(Path, bags), *drives]
+    for bag in inputs:
+        drive = isinstance(bag, KittiDrive)
+        digest = drive_digest(bag) if drive else sha256_of(bag)
+        name = _input_name(bag)
         if digest in seen:
-            raise OffroadDataError(f"{bag} and {seen[digest]} are the same bag; give it once")
-        seen[digest] = str(bag)
-        sources.append({"bag": str(bag), "sha256": digest})
-        summary.bags.append(str(bag))
-        key = cache_key(digest, cfg, labels)
+            raise OffroadDataError(f"{name} and {seen[digest]} are the same "
+                                   f"{'drive' if drive else 'bag'}; give it once")
+        seen[digest] = name
+        if drive:
+            sources.append({"kitti": name, "sha256": digest, "calib": str(bag.calib)})
+            summary.drives.append(name)
+        else:
+            sources.append({"bag": name, "sha256": digest})
+            summary.bags.append(name)
+        key = cache_key(digest, cfg, labels, files)
         keys.append(key)
         if read_cached(cache, key, labels) is None:  # else: finished by an interrupted build
             todo.append((bag, digest, key))
@@ -159,12 +221,13 @@ def _build(bags: Sequence[str | Path], out: Path, cfg: BuildConfig, *, overwrite
                                                                   progress, k))
     rows: list[SceneRow] = []
     for src, key in zip(sources, keys, strict=True):  # in the order the bags were given
+        name = src.get("bag") or src["kitti"]
         got = read_cached(cache, key, labels)
         if got is None:
-            raise OffroadDataError(f"{cache}: the scenes of {src['bag']} were written but "
+            raise OffroadDataError(f"{cache}: the scenes of {name} were written but "
                                    "cannot be read back (another build in this folder?)")
         bag_rows, bag_skipped, ingest = got
-        summary.ingest[src["bag"]] = ingest
+        summary.ingest[name] = ingest
         rows.extend(bag_rows)
         for why, n in bag_skipped.items():
             summary.skipped[why] = summary.skipped.get(why, 0) + n
@@ -175,13 +238,16 @@ def _build(bags: Sequence[str | Path], out: Path, cfg: BuildConfig, *, overwrite
     if not rows:
         mapped = "; ".join(f"{b}: {w}: {n}" for b, c in summary.ingest.items()
                            for w, n in sorted(c.items()) if n)
-        raise OffroadDataError(f"no scene could be cut from {', '.join(summary.bags)} "
+        raise OffroadDataError(f"no scene could be cut from "
+                               f"{', '.join(summary.bags + summary.drives)} "
                                f"(windows skipped: {summary.skipped or 'none'}; mapping "
                                f"skipped or fixed: {mapped or 'nothing'})")
     write_dataset(out, rows, channels=list(CHANNELS), labels=labels, lattice=lattice,
                   resolution=cfg.scenes.windows.resolution, shard_size=cfg.shard_size,
                   overwrite=True,
                   provenance={"sources": sources, "config": _jsonable(asdict(cfg)),
+                              "map_files": {k: {"path": getattr(cfg.map, k), "sha256": d}
+                                            for k, d in files.items()},
                               "skipped": summary.skipped, "ingest": summary.ingest,
                               "label_source": {name: "detected" if name == DETECTED_LABEL
                                                else "truth" for name in labels}})
@@ -189,11 +255,13 @@ def _build(bags: Sequence[str | Path], out: Path, cfg: BuildConfig, *, overwrite
     return summary
 
 
-def cache_key(digest: str, cfg: BuildConfig, labels: list[str]) -> str:
-    """The resume cache's key of one bag: its sha256, the effective build config, the labels,
-    the tool's version and the cache's format."""
+def cache_key(digest: str, cfg: BuildConfig, labels: list[str],
+              files: dict[str, str] | None = None) -> str:
+    """The resume cache's key of one bag: its sha256, the effective build config, the sha256
+    of the files it names (``map_file_digests``), the labels, the tool's version and the
+    cache's format."""
     doc = {"bag_sha256": digest, "config": _jsonable(asdict(cfg)), "labels": list(labels),
-           "tool": __version__, "cache": CACHE_VERSION}
+           "files": dict(files or {}), "tool": __version__, "cache": CACHE_VERSION}
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
@@ -218,26 +286,35 @@ def read_cached(cache: Path, key: str, labels: list[str]
         return None
 
 
-def _named(bag: Path, call: Any) -> Any:
-    """Run ``call``; an error of the toolkit raised inside says which bag it came from."""
+def _input_name(bag: Path | KittiDrive) -> str:
+    """A bag's file name as given, or a KITTI drive's folder."""
+    return str(bag.folder) if isinstance(bag, KittiDrive) else str(bag)
+
+
+def _named(bag: Path | KittiDrive, call: Any) -> Any:
+    """Run ``call``; an error of the toolkit raised inside says which bag (or drive) it came
+    from."""
+    name = _input_name(bag)
     try:
         return call()
     except OffroadDataError as err:
-        if str(bag) in str(err):
+        if name in str(err):
             raise
-        raise OffroadDataError(f"{bag}: {err}") from err
+        raise OffroadDataError(f"{name}: {err}") from err
 
 
-def build_bag(bag: Path, digest: str, cfg: BuildConfig, labels: list[str], cache: Path,
-              progress: bool, key: str) -> None:
-    """Map one bag, cut and assemble its scenes, and keep them in the build cache."""
+def build_bag(bag: Path | KittiDrive, digest: str, cfg: BuildConfig, labels: list[str],
+              cache: Path, progress: bool, key: str) -> None:
+    """Map one bag (or KITTI drive), cut and assemble its scenes, and keep them in the build
+    cache."""
     lattice = Lattice.kinematic()
     map_cfg = cfg.map
-    datum = truth_datum(bag)
+    kitti = isinstance(bag, KittiDrive)
+    datum = None if kitti else truth_datum(bag)
     if datum is not None and map_cfg.datum is None:
         map_cfg = replace(map_cfg, datum=datum)
     cutter = WindowCutter(cfg.scenes)
-    result = build_map([bag], map_cfg, progress=progress, on_scan=cutter)
+    result = build_map(bag if kitti else [bag], map_cfg, progress=progress, on_scan=cutter)
     skipped: dict[str, int] = {}
 
     def skip(why: str) -> None:
@@ -247,18 +324,19 @@ def build_bag(bag: Path, digest: str, cfg: BuildConfig, labels: list[str], cache
     rmse = np.array([r.rmse for r in result.records], dtype=float)
     stem = bag.name.removesuffix(".bag")
     grids, t_map = result.heightmap.to_grid()
-    detected = (detect_negative_obstacles(grids, t_map, result.dense_trajectory(0.2)[1][:, :2]),
-                t_map)
+    detected = (detect_negative_obstacles(grids, t_map, result.dense_trajectory(0.2)[1][:, :2],
+                                          cfg.detector), t_map)
     truth = ((load_truth_grid(bag), truth_offset(bag, result))
              if TRUTH_LABELS[0] in labels else None)
     rows = [_row(sc, bag, stem, digest, rmse, detected, truth) for sc in scenes]
     write_rows_file(cache / f"{key}.parquet", rows, len(CHANNELS), len(labels))
-    atomic_write(cache / f"{key}.json", json.dumps({"key": key, "bag": str(bag), "sha256": digest,
-                                                   "rows": len(rows), "skipped": skipped,
+    atomic_write(cache / f"{key}.json", json.dumps({"key": key, "bag": _input_name(bag),
+                                                   "sha256": digest, "rows": len(rows),
+                                                   "skipped": skipped,
                                                    "ingest": result.report.counts}) + "\n")
 
 
-def _row(sc: Scene, bag: Path, stem: str, digest: str, rmse: np.ndarray, detected: Any,
+def _row(sc: Scene, bag: Path | KittiDrive, stem: str, digest: str, rmse: np.ndarray, detected: Any,
          truth: Any) -> SceneRow:
     lab = scene_labels(sc.T_world_grid, sc.features.shape[-1], sc.t_enter_ns, detected, truth)
     tags = ["negative-obstacles" if lab[0].any() else "flat-road"]

@@ -12,6 +12,7 @@ from rosbags.highlevel import AnyReader
 from offroad_data.errors import OffroadDataError
 from offroad_data.ingest.bags import BAG_ERRORS, bag_paths, one_line
 from offroad_data.ingest.rostypes import typestore
+from offroad_data.ingest.velodyne import PACKET_SIZE, VELODYNESCAN
 from offroad_data.sim.truthfile import read_truth_info, truth_dir_for
 
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
@@ -64,6 +65,8 @@ def bag_info(path: str | Path, *, scan_points: bool = True) -> BagInfo:
                 )
                 if conn.msgtype == POINTCLOUD2 and scan_points and times:
                     info.points = _cloud_layout(reader, conn)
+                elif conn.msgtype == VELODYNESCAN and scan_points and times:
+                    info.points = _packet_layout(reader, conn)
                 topics.append(info)
             start, end = reader.start_time, reader.end_time
     except BAG_ERRORS as err:
@@ -92,6 +95,29 @@ def _cloud_layout(reader: AnyReader, conn: Any) -> dict[str, Any]:
             "rings": len(rings) if rings else None}
 
 
+def _packet_layout(reader: AnyReader, conn: Any) -> dict[str, Any]:
+    """Packets and returns (distance > 0) per VelodyneScan, and the firing blocks seen."""
+    packets, returns, blocks = [], [], set()
+    for _, _, raw in reader.messages(connections=[conn]):
+        msg = reader.deserialize(raw, conn.msgtype)
+        data = [np.asarray(p.data, np.uint8) for p in msg.packets]
+        data = [d for d in data if d.size == PACKET_SIZE]
+        packets.append(len(msg.packets))
+        if not data:
+            returns.append(0)
+            continue
+        body = np.stack(data)[:, :1200].reshape(-1, 12, 100)
+        ids = body[:, :, 0].astype(np.uint16) | (body[:, :, 1].astype(np.uint16) << 8)
+        blocks.update(int(b) for b in np.unique(ids))
+        dist = body[:, :, 4:].reshape(-1, 12, 32, 3)
+        returns.append(int(np.count_nonzero(dist[..., 0] | dist[..., 1])))
+    names = {0xEEFF: "upper", 0xDDFF: "lower"}
+    return {"packets_min": min(packets), "packets_mean": float(np.mean(packets)),
+            "packets_max": max(packets), "points_min": min(returns),
+            "points_mean": float(np.mean(returns)), "points_max": max(returns),
+            "blocks": [names.get(b, f"0x{b:04X}") for b in sorted(blocks, reverse=True)]}
+
+
 def _truth_summary(path: Path) -> dict[str, Any] | None:
     folder = truth_dir_for(path)
     if not (folder / "truth.json").exists():
@@ -110,7 +136,13 @@ def format_bag_info(info: BagInfo) -> str:
     for t in info.topics:
         rate = f"{t.rate_hz:.2f}" if t.rate_hz is not None else "-"
         lines.append(f"{t.topic:<22}{t.msgtype:<32}{t.count:>7}{rate:>10}")
-        if t.points:
+        if t.points and "packets_min" in t.points:
+            p = t.points
+            lines.append(f"{'':<22}packets/scan min {p['packets_min']} mean "
+                         f"{p['packets_mean']:.0f} max {p['packets_max']}, returns/scan min "
+                         f"{p['points_min']} mean {p['points_mean']:.0f} max {p['points_max']}, "
+                         f"firing blocks {' '.join(p['blocks'])}")
+        elif t.points:
             p = t.points
             lines.append(f"{'':<22}points/scan min {p['points_min']} mean {p['points_mean']:.0f}"
                          f" max {p['points_max']}, rings {p['rings']}, point_step "

@@ -1,9 +1,10 @@
 """Ingest: open ROS1/ROS2 bags, find the sensor topics, read poses sources, stream the scans.
 
-Topics are found by message type (PointCloud2, NavSatFix, Imu, nav_msgs/Odometry, /tf_static)
-and can be named; when several topics fit and none is named, the error lists them. Scans are
-decoded from point_step and the field offsets without a per-point loop, one scan in memory
-at a time; NaN and infinite points are dropped and counted.
+Topics are found by message type (PointCloud2 or raw Velodyne packets, NavSatFix, Imu,
+nav_msgs/Odometry, /tf_static) and can be named; when several topics fit and none is named,
+the error lists them. PointCloud2 scans are decoded from point_step and the field offsets
+without a per-point loop, packets by ingest/velodyne.py; one scan in memory at a time; NaN
+and infinite points are dropped and counted.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from __future__ import annotations
 import glob
 import sqlite3
 import struct
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,12 +29,14 @@ from ruamel.yaml import YAMLError
 from offroad_data.errors import OffroadDataError
 from offroad_data.ingest.pointcloud import cloud_to_array
 from offroad_data.ingest.rostypes import typestore
+from offroad_data.ingest.velodyne import VELODYNESCAN, PacketDecoder
 
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
 NAVSATFIX = "sensor_msgs/msg/NavSatFix"
 IMU = "sensor_msgs/msg/Imu"
 ODOMETRY = "nav_msgs/msg/Odometry"
 TFMESSAGE = "tf2_msgs/msg/TFMessage"
+LIDAR_TYPES = (POINTCLOUD2, VELODYNESCAN)
 
 
 def _zstd_error() -> type[Exception]:
@@ -95,14 +98,15 @@ class IngestReport:
 ROS1_MAGIC = b"#ROSBAG V2.0\n"
 
 
-def expand_bags(paths: Sequence[str | Path]) -> list[Path]:
-    """The bags named, with quoted globs (``'runs/*.bag'``) expanded in name order."""
+def expand_bags(paths: Sequence[str | Path], option: str = "--bag") -> list[Path]:
+    """The bags (or, for ``--kitti``, drive folders) named, with quoted globs
+    (``'runs/*.bag'``) expanded in name order."""
     out: list[Path] = []
     for p in map(Path, paths):
         if any(ch in str(p) for ch in "*?[") and not p.exists():
             hits = sorted(glob.glob(str(p)))
             if not hits:
-                raise OffroadDataError(f"--bag {p}: no bag matches")
+                raise OffroadDataError(f"{option} {p}: no {option.strip('-')} matches")
             out += [Path(h) for h in hits]
         else:
             out.append(p)
@@ -189,7 +193,7 @@ def find_topics(reader: AnyReader, *, lidar: str | None = None, gnss: str | None
     """Choose the topics by type (or by the names given) and check a pose source exists."""
     bag = ", ".join(str(p) for p in reader.paths)
     t = Topics(
-        lidar=_pick(reader, "point cloud", (POINTCLOUD2,), lidar, "--lidar-topic", True, bag),
+        lidar=_pick(reader, "point cloud", LIDAR_TYPES, lidar, "--lidar-topic", True, bag),
         gnss=_pick(reader, "GNSS", (NAVSATFIX,), gnss, "--gnss-topic", False, bag),
         imu=_pick(reader, "IMU", (IMU,), imu, "--imu-topic", False, bag),
         odom=_pick(reader, "odometry", (ODOMETRY,), odom, "--odom-topic", False, bag),
@@ -261,6 +265,16 @@ def read_tf_static(msgs: Iterable[Any]) -> dict[str, tuple[str, np.ndarray, np.n
 # Per-point time fields seen in common drivers: name -> (scale to seconds).
 _TIME_FIELDS = (("time", 1.0), ("t", 1e-9), ("timestamp", 1.0), ("time_stamp", 1.0),
                 ("offset_time", 1e-9))
+
+
+def scan_decoder(reader: AnyReader, topic: str, lidar_calib: str | Path | None = None
+                 ) -> Callable[[Any, int, str], Scan]:
+    """The decoder of the LiDAR topic's messages: PointCloud2, or raw Velodyne packets with
+    the per-laser calibration ``lidar_calib`` (default: the shipped HDL-64E S2)."""
+    msgtype = next(c.msgtype for c in reader.connections if c.topic == topic)
+    if msgtype == VELODYNESCAN:
+        return PacketDecoder(lidar_calib).decode
+    return decode_scan
 
 
 def decode_scan(msg: Any, index: int, topic: str) -> Scan:

@@ -47,8 +47,18 @@ BASE = "base_link"
 Edges = dict[str, tuple[str, np.ndarray, np.ndarray]]
 
 
-@cache
 def _read_calib(path: str) -> tuple[tuple[str, str, tuple, tuple], ...]:
+    """The extrinsics file, read again whenever it changed (its size or mtime)."""
+    try:
+        st = Path(path).stat()
+    except FileNotFoundError as err:
+        raise OffroadDataError(f"calibration file {path} does not exist") from err
+    return _read_calib_version(path, st.st_mtime_ns, st.st_size)
+
+
+@cache
+def _read_calib_version(path: str, mtime_ns: int, size: int  # noqa: ARG001 - cache key
+                        ) -> tuple[tuple[str, str, tuple, tuple], ...]:
     try:
         data = tomllib.loads(Path(path).read_text())
     except FileNotFoundError as err:

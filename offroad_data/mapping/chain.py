@@ -1,7 +1,8 @@
-"""From a bag to registered poses and a height map: the first half of ``offroad-data build``.
+"""From a drive to registered poses and a height map: the first half of ``offroad-data build``.
 
-    ingest -> poses (GNSS/IMU) -> deskew each sweep -> register (ICP, GNSS-anchored)
-           -> accumulate the height map
+    drive source (a ROS bag, or a KITTI raw drive: mapping/sources.py)
+        -> poses (GNSS/IMU, odometry or OXTS) -> deskew each sweep
+        -> register (ICP, GNSS-anchored) -> accumulate the height map
 
 One scan is in memory at a time. ``build_map`` calls ``on_scan(record, heightmap)`` after each
 scan, so a caller can read the map as it was at that moment (windows "as seen on entering").
@@ -11,7 +12,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -24,27 +25,12 @@ from tqdm import tqdm
 from offroad_data import __version__
 from offroad_data.atomic import locked, staged
 from offroad_data.errors import OffroadDataError
-from offroad_data.ingest.bags import (
-    IngestReport,
-    decode_scan,
-    find_topics,
-    messages,
-    messages_of,
-    open_bag,
-    read_tf_static,
-)
-from offroad_data.ingest.extrinsics import Extrinsic, resolve_extrinsic
+from offroad_data.ingest.bags import IngestReport
 from offroad_data.mapping.deskew import azimuth_times, deskew
 from offroad_data.mapping.heightmap import HeightMap, HeightMapConfig
-from offroad_data.mapping.poses import (
-    Datum,
-    PoseStream,
-    format_tum,
-    read_gnss,
-    read_imu,
-    read_odometry,
-)
+from offroad_data.mapping.poses import Datum, PoseStream, format_tum
 from offroad_data.mapping.register import RegisterConfig, Registrar
+from offroad_data.mapping.sources import DriveSource, MapInput, input_names, open_source
 
 MAP_FORMAT = "offroad-map"
 MAP_VERSION = 1
@@ -58,7 +44,11 @@ class MapConfig:
     gnss_topic: str | None = None
     imu_topic: str | None = None
     odom_topic: str | None = None
-    calib: str | None = None  # TOML file of extrinsics, overriding /tf_static
+    # TOML file of extrinsics, overriding /tf_static; for a KITTI drive, its
+    # calib_imu_to_velo.txt (default: the one in the drive's date folder)
+    calib: str | None = None
+    # per-laser calibration (YAML, as the ROS Velodyne driver's) for raw Velodyne packets
+    lidar_calib: str | None = None
     datum: tuple[float, float, float] | None = None  # lat, lon, alt; default: first fix kept
     deskew: bool = True
     sweep_s: float = 0.1  # sweep period assumed for clouds without a time field
@@ -71,6 +61,28 @@ class MapConfig:
     def __post_init__(self) -> None:
         if not 0.0 <= self.max_lost_share <= 1.0:
             raise OffroadDataError(f"max_lost_share must be in [0, 1], got {self.max_lost_share}")
+        if self.sweep_s <= 0.0:
+            raise OffroadDataError(f"sweep_s must be > 0, got {self.sweep_s}")
+        if self.datum is not None:
+            lat, lon, _ = self.datum
+            if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+                raise OffroadDataError(f"datum must be latitude in [-90, 90] and longitude in "
+                                       f"[-180, 180] degrees, then altitude; got {self.datum}")
+
+
+# The files a mapping config may name: key -> what the file is (for errors).
+MAP_FILES = {"calib": "extrinsics file", "lidar_calib": "per-laser calibration file"}
+
+
+def check_map_files(cfg: MapConfig, where: str | None = None) -> None:
+    """Every file ``cfg`` names exists; the error names the key in ``where`` (a config file and
+    its section) or, without it, the command-line option."""
+    for key, what in MAP_FILES.items():
+        path = getattr(cfg, key)
+        if path is not None and not Path(path).is_file():
+            at = f"{where}: {key}" if where else f"--{key.replace('_', '-')}"
+            why = "is not a file" if Path(path).exists() else "does not exist"
+            raise OffroadDataError(f"{at}: {what} {path} {why}")
 
 
 @dataclass(frozen=True)
@@ -94,7 +106,7 @@ class MapResult:
     topics: dict[str, Any]
     report: IngestReport
     timings: dict[str, float]
-    bag_seconds: float
+    bag_seconds: float  # the recording's length (bag, or KITTI drive)
     stream: PoseStream | None = None
 
     def dense_trajectory(self, step_s: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
@@ -113,110 +125,96 @@ class MapResult:
         return t, p + corr
 
 
-def build_map(bags: Sequence[str | Path], config: MapConfig | None = None, *,
-              progress: bool = False,
+def build_map(inputs: MapInput, config: MapConfig | None = None, *, progress: bool = False,
               on_scan: Callable[[ScanRecord, HeightMap], None] | None = None) -> MapResult:
-    """Run ingest, poses, deskew, registration and accumulation over the bag(s). An error
-    of bad input names the bag(s)."""
+    """Run ingest, poses, deskew, registration and accumulation over a drive: the file(s) of
+    a ROS bag, or a KITTI raw drive (``ingest.kitti.open_drive``). An error of bad input
+    names the bag(s) or the drive's folder; a file the config names that does not exist,
+    the option."""
+    cfg = config or MapConfig()
+    check_map_files(cfg)
+    report = IngestReport()
+    t0 = time.perf_counter()
     try:
-        return _build_map(bags, config, progress=progress, on_scan=on_scan)
+        with open_source(inputs, cfg, report) as source:
+            opened_s = time.perf_counter() - t0
+            return _run_chain(source, cfg, report, opened_s=opened_s, progress=progress,
+                              on_scan=on_scan)
     except OffroadDataError as err:
-        names = [str(b) for b in bags]
+        names = input_names(inputs)
         if any(n in str(err) for n in names):
             raise
         raise OffroadDataError(f"{', '.join(names)}: {err}") from err
 
 
-def _build_map(bags: Sequence[str | Path], config: MapConfig | None, *, progress: bool,
-               on_scan: Callable[[ScanRecord, HeightMap], None] | None) -> MapResult:
-    cfg = config or MapConfig()
-    report = IngestReport()
+def _run_chain(source: DriveSource, cfg: MapConfig, report: IngestReport, *, opened_s: float,
+               progress: bool, on_scan: Callable[[ScanRecord, HeightMap], None] | None
+               ) -> MapResult:
+    """The stage chain over one drive source (opened, poses read, in ``opened_s``)."""
     timings = dict.fromkeys(("decode", "poses", "deskew", "registration", "accumulation"), 0.0)
-    t0 = time.perf_counter()
-    with open_bag(bags) as reader:
-        topics = find_topics(reader, lidar=cfg.lidar_topic, gnss=cfg.gnss_topic,
-                             imu=cfg.imu_topic, odom=cfg.odom_topic)
-        side = read_side_topics(reader, topics)
-        tf = read_tf_static(side[topics.tf_static]) if topics.tf_static else {}
-        frames = {"lidar": _first_frame(reader, topics.lidar),
-                  "gnss": side[topics.gnss][0][2].header.frame_id if topics.gnss else None,
-                  "imu": side[topics.imu][0][2].header.frame_id if topics.imu else None}
-        datum = Datum(*cfg.datum) if cfg.datum else None
-        if topics.gnss is not None:
-            positions = read_gnss(side[topics.gnss], topics.gnss, report, datum,
-                                  cfg.max_lost_share)
-            position_frame = resolve_extrinsic(frames["gnss"], tf, cfg.calib, topics.gnss)
-        else:
-            positions, _ = read_odometry(side[topics.odom], topics.odom, report)
-            position_frame = Extrinsic.identity()
-        if topics.imu is not None:
-            orientations = read_imu(side[topics.imu], topics.imu, report)
-            orientation_frame = resolve_extrinsic(frames["imu"], tf, cfg.calib, topics.imu)
-        else:
-            _, orientations = read_odometry(side[topics.odom], topics.odom, report)
-            orientation_frame = Extrinsic.identity()
-        stream = PoseStream(positions, orientations, position_frame=position_frame,
-                            orientation_frame=orientation_frame)
-        lidar = resolve_extrinsic(frames["lidar"], tf, cfg.calib, topics.lidar)
-        base_lidar = lidar.matrix()
-        lidar_base = np.linalg.inv(base_lidar)
-        timings["poses"] += time.perf_counter() - t0
-        registrar = Registrar(cfg.register)
-        heightmap = HeightMap(cfg.heightmap)
-        records: list[ScanRecord] = []
-        total = next(c.msgcount for c in reader.connections if c.topic == topics.lidar)
-        bar = tqdm(total=total, desc="map", unit="scan", disable=not progress, leave=False)
-        last_stamp = None
-        for index, _, msg in messages(reader, topics.lidar):
-            bar.update(1)
-            t = time.perf_counter()
-            scan = decode_scan(msg, index, topics.lidar)
-            timings["decode"] += time.perf_counter() - t
-            if scan.dropped:
-                report.add(f"{topics.lidar}: NaN or infinite points, dropped", scan.dropped)
-            scan = _plausible(scan, topics.lidar, report)
-            if len(scan.xyz) == 0:
-                report.add(f"{topics.lidar}: empty clouds, skipped")
-                continue
-            if last_stamp is not None and scan.stamp_ns <= last_stamp:
-                report.add(f"{topics.lidar}: clouds whose stamp goes back in time, skipped")
-                continue
-            if not stream.covers(scan.stamp_ns):
-                report.add(f"{topics.lidar}: clouds outside the GNSS/IMU time span, skipped")
-                continue
-            last_stamp = scan.stamp_ns
-            t = time.perf_counter()
-            xyz = scan.xyz
-            if cfg.deskew:
-                times = scan.time if scan.time is not None else azimuth_times(xyz, cfg.sweep_s)
-                xyz = deskew(xyz, times, stream, scan.stamp_ns, lidar)
-            timings["deskew"] += time.perf_counter() - t
-            t = time.perf_counter()
-            prior = stream.matrix(scan.stamp_ns) @ base_lidar
-            reg = registrar.register(xyz, prior, scan.stamp_ns)
-            timings["registration"] += time.perf_counter() - t
-            t = time.perf_counter()
-            world = xyz @ reg.pose[:3, :3].T + reg.pose[:3, 3]
-            heightmap.add(world, reg.pose[:3, 3], scan.stamp_ns)
-            timings["accumulation"] += time.perf_counter() - t
-            rec = ScanRecord(index, scan.stamp_ns, len(xyz), scan.dropped, reg.fitness, reg.rmse,
-                             reg.used_icp, reg.pose @ lidar_base, prior @ lidar_base)
-            records.append(rec)
-            if on_scan is not None:
-                on_scan(rec, heightmap)
-        bar.close()
-        bag_seconds = (reader.end_time - reader.start_time) * 1e-9
+    timings["poses"] = opened_s
+    name, stream, lidar = source.lidar_name, source.stream, source.lidar
+    base_lidar = lidar.matrix()
+    lidar_base = np.linalg.inv(base_lidar)
+    registrar = Registrar(cfg.register)
+    heightmap = HeightMap(cfg.heightmap)
+    records: list[ScanRecord] = []
+    bar = tqdm(total=source.total, desc="map", unit="scan", disable=not progress, leave=False)
+    last_stamp = None
+    while True:
+        t = time.perf_counter()  # reading and decoding a sweep
+        scan = next(source.scans, None)
+        timings["decode"] += time.perf_counter() - t
+        if scan is None:
+            break
+        bar.update(1)
+        if scan.dropped:
+            report.add(f"{name}: NaN or infinite points, dropped", scan.dropped)
+        scan = _plausible(scan, name, report)
+        if len(scan.xyz) == 0:
+            report.add(f"{name}: empty clouds, skipped")
+            continue
+        if last_stamp is not None and scan.stamp_ns <= last_stamp:
+            report.add(f"{name}: clouds whose stamp goes back in time, skipped")
+            continue
+        if not stream.covers(scan.stamp_ns):
+            report.add(f"{name}: clouds outside the GNSS/IMU time span, skipped")
+            continue
+        last_stamp = scan.stamp_ns
+        # deskew: every point to the sensor pose at the stamp
+        t = time.perf_counter()
+        xyz = scan.xyz
+        if cfg.deskew:
+            times = scan.time if scan.time is not None else azimuth_times(xyz, cfg.sweep_s)
+            xyz = deskew(xyz, times, stream, scan.stamp_ns, lidar)
+        timings["deskew"] += time.perf_counter() - t
+        # register: scan-to-local-map ICP from the GNSS/IMU prior, anchored to it
+        t = time.perf_counter()
+        prior = stream.matrix(scan.stamp_ns) @ base_lidar
+        reg = registrar.register(xyz, prior, scan.stamp_ns)
+        timings["registration"] += time.perf_counter() - t
+        # accumulate: the registered scan into the height map
+        t = time.perf_counter()
+        world = xyz @ reg.pose[:3, :3].T + reg.pose[:3, 3]
+        heightmap.add(world, reg.pose[:3, 3], scan.stamp_ns)
+        timings["accumulation"] += time.perf_counter() - t
+        rec = ScanRecord(scan.index, scan.stamp_ns, len(xyz), scan.dropped, reg.fitness,
+                         reg.rmse, reg.used_icp, reg.pose @ lidar_base, prior @ lidar_base)
+        records.append(rec)
+        if on_scan is not None:
+            on_scan(rec, heightmap)
+    bar.close()
+    total = source.total
     if not records:
-        raise OffroadDataError(f"{topics.lidar}: no cloud could be placed (see the summary: "
+        raise OffroadDataError(f"{name}: no cloud could be placed (see the summary: "
                                f"{'; '.join(report.lines()) or 'none'})")
     if total - len(records) > cfg.max_lost_share * total:
         raise OffroadDataError(
-            f"{topics.lidar}: {total - len(records)} of {total} clouds could not be placed "
+            f"{name}: {total - len(records)} of {total} clouds could not be placed "
             f"(more than {cfg.max_lost_share:.0%}; {'; '.join(report.lines())}): raise "
             "map.max_lost_share to accept a drive this thin")
-    topics_info = {**asdict(topics), "frames": frames}
-    return MapResult(records, heightmap, stream.datum, topics_info, report, timings, bag_seconds,
-                     stream)
+    return MapResult(records, heightmap, stream.datum, source.topics, report, timings,
+                     source.seconds, stream)
 
 
 def _plausible(scan: Any, topic: str, report: IngestReport) -> Any:
@@ -240,24 +238,6 @@ def _plausible(scan: Any, topic: str, report: IngestReport) -> Any:
 
     return replace(scan, xyz=xyz[ok], intensity=pick(scan.intensity), ring=pick(scan.ring),
                    time=pick(scan.time))
-
-
-def read_side_topics(reader: Any, topics: Any) -> dict[str, list]:
-    """All GNSS, IMU, odometry and /tf_static messages, read in one pass over the bag."""
-    names = [t for t in (topics.gnss, topics.imu, topics.odom, topics.tf_static) if t]
-    out: dict[str, list] = {t: [] for t in names}
-    for topic, index, t, msg in messages_of(reader, names):
-        out[topic].append((index, t, msg) if topic != topics.tf_static else msg)
-    for topic in names:
-        if not out[topic] and topic != topics.tf_static:
-            raise OffroadDataError(f"topic {topic} has no messages")
-    return out
-
-
-def _first_frame(reader: Any, topic: str) -> str:
-    for _, _, msg in messages(reader, topic):
-        return msg.header.frame_id
-    raise OffroadDataError(f"topic {topic} has no messages")
 
 
 def _tum_lines(records: list[ScanRecord], attr: str) -> str:
@@ -312,16 +292,17 @@ def write_map(result: MapResult, out: Path, config: MapConfig, *, sources: list[
     return out
 
 
-def map_bags(bags: Sequence[str | Path], out: str | Path, config: MapConfig | None = None, *,
+def map_bags(inputs: MapInput, out: str | Path, config: MapConfig | None = None, *,
              overwrite: bool = False, progress: bool = False) -> MapResult:
-    """``offroad-data map``: map the bag(s) and write the result into ``out``; an output that
-    exists without ``overwrite`` is refused before the (long) mapping starts; ``out`` is
-    locked while the command runs and replaced only when the new map is complete."""
+    """``offroad-data map``: map the bag(s) or the KITTI drive and write the result into
+    ``out``; an output that exists without ``overwrite`` is refused before the (long) mapping
+    starts; ``out`` is locked while the command runs and replaced only when the new map is
+    complete."""
     out = Path(out)
     if out.exists() and not overwrite:
         raise OffroadDataError(f"{out} already exists; pass --overwrite to replace it")
     config = config or MapConfig()
     with locked(out):
-        result = build_map(bags, config, progress=progress)
-        write_map(result, out, config, sources=[str(b) for b in bags], overwrite=overwrite)
+        result = build_map(inputs, config, progress=progress)
+        write_map(result, out, config, sources=input_names(inputs), overwrite=overwrite)
     return result

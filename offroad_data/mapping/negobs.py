@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from offroad_data.errors import OffroadDataError
+
 
 @dataclass(frozen=True)
 class DetectorConfig:
@@ -25,6 +27,17 @@ class DetectorConfig:
     min_points: int = 2  # cells with fewer returns are not trusted
     ground_window: float = 4.25  # metres
     path_distance: float = 6.0  # metres
+
+    def __post_init__(self) -> None:
+        for name in ("depth", "min_depth"):
+            if getattr(self, name) < 0:
+                raise OffroadDataError(f"{name} must not be negative, got {getattr(self, name)}")
+        for name in ("min_cells", "min_points"):
+            if getattr(self, name) < 1:
+                raise OffroadDataError(f"{name} must be at least 1, got {getattr(self, name)}")
+        for name in ("ground_window", "path_distance"):
+            if getattr(self, name) <= 0:
+                raise OffroadDataError(f"{name} must be > 0, got {getattr(self, name)}")
 
 
 def detect_negative_obstacles(grids: dict[str, np.ndarray], T: np.ndarray, path_xy: np.ndarray,

@@ -72,12 +72,24 @@ def read_gnss(msgs: Iterable[tuple[int, int, Any]], topic: str, report: IngestRe
         lat.append(msg.latitude)
         lon.append(msg.longitude)
         alt.append(msg.altitude)
-    if len(t) < 2:
-        raise OffroadDataError(f"{topic}: {len(t)} usable GNSS fix(es); at least 2 are needed")
-    lat_a, lon_a, alt_a = np.array(lat), np.array(lon), np.array(alt)
-    first = datum or Datum(lat[0], lon[0], alt[0])
+    return geodetic_track(np.array(t, dtype=np.int64), np.array(lat), np.array(lon),
+                          np.array(alt), topic, report, datum=datum, received=received,
+                          max_lost_share=max_lost_share)
+
+
+def geodetic_track(t_ns: np.ndarray, lat: np.ndarray, lon: np.ndarray, alt: np.ndarray,
+                   topic: str, report: IngestReport, *, datum: Datum | None, received: int,
+                   max_lost_share: float) -> PositionTrack:
+    """Fixes (time-ordered ns, degrees, metres) in ENU: jumping fixes dropped and counted
+    (``consistent_fixes``), the datum, where not given, the first fix kept; more than
+    ``max_lost_share`` of the ``received`` fixes lost is an error naming ``topic``."""
+    if len(t_ns) < 2:
+        raise OffroadDataError(f"{topic}: {len(t_ns)} usable GNSS fix(es); at least 2 are "
+                               "needed")
+    lat_a, lon_a, alt_a = np.asarray(lat), np.asarray(lon), np.asarray(alt)
+    first = datum or Datum(float(lat_a[0]), float(lon_a[0]), float(alt_a[0]))
     enu = geodetic_to_enu(lat_a, lon_a, alt_a, first.lat, first.lon, first.alt)
-    t_arr = np.array(t, dtype=np.int64)
+    t_arr = np.asarray(t_ns, dtype=np.int64)
     keep = consistent_fixes(t_arr, enu)
     if (~keep).any():
         report.add(f"{topic}: fixes jumping faster than {MAX_SPEED:g} m/s, skipped",
@@ -90,7 +102,7 @@ def read_gnss(msgs: Iterable[tuple[int, int, Any]], topic: str, report: IngestRe
             "trusted (raise map.max_lost_share to accept it)")
     if datum is None:  # the first fix kept, not the first received
         k0 = int(np.flatnonzero(keep)[0])
-        datum = Datum(lat[k0], lon[k0], alt[k0])
+        datum = Datum(float(lat_a[k0]), float(lon_a[k0]), float(alt_a[k0]))
         enu = geodetic_to_enu(lat_a, lon_a, alt_a, datum.lat, datum.lon, datum.alt)
     gaps = np.diff(t_arr[keep]) > GAP_S * 1e9
     if gaps.any():

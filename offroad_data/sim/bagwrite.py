@@ -105,6 +105,17 @@ class BagSink:
             row_step=dtype.itemsize * len(points), data=data, is_dense=True,
         )
 
+    def velodynescan(self, stamp_ns: int, frame_id: str, topic: str,
+                     packets: list[tuple[int, np.ndarray]]) -> Any:
+        """velodyne_msgs/VelodyneScan of (stamp ns, 1206-byte packet) pairs."""
+        t = self.types
+        time_type, packet_type = t["builtin_interfaces/msg/Time"], t["velodyne_msgs/msg/VelodynePacket"]
+        msgs = [packet_type(stamp=time_type(sec=int(ns // 1_000_000_000),
+                                            nanosec=int(ns % 1_000_000_000)), data=data)
+                for ns, data in packets]
+        return t["velodyne_msgs/msg/VelodyneScan"](header=self.header(stamp_ns, frame_id, topic),
+                                                   packets=msgs)
+
     def navsatfix(self, stamp_ns: int, frame_id: str, topic: str, lat: float, lon: float,
                   alt: float, variances: np.ndarray) -> Any:
         t = self.types

@@ -15,11 +15,13 @@ from typing import Any
 
 from offroad_data.config import from_dict, read_toml, to_dict
 from offroad_data.errors import OffroadDataError
+from offroad_data.ingest.velodyne import read_calibration
 
 SCENARIOS = ("flat-road", "negative-obstacles", "mixed")
 FORMATS = ("ros1", "ros2")
 COMPRESSIONS = {"ros1": ("none", "lz4", "bz2"), "ros2": ("none", "zstd")}  # by format
 STORAGES = ("sqlite3", "mcap")  # ROS2 storage plugins
+LIDAR_FORMATS = ("pointcloud2", "packets")
 
 
 @dataclass(frozen=True)
@@ -123,6 +125,11 @@ class LidarConfig:
     mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     frame_id: str = "velodyne"
     topic: str = "/velodyne_points"
+    # "pointcloud2": sensor_msgs/PointCloud2 sweeps on `topic`, as the ROS driver publishes
+    # them; "packets": the same sweeps as raw HDL-64E packets (velodyne_msgs/VelodyneScan)
+    # on `packets_topic`, as a driver records them
+    format: str = "pointcloud2"
+    packets_topic: str = "/velodyne_packets"
 
 
 @dataclass(frozen=True)
@@ -214,9 +221,13 @@ def load_config(path: str | Path | None) -> SimConfig:
 
 
 def with_options(config: SimConfig, **options: Any) -> SimConfig:
-    """The config with command-line options (None: not given) on top; a ROS2 bag asked for
-    without a compression gets zstd where the config's is a ROS1 one."""
+    """The config with command-line options (None: not given) on top (``lidar_format`` sets
+    ``lidar.format``); a ROS2 bag asked for without a compression gets zstd where the
+    config's is a ROS1 one."""
     changes = {k: v for k, v in options.items() if v is not None}
+    lidar_format = changes.pop("lidar_format", None)
+    if lidar_format is not None:
+        changes["lidar"] = dataclasses.replace(config.lidar, format=lidar_format)
     if (changes.get("format") == "ros2" and "compression" not in changes
             and config.compression in ("lz4", "bz2")):
         changes["compression"] = "zstd"
@@ -277,6 +288,14 @@ def _check(c: SimConfig) -> None:
             raise OffroadDataError(f"driver.{name} must be >= 0, got {getattr(d, name)}")
     _positive("lidar", rotation_hz=c.lidar.rotation_hz, azimuth_step_deg=c.lidar.azimuth_step_deg,
               max_range=c.lidar.max_range)
+    if c.lidar.format not in LIDAR_FORMATS:
+        raise OffroadDataError(f"lidar.format must be one of {', '.join(LIDAR_FORMATS)}, got "
+                               f"{c.lidar.format!r}")
+    resolution = read_calibration(None).distance_resolution
+    if c.lidar.distance_resolution != resolution:
+        raise OffroadDataError(f"lidar.distance_resolution must be the calibration's "
+                               f"{resolution} m (a packet's distance unit), got "
+                               f"{c.lidar.distance_resolution}")
     _positive("gnss", rate_hz=c.gnss.rate_hz, bias_time_constant=c.gnss.bias_time_constant)
     _positive("imu", rate_hz=c.imu.rate_hz)
     _positive("truth", resolution=c.truth.resolution)

@@ -1,26 +1,32 @@
-"""Velodyne HDL-64E model: the real per-laser calibration, a spinning sweep, motion distortion.
+"""Velodyne HDL-64E model: the real unit's calibrated beams, a spinning sweep, motion distortion.
 
-The head spins clockwise seen from above (as the real unit does) at ``rotation_hz``; each
-firing column fires all 64 lasers at one instant, and each point keeps that instant as its
-``time`` (seconds after the message stamp, which is the start of the sweep). Rays are cast
-from the sensor pose *at that instant*, so a moving vehicle gives a distorted cloud exactly
-as a real sensor does. Points are written in the sensor frame, as the ROS Velodyne driver
-writes them: fields x, y, z, intensity (float32), ring (uint16, 0 = lowest laser), time
-(float32), packed with point_step 22; rays without a return are left out.
+The head spins clockwise seen from above (as the real unit does) at ``rotation_hz``; the
+rays of a firing column are cast from the sensor pose at its instant, so a moving vehicle
+gives a distorted cloud exactly as a real sensor does. Each point's ``time`` (seconds after
+the message stamp, the start of the sweep) is its laser's firing time in the decoder's
+HDL-64E timing model (lasers fire in groups within 0.05 ms of the column's instant).
+
+The beams are those of the shipped HDL-64E S2 calibration, every correction included
+(sim/beams.py): a sweep is first a grid of raw readings (distance
+counts of 2 mm and intensities, by firing and laser), which become either the points the ROS
+Velodyne driver would publish (fields x, y, z, intensity (float32), ring (uint16, 0 = lowest
+laser), time (float32), packed with point_step 22; rays without a return left out) or the
+sensor's own data packets (sim/packets.py).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cache
-from importlib import resources
 
 import numpy as np
-from ruamel.yaml import YAML
 from scipy.spatial.transform import Rotation
 
+from offroad_data.ingest.velodyne import read_calibration
+from offroad_data.sim.beams import beam_model, decode_grid
 from offroad_data.sim.config import LidarConfig
 from offroad_data.sim.mesh import SceneCache
+from offroad_data.sim.packets import COLUMNS_PER_PACKET, encode_packets
 from offroad_data.sim.world import REFLECTIVITY
 
 POINT_DTYPE = np.dtype(
@@ -31,7 +37,6 @@ POINT_DTYPE = np.dtype(
         "itemsize": 22,
     }
 )
-CALIBRATION_FILE = "64e_s2.1-sztaki.yaml"
 
 
 @dataclass(frozen=True)
@@ -49,15 +54,20 @@ class Calibration:
 
 @cache
 def hdl64e_calibration() -> Calibration:
-    """The shipped HDL-64E S2 calibration (ROS Velodyne driver YAML layout)."""
-    text = resources.files("offroad_data.sim").joinpath("calib").joinpath(CALIBRATION_FILE).read_text()
-    data = YAML(typ="safe").load(text)
-    lasers = sorted(data["lasers"], key=lambda item: item["laser_id"])
-    elevation = np.array([item["vert_correction"] for item in lasers])
-    azimuth = np.array([item["rot_correction"] for item in lasers])
-    ring = np.empty(len(lasers), np.uint16)
-    ring[np.argsort(elevation, kind="stable")] = np.arange(len(lasers))
-    return Calibration(elevation=elevation, azimuth_offset=azimuth, ring=ring)
+    """The shipped HDL-64E S2 calibration's angles (ROS Velodyne driver YAML layout)."""
+    calib = read_calibration(None)
+    return Calibration(elevation=calib.values("vert_correction"),
+                       azimuth_offset=calib.values("rot_correction"), ring=calib.ring())
+
+
+@dataclass(frozen=True)
+class Readings:
+    """One sweep as the sensor measured it, indexed [column, laser id]."""
+
+    start: float  # seconds, the first firing
+    counts: np.ndarray  # (columns, lasers) uint16 distance counts; 0 = no return
+    intensity: np.ndarray  # (columns, lasers) uint8
+    xyz: np.ndarray  # (columns, lasers, 3) the decoder's points (sensor frame, metres)
 
 
 class Hdl64e:
@@ -67,17 +77,22 @@ class Hdl64e:
         self.config = config
         self.calib = hdl64e_calibration()
         self.n_columns = int(round(360.0 / config.azimuth_step_deg))
+        self.beams = beam_model(self.n_columns)
+        if config.distance_resolution != self.beams.calib.distance_resolution:
+            raise ValueError(
+                f"lidar distance_resolution {config.distance_resolution} m is not the "
+                f"calibration's {self.beams.calib.distance_resolution} m")
         self.sweep_time = 1.0 / config.rotation_hz
         k = np.arange(self.n_columns)
         self.column_time = k * (self.sweep_time / self.n_columns)  # seconds after sweep start
-        # Clockwise from straight behind: azimuth (counter-clockwise from +x) decreases.
-        column_az = np.pi - 2 * np.pi * k / self.n_columns
-        az = column_az[:, None] - self.calib.azimuth_offset[None, :]
-        el = np.broadcast_to(self.calib.elevation[None, :], az.shape)
-        # (columns, lasers, 3) unit directions in the sensor frame.
-        self.directions = np.stack(
-            [np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1
-        )
+        # A point's time is its laser's firing time in the decoder's timing model: its
+        # packet's first firing plus the laser's offset in the packet, within 0.05 ms of its
+        # column's instant. Rays are cast from the pose at that instant: the vehicle moves
+        # under 1 mm in 0.05 ms even at 20 m/s.
+        first = (k // COLUMNS_PER_PACKET) * COLUMNS_PER_PACKET
+        self.point_time = (self.column_time[first][:, None]
+                           + self.beams.firing_offset[k % COLUMNS_PER_PACKET])
+        self.directions = self.beams.direction  # (columns, lasers, 3) in the sensor frame
         self.mount_translation = np.asarray(config.mount_xyz, dtype=np.float64)
         self.mount_rotation = Rotation.from_euler("xyz", config.mount_rpy_deg, degrees=True)
         self.rng = np.random.default_rng([seed, 404])
@@ -86,8 +101,9 @@ class Hdl64e:
     def rays_per_sweep(self) -> int:
         return self.n_columns * self.calib.n_lasers
 
-    def sweep(self, scenes: SceneCache, start: float, pose_at) -> np.ndarray:
-        """Points of the sweep starting at ``start`` seconds; ``pose_at(t) -> (p, Rotation)``."""
+    def measure(self, scenes: SceneCache, start: float, pose_at) -> Readings:
+        """The raw readings of the sweep starting at ``start`` seconds, and the points the
+        decoder makes of them; ``pose_at(t) -> (p, Rotation)``."""
         cfg = self.config
         t = start + self.column_time
         base_p, base_r = pose_at(t)
@@ -95,23 +111,55 @@ class Hdl64e:
         sensor_p = base_p + base_r.apply(self.mount_translation)
         scenes.update(sensor_p[self.n_columns // 2, :2])
         n_l = self.calib.n_lasers
-        d_world = np.einsum("cij,clj->cli", sensor_r.as_matrix(), self.directions)
-        origins = np.repeat(sensor_p, n_l, axis=0)
-        hit = scenes.cast(origins, d_world.reshape(-1, 3))
+        rot = sensor_r.as_matrix()
+        d_world = np.einsum("cij,clj->cli", rot, self.directions).reshape(-1, 3)
+        origins = (sensor_p[:, None, :] + np.einsum("cij,clj->cli", rot, self.beams.origin))
+        hit = scenes.cast(origins.reshape(-1, 3), d_world)
         t_hit = hit["t_hit"].astype(np.float64)
-        valid = np.isfinite(t_hit) & (t_hit >= cfg.min_range) & (t_hit <= cfg.max_range)
-        rng_m = t_hit[valid] + self.rng.normal(0.0, cfg.range_noise, valid.sum())
-        if cfg.distance_resolution > 0:
-            rng_m = np.round(rng_m / cfg.distance_resolution) * cfg.distance_resolution
-        dirs = self.directions.reshape(-1, 3)[valid]
-        cos_inc = np.abs(np.sum(hit["normal"][valid] * d_world.reshape(-1, 3)[valid], axis=1))
-        refl = REFLECTIVITY[hit["material"][valid]]
+        ray = np.flatnonzero(np.isfinite(t_hit))
+        rng_m = t_hit[ray] + self.rng.normal(0.0, cfg.range_noise, len(ray))
+        counts = np.round(self.beams.counts(rng_m, ray // n_l, ray % n_l))
+        ok = np.isfinite(counts) & (counts >= 1) & (counts <= 65535)
+        ray, counts = ray[ok], counts[ok].astype(np.uint16)
+        grid = np.zeros(self.n_columns * n_l, np.uint16)
+        grid[ray] = counts
+        # The points are the decoder's for these counts; range limits apply to them.
+        xyz = decode_grid(self.beams.calib, self.beams.rotation,
+                          np.maximum(grid, 1).reshape(self.n_columns, n_l)).reshape(-1, 3)
+        dist = np.linalg.norm(xyz[ray], axis=1)
+        out = (dist < cfg.min_range) | (dist > cfg.max_range)
+        grid[ray[out]] = 0
+        ray = ray[~out]
+        cos_inc = np.abs(np.sum(hit["normal"][ray] * d_world[ray], axis=1))
+        refl = REFLECTIVITY[hit["material"][ray]]
         intensity = 255.0 * refl * (0.35 + 0.65 * cos_inc)
         intensity += self.rng.normal(0.0, cfg.intensity_noise, len(intensity))
-        out = np.empty(int(valid.sum()), POINT_DTYPE)
-        xyz = dirs * rng_m[:, None]
+        inten = np.zeros(self.n_columns * n_l, np.uint8)
+        inten[ray] = np.clip(np.round(intensity), 0, 255)
+        return Readings(start=start, counts=grid.reshape(self.n_columns, n_l),
+                        intensity=inten.reshape(self.n_columns, n_l),
+                        xyz=xyz.reshape(self.n_columns, n_l, 3))
+
+    def points(self, readings: Readings) -> np.ndarray:
+        """The readings as the driver's points (POINT_DTYPE), firing by firing."""
+        col, laser = np.nonzero(readings.counts)
+        xyz = readings.xyz[col, laser]
+        out = np.empty(len(col), POINT_DTYPE)
         out["x"], out["y"], out["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
-        out["intensity"] = np.clip(np.round(intensity), 0, 255)
-        out["ring"] = np.tile(self.calib.ring, self.n_columns)[valid]
-        out["time"] = np.repeat(self.column_time, n_l)[valid]
+        out["intensity"] = readings.intensity[col, laser]
+        out["ring"] = self.calib.ring[laser]
+        out["time"] = self.point_time[col, laser]
         return out
+
+    def packets(self, readings: Readings, t0_ns: int) -> list[tuple[int, np.ndarray]]:
+        """The readings as the sensor's data packets: (stamp ns, 1206 bytes) each, stamped
+        with the time of its first firing; ``t0_ns`` is the bag time of simulated time 0."""
+        first = np.arange(0, self.n_columns, COLUMNS_PER_PACKET)
+        stamps = t0_ns + np.round((readings.start + self.column_time[first]) * 1e9).astype(np.int64)
+        time_us = (stamps // 1000) % 3_600_000_000
+        buf = encode_packets(self.beams.rotation, readings.counts, readings.intensity, time_us)
+        return list(zip(stamps.tolist(), buf, strict=True))
+
+    def sweep(self, scenes: SceneCache, start: float, pose_at) -> np.ndarray:
+        """Points of the sweep starting at ``start`` seconds; ``pose_at(t) -> (p, Rotation)``."""
+        return self.points(self.measure(scenes, start, pose_at))

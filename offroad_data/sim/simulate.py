@@ -20,6 +20,7 @@ from tqdm import tqdm
 from offroad_data import __version__
 from offroad_data.atomic import staged
 from offroad_data.errors import OffroadDataError
+from offroad_data.ingest.velodyne import VELODYNESCAN
 from offroad_data.sim.bagwrite import BagSink
 from offroad_data.sim.config import SimConfig
 from offroad_data.sim.lidar import Hdl64e
@@ -109,7 +110,9 @@ def _simulate_into(config: SimConfig, bag_path: Path, truth_path: Path,
     sink.add_topic(TF_TOPIC, "tf2_msgs/msg/TFMessage", latching=True)
     sink.add_topic(ic.topic, "sensor_msgs/msg/Imu")
     sink.add_topic(gc.topic, "sensor_msgs/msg/NavSatFix")
-    sink.add_topic(lc.topic, "sensor_msgs/msg/PointCloud2")
+    packets = lc.format == "packets"
+    lidar_topic = lc.packets_topic if packets else lc.topic
+    sink.add_topic(lidar_topic, VELODYNESCAN if packets else "sensor_msgs/msg/PointCloud2")
     lidar_quat = lidar.mount_rotation.as_quat()
     identity = np.array([0.0, 0.0, 0.0, 1.0])
     transforms = [
@@ -135,11 +138,19 @@ def _simulate_into(config: SimConfig, bag_path: Path, truth_path: Path,
                     time_ns, gc.frame_id, gc.topic, gnss.lat[k], gnss.lon[k], gnss.alt[k],
                     gnss.covariance_enu))
             else:
-                pts = lidar.sweep(scenes, float(starts[k]), traj.pose_at)
+                readings = lidar.measure(scenes, float(starts[k]), traj.pose_at)
                 stamp = ns(float(starts[k]))
-                sink.write(lc.topic, time_ns, sink.pointcloud2(stamp, lc.frame_id, lc.topic, pts))
-                scans.append((stamp, len(pts)))
-                points += len(pts)
+                if packets:
+                    msg = sink.velodynescan(stamp, lc.frame_id, lidar_topic,
+                                            lidar.packets(readings, t0))
+                    n = int(np.count_nonzero(readings.counts))
+                else:
+                    pts = lidar.points(readings)
+                    msg = sink.pointcloud2(stamp, lc.frame_id, lidar_topic, pts)
+                    n = len(pts)
+                sink.write(lidar_topic, time_ns, msg)
+                scans.append((stamp, n))
+                points += n
                 bar.update(1)
     finally:
         bar.close()
@@ -153,8 +164,8 @@ def _simulate_into(config: SimConfig, bag_path: Path, truth_path: Path,
                        "quat_xyzw": [float(a) for a in q]}
                for parent, child, xyz, q in transforms},
         },
-        "topics": {"lidar": lc.topic, "gnss": gc.topic, "imu": ic.topic, "tf_static": TF_TOPIC},
-        "lidar": {"model": "Velodyne HDL-64E S2", "frame_id": lc.frame_id,
+        "topics": {"lidar": lidar_topic, "gnss": gc.topic, "imu": ic.topic, "tf_static": TF_TOPIC},
+        "lidar": {"model": "Velodyne HDL-64E S2", "frame_id": lc.frame_id, "format": lc.format,
                   "columns": lidar.n_columns,
                   "lasers": lidar.calib.n_lasers, "sweep_s": lidar.sweep_time,
                   "stamp": "start of the sweep; point time = seconds after the stamp"},
