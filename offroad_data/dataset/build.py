@@ -47,6 +47,7 @@ from offroad_data.dataset.shards import (
     write_rows_file,
 )
 from offroad_data.errors import OffroadDataError
+from offroad_data.hashing import hash_file
 from offroad_data.ingest.kitti import KittiDrive, drive_digest, open_drive
 from offroad_data.lattice import Lattice
 from offroad_data.mapping.chain import MAP_FILES, MapConfig, build_map, check_map_files
@@ -131,9 +132,7 @@ def sha256_of(path: Path) -> str:
     h = hashlib.sha256()
     files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
     for f in files:
-        with open(f, "rb") as fh:
-            for block in iter(lambda fh=fh: fh.read(1 << 20), b""):
-                h.update(block)
+        hash_file(h, f)
     return h.hexdigest()
 
 

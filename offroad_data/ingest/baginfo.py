@@ -12,7 +12,7 @@ from rosbags.highlevel import AnyReader
 from offroad_data.errors import OffroadDataError
 from offroad_data.ingest.bags import BAG_ERRORS, bag_paths, one_line
 from offroad_data.ingest.rostypes import typestore
-from offroad_data.ingest.velodyne import PACKET_SIZE, VELODYNESCAN
+from offroad_data.ingest.velodyne import PACKET_SIZE, VELODYNESCAN, block_ids
 from offroad_data.sim.truthfile import read_truth_info, truth_dir_for
 
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
@@ -106,10 +106,9 @@ def _packet_layout(reader: AnyReader, conn: Any) -> dict[str, Any]:
         if not data:
             returns.append(0)
             continue
-        body = np.stack(data)[:, :1200].reshape(-1, 12, 100)
-        ids = body[:, :, 0].astype(np.uint16) | (body[:, :, 1].astype(np.uint16) << 8)
-        blocks.update(int(b) for b in np.unique(ids))
-        dist = body[:, :, 4:].reshape(-1, 12, 32, 3)
+        packets_data = np.stack(data)
+        blocks.update(int(b) for b in np.unique(block_ids(packets_data)))
+        dist = packets_data[:, :1200].reshape(-1, 12, 100)[:, :, 4:].reshape(-1, 12, 32, 3)
         returns.append(int(np.count_nonzero(dist[..., 0] | dist[..., 1])))
     names = {0xEEFF: "upper", 0xDDFF: "lower"}
     return {"packets_min": min(packets), "packets_mean": float(np.mean(packets)),

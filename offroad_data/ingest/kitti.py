@@ -29,6 +29,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from offroad_data.errors import OffroadDataError
+from offroad_data.hashing import hash_file
 from offroad_data.ingest.bags import Scan
 from offroad_data.ingest.extrinsics import Extrinsic
 
@@ -292,9 +293,7 @@ def drive_digest(drive: KittiDrive) -> str:
     for f in drive.files():
         name = f.relative_to(drive.folder) if f.is_relative_to(drive.folder) else f.name
         h.update(f"{name}\0".encode())
-        with open(f, "rb") as fh:
-            for block in iter(lambda fh=fh: fh.read(1 << 20), b""):
-                h.update(block)
+        hash_file(h, f)
     return h.hexdigest()
 
 

@@ -126,6 +126,12 @@ def decoder_config(calib: LaserCalibration) -> Any:
 BLOCK_IDS = (0xEEFF, 0xDDFF)  # upper (lasers 0-31) and lower (32-63) firing blocks
 
 
+def block_ids(packets: np.ndarray) -> np.ndarray:
+    """(n, 12) uint16 firing-block ids of (n, 1206) uint8 data packets (little-endian)."""
+    head = packets[:, :1200].reshape(-1, 12, 100)
+    return head[:, :, 0].astype(np.uint16) | (head[:, :, 1].astype(np.uint16) << 8)
+
+
 def stamp_s(stamp: Any) -> float:
     """A ROS time (sec, nanosec) in seconds."""
     return int(stamp.sec) + int(stamp.nanosec) * 1e-9
@@ -141,11 +147,10 @@ class PacketDecoder:
         self.calib = read_calibration(calib_path)
         self._config = decoder_config(self.calib)
 
-    def _check_blocks(self, ids: np.ndarray, where: str) -> None:
+    def _check_blocks(self, block: np.ndarray, where: str) -> None:
         """Every firing block starts with a block id the calibration has lasers for: the
         decoder itself does not check (a damaged packet, or a 32-laser calibration given
         for 64-laser packets)."""
-        block = ids[..., 0].astype(np.uint16) | (ids[..., 1].astype(np.uint16) << 8)
         bad = ~np.isin(block, BLOCK_IDS)
         if bad.any():
             k, b = (int(v[0]) for v in np.nonzero(bad))
@@ -169,7 +174,7 @@ class PacketDecoder:
                                        f"{PACKET_SIZE} of a Velodyne data packet")
         if raw:
             data = np.stack(raw)
-            self._check_blocks(data[:, :1200].reshape(-1, 12, 100)[:, :, :2], where)
+            self._check_blocks(block_ids(data), where)
         packets = vd.PacketVector([vd.VelodynePacket(stamp_s(packet.stamp), d.tobytes())
                                    for packet, d in zip(msg.packets, raw, strict=True)])
         stamp = stamp_ns(msg)

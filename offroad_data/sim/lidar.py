@@ -77,11 +77,7 @@ class Hdl64e:
         self.config = config
         self.calib = hdl64e_calibration()
         self.n_columns = int(round(360.0 / config.azimuth_step_deg))
-        self.beams = beam_model(self.n_columns)
-        if config.distance_resolution != self.beams.calib.distance_resolution:
-            raise ValueError(
-                f"lidar distance_resolution {config.distance_resolution} m is not the "
-                f"calibration's {self.beams.calib.distance_resolution} m")
+        self.beams = beam_model(self.n_columns)  # distance_resolution: checked by SimConfig
         self.sweep_time = 1.0 / config.rotation_hz
         k = np.arange(self.n_columns)
         self.column_time = k * (self.sweep_time / self.n_columns)  # seconds after sweep start
