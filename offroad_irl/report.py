@@ -19,6 +19,10 @@ PAPER_HD = {"E1": (6.8803, 4.2696), "E2": (7.2213, 4.2000), "E3": (5.1404, 4.669
 PAPER_TIMES = {"RL": (0.2647, 0.7501, 0.3958), "Svf": (0.1635, 1.0671, 0.5161)}  # s
 
 
+# where a missed target's gap is located (the full run's ablations)
+GAPS = ("Where the toolkit's full run misses a target, its ablations locate the gap: "
+        "docs/experiments.md, \"Where the gaps are\", and docs/results/ablations/.")
+
 def stage_timing(work: Path, *, quick: bool = False) -> dict[str, float]:
     """RL and Svf per sample at the paper's setting (100 x 100, 8 x 6, K 150, T 120, batch 5)."""
     import torch
@@ -201,7 +205,7 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
     for what, why in results.get("not_measured", {}).items():
         L.append(f"\nNot measured, {what}: {why}")
     L += ["", "Target: ours at most the paper's figure and at most 0.8 x Wulfmeier's in the same "
-          "run (means over seeds). " + (f"Missed in {', '.join(missed)}." if missed else
+          "run (means over seeds). " + (f"Missed in {', '.join(missed)}. {GAPS}" if missed else
                                         "Met in every experiment."), ""]
     # the shape of the paths: where the distance comes from
     L += ["## Path shape on the test scenes", "",
@@ -263,6 +267,8 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
         checks += [("pit-vs-road AUC of F_avoid-obs at least 0.9", got("E2", "cost_auc") >= 0.9),
                    ("pit-vs-road AUC of F_cross-obs2 at most 0.5", got("E4", "cost_auc") <= 0.5)]
     L += [""] + [f"- {what}: {'met' if ok else 'NOT met'}" for what, ok in checks] + [""]
+    if not all(ok for _, ok in checks):
+        L += [GAPS, ""]
     # Table III
     L += ["## Table III: time per sample of the two stages", "",
           "| stage | Wulfmeier, this CPU | ours, this CPU | paper Wulfmeier | paper ours (CPU) "

@@ -1,0 +1,158 @@
+"""Ablation: how near can a planner with a *known* cost come to the demonstrations?
+
+The study's learned cost functions are judged by the Hausdorff distance between the
+demonstration and paths sampled from their MaxEnt policy (and the planned path, of highest
+reward). This script replaces the learned cost by costs built from the simulator's truth
+and plans with the study's own planners, on the study's test scenes, so that it shows what
+a perfect cost function would reach on each lattice:
+
+- ``true``: the hidden true cost the simulated expert steers by (the ``cost_truth`` label,
+  docs/simulator.md); unknown cells get the largest cost of the scene;
+- ``masks:P``: a cost of the truth masks alone, road 1, off the road 4, positive obstacles
+  50 and negative obstacles P; several P, since the behaviours of E2-E4 price pits
+  differently (F_avoid-obs dear, F_cross-obs2 cheap);
+- ``corridor:P``: what ``offroad-data synth`` plans on with detected labels (as the study's
+  E3 and E4 are made): cost 1 in the band within ``road_half_width_m`` (2.5 m) of the
+  expert's trajectory, 50 outside it and on positive obstacles, P on the detected negative
+  obstacles. The band is the synthesized demonstrations' road, but no input channel shows
+  it: the gap between ``masks`` and ``corridor`` is what knowing it is worth;
+- ``synth:P``: ``corridor:P`` plus 0.05 a cell per metre off the expert's trajectory, the
+  tie-break synth uses (closeness to the road's centre line, which with detected labels is
+  the expert's line) made large enough to matter to these planners.
+
+For each experiment, cost, lattice (the dataset's 8 x 6 kinematic lattice, the baseline's
+8-connected grid) it prints the planned path's mean Hausdorff distance to the demonstration
+and that of paths sampled from the soft-value-iteration policy of the cost times each
+``--scales`` value (the MaxEnt temperature; the learned costs set their own), all in cells.
+E1's figures are on its flat-road test scenes, as the study's are.
+
+    python3 experiments/truth_planner.py results/experiments --out truth_planner.json
+
+Reads the study's datasets; writes only ``--out``. Figures are means over scenes with
+``--samples`` paths a scene from one generator seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from offroad_data.dataset.labels import COST_LABEL, decode_cost  # noqa: E402
+from offroad_data.dataset.shards import read_info, read_rows  # noqa: E402
+from offroad_data.demos.synth import SynthConfig, behaviour_masks  # noqa: E402
+from offroad_data.lattice import Lattice  # noqa: E402
+from offroad_irl.data import load_scenes  # noqa: E402
+from offroad_irl.metrics import hausdorff  # noqa: E402
+from offroad_irl.paths import best_path, sample_paths  # noqa: E402
+from offroad_irl.planning import soft_value_iteration  # noqa: E402
+from offroad_irl.train import start_states  # noqa: E402
+
+# the cost families each experiment is planned with (E1 has no pits; E2's expert steers by
+# the true cost; E3 and E4 are synthesized, crossing some or all of the pits)
+FAMILIES = {"E1": ("true",), "E2": ("true", "masks:4", "corridor:4"),
+            "E3": ("true", "masks:0.25", "masks:1", "corridor:0.25", "corridor:1", "synth:1"),
+            "E4": ("true", "masks:0.05", "masks:0.25", "corridor:0.05", "corridor:0.25",
+                   "synth:0.05")}
+
+
+def corridor_costs(folder: Path, scenes, pit: float, centre: float = 0.0) -> np.ndarray:
+    """(S, H, W) the ``corridor:P`` costs, from the rows' trajectories and detected masks,
+    plus ``centre`` per metre off the expert's trajectory (``synth:P``)."""
+    info = read_info(folder)
+    rows = {r.scene_id: r for r in read_rows(folder) if r.scene_id in set(scenes.ids)}
+    out = np.empty(scenes.labels.shape[:1] + scenes.labels.shape[2:])
+    for k, sid in enumerate(scenes.ids):
+        m = behaviour_masks(rows[sid], scenes.label_names, scenes.resolution, "detected",
+                            SynthConfig(), info["channels"])
+        cost = np.where(m.road & ~m.positive, 1.0, 50.0)
+        out[k] = np.where(m.negative & m.road, pit, cost) + centre * m.centre_offset
+    return out
+
+
+def truth_costs(scenes, family: str, folder: Path) -> np.ndarray:
+    """(S, H, W) positive costs of one family (see the module docstring)."""
+    if family == "true":
+        c = decode_cost(scenes.labels[:, scenes.label_names.index(COST_LABEL)])
+        top = np.nanmax(c.reshape(len(c), -1), 1)[:, None, None]
+        return np.where(np.isfinite(c), c, top)
+    pit = float(family.split(":")[1])
+    if family.startswith(("corridor:", "synth:")):
+        return corridor_costs(folder, scenes, pit, 0.05 if family.startswith("synth:") else 0)
+    road = scenes.label("road_truth")
+    cost = np.where(road, 1.0, 4.0)
+    cost = np.where(scenes.label("positive_obstacle_truth"), 50.0, cost)
+    return np.where(scenes.label("negative_obstacle_truth"), pit, cost)
+
+
+def run(scenes, cost: np.ndarray, lattice: Lattice, scales: list[float], samples: int,
+        batch: int, seed: int) -> dict[str, float]:
+    start = torch.from_numpy(start_states(scenes, lattice))
+    goal = torch.from_numpy(scenes.goal)
+    gen = torch.Generator().manual_seed(seed)
+    planned, sampled = [], {s: [] for s in scales}
+    for k0 in range(0, len(scenes), batch):
+        sl = slice(k0, min(k0 + batch, len(scenes)))
+        c = torch.from_numpy(cost[sl]).float()
+        best = best_path(-c, start[sl], goal[sl], lattice, "length")
+        for j, k in enumerate(range(sl.start, sl.stop)):
+            planned.append(hausdorff(scenes.paths[k], best[j]))
+        for s in scales:
+            _, _, logp = soft_value_iteration(-s * c, goal[sl], lattice, n_iter=150,
+                                              move_reward="length")
+            paths = sample_paths(logp, start[sl], goal[sl], lattice, n=samples,
+                                 max_steps=120, generator=gen)
+            for j, k in enumerate(range(sl.start, sl.stop)):
+                sampled[s].append(float(np.mean([hausdorff(scenes.paths[k], p)
+                                                 for p in paths[j]])))
+    out = {"planned": float(np.mean(planned))}
+    out.update({f"sampled_x{s:g}": float(np.mean(v)) for s, v in sampled.items()})
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("experiments", type=Path, help="the study's experiments/ folder")
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--only", nargs="*", default=["E1", "E2", "E3", "E4"])
+    ap.add_argument("--scales", type=float, nargs="*", default=[10.0, 30.0])
+    ap.add_argument("--samples", type=int, default=30)
+    ap.add_argument("--max-scenes", type=int, default=0, help="0: every test scene")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    result: dict[str, dict] = {}
+    if args.out.exists():
+        result = json.loads(args.out.read_text())
+    for exp in args.only:
+        scenes = load_scenes([args.experiments / exp]).select_split("test")
+        if exp == "E1":
+            scenes = scenes.subset([k for k, t in enumerate(scenes.tags) if "flat-road" in t])
+        if args.max_scenes:
+            rng = np.random.default_rng(args.seed)
+            keep = np.sort(rng.choice(len(scenes), min(args.max_scenes, len(scenes)), False))
+            scenes = scenes.subset(keep)
+        for fam in FAMILIES[exp]:
+            cost = truth_costs(scenes, fam, args.experiments / exp)
+            for name, lat in (("kinematic", scenes.lattice), ("grid", Lattice.holonomic())):
+                key = f"{exp} {fam} {name}"
+                if key in result:
+                    continue
+                t0 = time.perf_counter()
+                fig = run(scenes, cost, lat, args.scales, args.samples, 5, args.seed)
+                fig.update(scenes=len(scenes), seconds=round(time.perf_counter() - t0, 1))
+                result[key] = fig
+                print(key, json.dumps(fig), flush=True)
+                args.out.write_text(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
