@@ -1,6 +1,7 @@
 """``offroad-data``: simulate drives, map and build bags into scene datasets, synthesize and
-split them, inspect and draw bags and datasets. Each command parses its options, calls one
-library function and turns the package's error into ``ERROR: ...`` and exit code 1."""
+split them, inspect and draw bags and datasets, upgrade old datasets (``cli.upgrade``). Each
+command parses its options, calls one library function and turns the package's error into
+``ERROR: ...`` and exit code 1."""
 
 from __future__ import annotations
 
@@ -12,8 +13,9 @@ import click
 from cli.common import config_option, fail, labels_option, overwrite_option, quiet_option
 from cli.mapoptions import map_config as _map_config
 from cli.mapoptions import map_options as _map_options
+from cli.upgrade import upgrade
 from offroad_data import OffroadDataError, __version__
-from offroad_data.choices import MAP_MODES, SYNTH_BEHAVIORS
+from offroad_data.choices import EXECUTORS, MAP_MODES, SYNTH_BEHAVIORS
 from offroad_data.sim.config import COMPRESSIONS, FORMATS, LIDAR_FORMATS, SCENARIOS, STORAGES
 
 ALL_COMPRESSIONS = sorted({c for cs in COMPRESSIONS.values() for c in cs})
@@ -124,13 +126,22 @@ def map_command(bags: tuple[Path, ...], kitti: Path | None, out: Path, map_optio
 @config_option("[build], [build.map], [build.detector], [build.scenes.windows] ... sections "
                "(see docs/dataset.md); the options override it")
 @_map_options
-@click.option("--jobs", type=click.IntRange(min=1), default=1,
-              help="Bags mapped at once, in separate processes.")
+@click.option("--jobs", type=click.IntRange(min=1), default=None,
+              help="Bags mapped at once, in separate processes (default 1); with --executor ray "
+                   "and no --ray-address, the CPUs of the local Ray (default: all cores).")
+@click.option("--executor", type=click.Choice(EXECUTORS), default="local",
+              help="Where the bags are built: on this machine (local), or each bag a Ray task "
+                   "(ray; needs pip install -e \".[ray]\").")
+@click.option("--ray-address", default=None,
+              help="The Ray cluster to run on (auto: the one `ray start` joined this machine "
+                   "to); default: start a local Ray. The bags and --out must be seen at the same "
+                   "path by every worker.")
 @overwrite_option("an existing dataset")
 @quiet_option
 def build(bags: tuple[Path, ...], drives: tuple[Path, ...], out: Path, map_mode: str | None,
           spacing: float | None, config_file: Path | None, map_options: dict,
-          no_register: bool, jobs: int, overwrite: bool, quiet: bool) -> None:
+          no_register: bool, jobs: int | None, executor: str, ray_address: str | None,
+          overwrite: bool, quiet: bool) -> None:
     """Scene windows with the expert's demonstrations, as Parquet shards."""
     from offroad_data.dataset.build import build_dataset, load_build_config
     from offroad_data.ingest.bags import expand_bags
@@ -143,7 +154,8 @@ def build(bags: tuple[Path, ...], drives: tuple[Path, ...], out: Path, map_mode:
                                 map_options=map_options)
         summary = build_dataset(expand_bags(bags), out, cfg, overwrite=overwrite,
                                 progress=not quiet, jobs=jobs,
-                                kitti=expand_bags(drives, "--kitti"))
+                                kitti=expand_bags(drives, "--kitti"), executor=executor,
+                                ray_address=ray_address)
     except OffroadDataError as err:
         fail(err)
     tags = ", ".join(f"{k} {v}" for k, v in sorted(summary.by_tag.items())) or "none"
@@ -344,6 +356,8 @@ def inspect(paths: tuple[Path, ...], as_json: bool, png: Path | None,
         if png is not None:
             click.echo(f"\npicture: {png}")
 
+
+main.add_command(upgrade)
 
 if __name__ == "__main__":
     main()

@@ -16,3 +16,6 @@ LABEL_SOURCES = ("detected", "truth")
 # What a scene's features hold: the map as the vehicle entered the window (an online
 # planner's view), or the map of the whole drive.
 MAP_MODES = ("online", "full")
+# Where build runs its bags: this machine (one process, or --jobs N of them), or Ray tasks
+# (offroad_data.dataset.rayexec).
+EXECUTORS = ("local", "ray")

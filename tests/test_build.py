@@ -13,11 +13,12 @@ from trajectory_metrics import read_tum, truth_at, umeyama
 
 from cli.data import main
 from conftest import REPO
-from offroad_data.dataset.shards import read_scenes
+from offroad_data.dataset.shards import read_scenes, tensor_numpy
 from offroad_data.dataset.windows import grid_to_world, world_to_grid
 from offroad_data.lattice import Lattice
 
 SAMPLE = REPO / "sample_data" / "sample.bag"
+GOLDEN = REPO / "tests" / "golden" / "scenes-v2"
 
 
 @pytest.fixture(scope="session")
@@ -55,7 +56,7 @@ def test_dataset_validates_and_reads_back(dataset):
     df = pd.read_parquet(shard)
     assert {"scene_id", "features", "labels", "T_world_grid", "lattice_path"} <= set(df.columns)
     table = pq.read_table(shard)
-    feats = table.column("features").combine_chunks().to_numpy_ndarray()
+    feats = tensor_numpy(table, "features")
     assert feats.shape[1:] == (len(info["channels"]), 100, 100) and np.isfinite(feats).all()
 
 
@@ -92,7 +93,7 @@ def test_grid_cells_map_to_the_right_world_points(dataset, map_drive, tmp_path_f
     grids = map_drive.grids()
     TT = np.array(map_drive.truth_info()["grid"]["T_world_grid"])
     table = read_scenes(dataset)
-    feats = table.column("features").combine_chunks().to_numpy_ndarray()
+    feats = tensor_numpy(table, "features")
     errs = []
     for k, rec in enumerate(table.select(["T_world_grid", "z_ref"]).to_pylist()):
         T = np.array(rec["T_world_grid"]).reshape(3, 3)
@@ -205,70 +206,44 @@ def test_the_same_bag_twice_is_refused(tmp_path):
 
 def test_golden_dataset_still_reads():
     """A dataset written by an earlier build (tests/golden/make_golden.py) still loads."""
-    from pathlib import Path
-
-    golden = Path(__file__).parent / "golden" / "scenes-v1"
-    r = CliRunner().invoke(main, ["validate", str(golden)])
+    r = CliRunner().invoke(main, ["validate", str(GOLDEN)])
     assert r.exit_code == 0, r.output
-    table = read_scenes(golden)
+    table = read_scenes(GOLDEN)
     assert table.column("scene_id").to_pylist() == ["golden-0000", "golden-0001"]
-    feats = table.column("features").combine_chunks().to_numpy_ndarray()
-    labels = table.column("labels").combine_chunks().to_numpy_ndarray()
+    feats = tensor_numpy(table, "features")
+    labels = tensor_numpy(table, "labels")
+    assert feats.dtype == np.float32 and labels.dtype == np.uint8
     # The pit of scene 0: 0.5 m deep, radius 4 cells around (row 50, col 45), labelled.
     assert feats[0, 0, 50, 45] == pytest.approx(0.01 * 50 - 0.5)
+    assert feats[0, 0, 50, 40] == pytest.approx(0.01 * 50)
     assert labels[0, 0, 50, 45] == 1 and labels[0, 0].sum() == labels[0, 0][46:55, 41:50].sum()
     assert feats[1, 0].max() == 0.0 and labels[1, 0].sum() == 0
-    info = json.loads((golden / "info.json").read_text())
-    assert info["version"] == 1 and info["counts"]["by_tag"] == {"negative-obstacles": 1,
+    info = json.loads((GOLDEN / "info.json").read_text())
+    assert info["version"] == 2 and info["counts"]["by_tag"] == {"negative-obstacles": 1,
                                                                 "flat-road": 1}
 
 
 def test_a_shard_with_other_channels_is_refused(tmp_path):
     import shutil
-    from pathlib import Path
 
-    golden = Path(__file__).parent / "golden" / "scenes-v1"
     copy = tmp_path / "copy"
-    shutil.copytree(golden, copy)
+    shutil.copytree(GOLDEN, copy)
     info = json.loads((copy / "info.json").read_text())
+    n = len(info["channels"])
     info["channels"] = info["channels"][:-1]
     (copy / "info.json").write_text(json.dumps(info))
-    r = CliRunner().invoke(main, ["validate", str(copy)])  # stats.json lists 7 channels
+    r = CliRunner().invoke(main, ["validate", str(copy)])  # stats.json lists n channels
     assert r.exit_code == 1 and "stats.json: its channels" in r.output
     stats = json.loads((copy / "stats.json").read_text())
     stats["channels"].pop(list(stats["channels"])[-1])
     (copy / "stats.json").write_text(json.dumps(stats))
     r = CliRunner().invoke(main, ["validate", str(copy)])  # now the shard's schema differs
-    assert r.exit_code == 1 and "schema differs from the dataset's (6 channels" in r.output
-    info["channels"] = json.loads((golden / "info.json").read_text())["channels"]
+    assert r.exit_code == 1 and f"schema differs from the dataset's ({n - 1} channels" in r.output
+    info["channels"] = json.loads((GOLDEN / "info.json").read_text())["channels"]
     info["version"] = 7
     (copy / "info.json").write_text(json.dumps(info))
     r = CliRunner().invoke(main, ["validate", str(copy)])
-    assert r.exit_code == 1 and "offroad-scenes version 7; this toolkit reads version 1" in r.output
-
-
-@pytest.mark.parametrize("reader", ["duckdb", "polars", "datasets"])
-def test_other_readers_load_the_shards_as_they_are(reader):
-    """Whichever of DuckDB, Polars and Hugging Face datasets is installed reads a shard."""
-    from pathlib import Path
-
-    mod = pytest.importorskip(reader)
-    shard = Path(__file__).parent / "golden" / "scenes-v1" / "data" / "shard-00000.parquet"
-    if reader == "duckdb":
-        rows = mod.sql(f"SELECT scene_id, features, tags FROM '{shard}' ORDER BY scene_id").fetchall()
-        ids = [r[0] for r in rows]
-        first = np.asarray(rows[0][1], dtype=np.float32)
-    elif reader == "polars":
-        df = mod.read_parquet(shard)
-        ids = df["scene_id"].to_list()
-        first = np.asarray(df["features"][0], dtype=np.float32)
-    else:
-        ds = mod.Dataset.from_parquet(str(shard))
-        ids = ds["scene_id"]
-        first = np.asarray(ds[0]["features"], dtype=np.float32)
-    assert ids == ["golden-0000", "golden-0001"]
-    grid = first.reshape(7, 100, 100)
-    assert grid[0, 50, 45] == pytest.approx(0.01 * 50 - 0.5)
+    assert r.exit_code == 1 and "offroad-scenes version 7; this toolkit reads version 2" in r.output
 
 
 def test_full_map_mode_sees_at_least_what_the_online_view_saw(tmp_path):
@@ -280,7 +255,7 @@ def test_full_map_mode_sees_at_least_what_the_online_view_saw(tmp_path):
                                       str(folder), "--map", mode, "--quiet"])
         assert r.exit_code == 0, r.output
         t = read_scenes(folder)
-        out[mode] = t.column("features").combine_chunks().to_numpy_ndarray()
+        out[mode] = tensor_numpy(t, "features")
     obs = 5  # the `observed` channel
     online, full = out["online"][:, obs] > 0, out["full"][:, obs] > 0
     assert online.shape == full.shape and not (online & ~full).any()
@@ -298,7 +273,7 @@ def test_cost_truth_label_holds_the_true_cost_by_place(dataset, map_drive):
     dr = map_drive.config.driver
     rows = _rows(dataset)
     table = pq.read_table(dataset / info["shards"][0]["file"])
-    labels = table.column("labels").combine_chunks().to_numpy_ndarray()
+    labels = tensor_numpy(table, "labels")
     assert len(rows) >= 3
     for lab in labels:
         cost = decode_cost(lab[names.index(COST_LABEL)])

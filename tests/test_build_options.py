@@ -22,7 +22,7 @@ from offroad_data.dataset.build import (
     load_build_config,
     map_file_digests,
 )
-from offroad_data.dataset.shards import read_info, read_scenes
+from offroad_data.dataset.shards import read_info, read_scenes, tensor_numpy
 from offroad_data.errors import OffroadDataError
 from offroad_data.mapping.negobs import DetectorConfig
 from offroad_data.sim.bagwrite import BagSink
@@ -103,7 +103,7 @@ def _build(*args):
 def _ground(folder):
     """Per scene: the median mean_height of its observed cells (metres above base_link)."""
     info = read_info(folder)
-    feats = read_scenes(folder).column("features").combine_chunks().to_numpy_ndarray()
+    feats = tensor_numpy(read_scenes(folder), "features")
     mean, obs = (feats[:, info["channels"].index(c)] for c in ("mean_height", "observed"))
     return np.array([np.median(m[o > 0]) for m, o in zip(mean, obs, strict=True)])
 
@@ -181,7 +181,7 @@ def _interrupted(monkeypatch, bags, out, cfg):
         raise KeyboardInterrupt
 
     with monkeypatch.context() as m:
-        m.setattr(build_mod, "write_dataset", stop)
+        m.setattr(build_mod, "write_built", stop)
         with pytest.raises(KeyboardInterrupt):
             build_dataset(bags, out, cfg)
     assert list((out / CACHE).glob("*.json")), "the first run left no cache entry"

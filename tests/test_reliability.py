@@ -38,7 +38,7 @@ def _interrupt_after_cache(monkeypatch):
     """A build that stops after the bag's scenes reached the cache, before the dataset."""
     def stop(*args, **kwargs):
         raise KeyboardInterrupt
-    monkeypatch.setattr(build_mod, "write_dataset", stop)
+    monkeypatch.setattr(build_mod, "write_built", stop)
 
 
 def test_a_resumed_build_with_another_config_does_not_reuse_the_old_scenes(
@@ -83,7 +83,7 @@ def test_a_damaged_cache_entry_is_built_again(spaced, tmp_path, monkeypatch, dam
         with pytest.raises(KeyboardInterrupt):
             build_dataset([SAMPLE], out, cfg)
     (meta,) = (out / CACHE).glob("*.json")
-    rows = meta.with_suffix(".parquet")
+    rows = meta.with_name(f"{meta.stem}-00000.parquet")  # its first shard
     if damage == "truncate":
         rows.write_bytes(rows.read_bytes()[: rows.stat().st_size // 2])
     elif damage == "garble_json":

@@ -5,21 +5,23 @@ demonstrations -> shards.
     as the vehicle enters them -> trajectory pieces and their lattice paths -> labels (the
     simulator's ground truth where the bag has it) and tags -> one dataset of Parquet shards
 
-A build that is interrupted leaves no info.json (the folder is not a dataset), or the old
+Each bag is built by one worker (in this process, a process pool or a Ray task: ``rayexec``),
+which writes its scenes as its own shards into the resume cache as soon as it finishes
+(``writer``); the driver then links them into the dataset and writes stats.json and info.json
+last. A build that is interrupted leaves no info.json (the folder is not a dataset), or the old
 dataset untouched where it overwrites one, and a cache of the bags it finished; run the same
-command again and it resumes from there. A cache entry is a Parquet file of the bag's scenes
-(the shards' schema) and a JSON file, named by a key over the bag's sha256 (a KITTI drive's:
-``ingest.kitti.drive_digest``, over every file of it that is read), the effective
-build config (every option of every stage), the sha256 of each file it names (extrinsics,
-per-laser calibration), the labels and the tool version: an entry of another config, another
-calibration, another version or that does not parse is built again, never read as it stands.
+command again and it resumes from there. A cache entry is named by a key over the bag's sha256
+(a KITTI drive's: ``ingest.kitti.drive_digest``, over every file of it that is read), the
+effective build config (every option of every stage), the sha256 of each file it names
+(extrinsics, per-laser calibration), the labels and the tool version: an entry of another
+config, another calibration, another version or that does not parse is built again, never read
+as it stands.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import shutil
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -28,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from offroad_data import __version__
-from offroad_data.atomic import atomic_write, locked
+from offroad_data.atomic import locked
 from offroad_data.config import load_section
 from offroad_data.dataset.labels import (
     DETECTED_LABEL,
@@ -38,13 +40,17 @@ from offroad_data.dataset.labels import (
     truth_datum,
     truth_offset,
 )
+from offroad_data.dataset.rows import SceneRow
 from offroad_data.dataset.scenes import CHANNELS, Scene, SceneConfig, WindowCutter, assemble_scenes
-from offroad_data.dataset.shards import (
-    SceneRow,
-    check_output,
-    read_rows_file,
-    write_dataset,
-    write_rows_file,
+from offroad_data.dataset.shards import check_output
+from offroad_data.dataset.writer import (
+    CACHE,
+    CACHE_VERSION,
+    BagEntry,
+    check_folder,
+    read_entry,
+    write_built,
+    write_entry,
 )
 from offroad_data.errors import OffroadDataError
 from offroad_data.hashing import hash_file
@@ -54,11 +60,6 @@ from offroad_data.mapping.chain import MAP_FILES, MapConfig, build_map, check_ma
 from offroad_data.mapping.negobs import DetectorConfig, detect_negative_obstacles
 from offroad_data.mapping.sources import BAG_ONLY
 from offroad_data.sim.truthfile import has_truth
-
-# Scenes of each finished bag are kept here (by ``cache_key``) until the dataset is written,
-# so an interrupted build resumes where it stopped; the folder is removed at the end.
-CACHE = ".build-cache"
-CACHE_VERSION = 2  # 2: Parquet and JSON (1 was a pickle, never read)
 
 
 @dataclass(frozen=True)
@@ -137,17 +138,25 @@ def sha256_of(path: Path) -> str:
 
 
 def build_dataset(bags: Sequence[str | Path], out: str | Path, config: BuildConfig | None = None,
-                  *, overwrite: bool = False, progress: bool = False, jobs: int = 1,
-                  kitti: Sequence[str | Path] = ()) -> BuildSummary:
+                  *, overwrite: bool = False, progress: bool = False, jobs: int | None = None,
+                  kitti: Sequence[str | Path] = (), executor: str = "local",
+                  ray_address: str | None = None) -> BuildSummary:
     """Build one dataset from the bags (each a ROS1 .bag file or a ROS2 folder) and the KITTI
     raw drives (``kitti``: drive folders), in that order.
 
-    ``jobs`` > 1 maps that many drives at once in separate processes; the dataset is the
-    same. The output folder is locked while the build runs (``atomic.locked``).
+    ``executor`` "local": ``jobs`` (default 1) drives mapped at once, in separate processes
+    above 1; "ray": each drive a Ray task on the cluster at ``ray_address``, or on a local Ray
+    of ``jobs`` CPUs (default: all). The dataset is the same. The output folder is locked while
+    the build runs (``atomic.locked``).
     """
+    from offroad_data.dataset.rayexec import check_executor
+
+    check_executor(executor, ray_address, jobs)
+    check_folder(out)
     with locked(out):
         return _build(bags, Path(out), config or BuildConfig(), overwrite=overwrite,
-                      progress=progress, jobs=jobs, kitti=kitti)
+                      progress=progress, jobs=jobs, kitti=kitti, executor=executor,
+                      ray_address=ray_address)
 
 
 def open_drives(folders: Sequence[str | Path], cfg: MapConfig, with_bags: bool
@@ -169,7 +178,8 @@ def open_drives(folders: Sequence[str | Path], cfg: MapConfig, with_bags: bool
 
 
 def _build(bags: Sequence[str | Path], out: Path, cfg: BuildConfig, *, overwrite: bool,
-           progress: bool, jobs: int, kitti: Sequence[str | Path] = ()) -> BuildSummary:
+           progress: bool, jobs: int | None, kitti: Sequence[str | Path], executor: str,
+           ray_address: str | None) -> BuildSummary:
     lattice = Lattice.kinematic()
     summary = BuildSummary()
     files = map_file_digests(cfg.map)  # before hashing the bags: a wrong name fails at once
@@ -184,13 +194,14 @@ def _build(bags: Sequence[str | Path], out: Path, cfg: BuildConfig, *, overwrite
     labels = [DETECTED_LABEL] + (list(TRUTH_LABELS) if truth and all(truth) else [])
     check_output(out, overwrite)
     cache = out / CACHE
+    shape = {"channels": len(CHANNELS), "labels": len(labels), "size": cfg.scenes.windows.size}
     seen: dict[str, str] = {}
     sources, todo, keys = [], [], []
     inputs: list[Path | KittiDrive] = [*map(Path, bags), *drives]
     for bag in inputs:
         drive = isinstance(bag, KittiDrive)
         digest = drive_digest(bag) if drive else sha256_of(bag)
-        name = _input_name(bag)
+        name = input_name(bag)
         if digest in seen:
             raise OffroadDataError(f"{name} and {seen[digest]} are the same "
                                    f"{'drive' if drive else 'bag'}; give it once")
@@ -203,10 +214,14 @@ def _build(bags: Sequence[str | Path], out: Path, cfg: BuildConfig, *, overwrite
             summary.bags.append(name)
         key = cache_key(digest, cfg, labels, files)
         keys.append(key)
-        if read_cached(cache, key, labels) is None:  # else: finished by an interrupted build
+        if read_entry(cache, key, **shape) is None:  # else: finished by an interrupted build
             todo.append((bag, digest, key))
     cache.mkdir(parents=True, exist_ok=True)
-    if jobs > 1 and len(todo) > 1:
+    if executor == "ray":
+        from offroad_data.dataset.rayexec import build_on_ray
+
+        build_on_ray(todo, cfg, labels, cache, address=ray_address, cpus=jobs, progress=progress)
+    elif (jobs or 1) > 1 and len(todo) > 1:
         from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(max_workers=jobs) as pool:
@@ -218,39 +233,36 @@ def _build(bags: Sequence[str | Path], out: Path, cfg: BuildConfig, *, overwrite
         for bag, digest, key in todo:
             _named(bag, lambda b=bag, d=digest, k=key: build_bag(b, d, cfg, labels, cache,
                                                                   progress, k))
-    rows: list[SceneRow] = []
+    entries: list[BagEntry] = []
     for src, key in zip(sources, keys, strict=True):  # in the order the bags were given
         name = src.get("bag") or src["kitti"]
-        got = read_cached(cache, key, labels)
-        if got is None:
+        entry = read_entry(cache, key, **shape)
+        if entry is None:
             raise OffroadDataError(f"{cache}: the scenes of {name} were written but "
                                    "cannot be read back (another build in this folder?)")
-        bag_rows, bag_skipped, ingest = got
-        summary.ingest[name] = ingest
-        rows.extend(bag_rows)
-        for why, n in bag_skipped.items():
-            summary.skipped[why] = summary.skipped.get(why, 0) + n
-    for r in rows:
-        for t in r.tags:
-            summary.by_tag[t] = summary.by_tag.get(t, 0) + 1
-    summary.scenes = len(rows)
-    if not rows:
+        entries.append(entry)
+        summary.ingest[name] = entry.ingest
+        summary.scenes += entry.scenes
+        for into, counts in ((summary.skipped, entry.skipped),
+                             (summary.by_tag, entry.counts["by_tag"])):
+            for k, n in counts.items():
+                into[k] = into.get(k, 0) + n
+    if not summary.scenes:
         mapped = "; ".join(f"{b}: {w}: {n}" for b, c in summary.ingest.items()
                            for w, n in sorted(c.items()) if n)
         raise OffroadDataError(f"no scene could be cut from "
                                f"{', '.join(summary.bags + summary.drives)} "
                                f"(windows skipped: {summary.skipped or 'none'}; mapping "
                                f"skipped or fixed: {mapped or 'nothing'})")
-    write_dataset(out, rows, channels=list(CHANNELS), labels=labels, lattice=lattice,
-                  resolution=cfg.scenes.windows.resolution, shard_size=cfg.shard_size,
-                  overwrite=True,
-                  provenance={"sources": sources, "config": _jsonable(asdict(cfg)),
-                              "map_files": {k: {"path": getattr(cfg.map, k), "sha256": d}
-                                            for k, d in files.items()},
-                              "skipped": summary.skipped, "ingest": summary.ingest,
-                              "label_source": {name: "detected" if name == DETECTED_LABEL
-                                               else "truth" for name in labels}})
-    shutil.rmtree(cache, ignore_errors=True)
+    # the old folder, resume cache included, is removed once the new one is in place
+    write_built(out, cache, entries, channels=list(CHANNELS), labels=labels, lattice=lattice,
+                size=shape["size"], resolution=cfg.scenes.windows.resolution,
+                provenance={"sources": sources, "config": _jsonable(asdict(cfg)),
+                            "map_files": {k: {"path": getattr(cfg.map, k), "sha256": d}
+                                          for k, d in files.items()},
+                            "skipped": summary.skipped, "ingest": summary.ingest,
+                            "label_source": {name: "detected" if name == DETECTED_LABEL
+                                             else "truth" for name in labels}})
     return summary
 
 
@@ -264,28 +276,7 @@ def cache_key(digest: str, cfg: BuildConfig, labels: list[str],
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
-def read_cached(cache: Path, key: str, labels: list[str]
-                ) -> tuple[list[SceneRow], dict[str, int], dict[str, int]] | None:
-    """A bag's rows, window skip counts and mapping's skip counts from the resume cache; None
-    where the entry is missing, of another key, or does not parse (it is built again)."""
-    meta_path, rows_path = cache / f"{key}.json", cache / f"{key}.parquet"
-    if not (meta_path.is_file() and rows_path.is_file()):
-        return None
-    try:
-        meta = json.loads(meta_path.read_text())
-        if meta.get("key") != key or not isinstance(meta.get("skipped"), dict) \
-                or not isinstance(meta.get("ingest"), dict):
-            return None
-        rows = read_rows_file(rows_path, len(CHANNELS), len(labels))
-        if len(rows) != meta.get("rows"):
-            return None
-        return (rows, {str(k): int(v) for k, v in meta["skipped"].items()},
-                {str(k): int(v) for k, v in meta["ingest"].items()})
-    except (OSError, ValueError, TypeError, AttributeError, OffroadDataError):
-        return None
-
-
-def _input_name(bag: Path | KittiDrive) -> str:
+def input_name(bag: Path | KittiDrive) -> str:
     """A bag's file name as given, or a KITTI drive's folder."""
     return str(bag.folder) if isinstance(bag, KittiDrive) else str(bag)
 
@@ -293,7 +284,7 @@ def _input_name(bag: Path | KittiDrive) -> str:
 def _named(bag: Path | KittiDrive, call: Any) -> Any:
     """Run ``call``; an error of the toolkit raised inside says which bag (or drive) it came
     from."""
-    name = _input_name(bag)
+    name = input_name(bag)
     try:
         return call()
     except OffroadDataError as err:
@@ -304,8 +295,8 @@ def _named(bag: Path | KittiDrive, call: Any) -> Any:
 
 def build_bag(bag: Path | KittiDrive, digest: str, cfg: BuildConfig, labels: list[str],
               cache: Path, progress: bool, key: str) -> None:
-    """Map one bag (or KITTI drive), cut and assemble its scenes, and keep them in the build
-    cache."""
+    """Map one bag (or KITTI drive), cut and assemble its scenes, and write them as its
+    shards into the build cache (``writer.write_entry``)."""
     lattice = Lattice.kinematic()
     map_cfg = cfg.map
     kitti = isinstance(bag, KittiDrive)
@@ -328,11 +319,9 @@ def build_bag(bag: Path | KittiDrive, digest: str, cfg: BuildConfig, labels: lis
     truth = ((load_truth_grid(bag), truth_offset(bag, result))
              if TRUTH_LABELS[0] in labels else None)
     rows = [_row(sc, bag, stem, digest, rmse, detected, truth) for sc in scenes]
-    write_rows_file(cache / f"{key}.parquet", rows, len(CHANNELS), len(labels))
-    atomic_write(cache / f"{key}.json", json.dumps({"key": key, "bag": _input_name(bag),
-                                                   "sha256": digest, "rows": len(rows),
-                                                   "skipped": skipped,
-                                                   "ingest": result.report.counts}) + "\n")
+    write_entry(cache, key, rows, channels=len(CHANNELS), labels=len(labels),
+                size=cfg.scenes.windows.size, shard_size=cfg.shard_size, skipped=skipped,
+                ingest=result.report.counts, about={"bag": input_name(bag), "sha256": digest})
 
 
 def _row(sc: Scene, bag: Path | KittiDrive, stem: str, digest: str, rmse: np.ndarray, detected: Any,

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from offroad_data.choices import SCENE_BEHAVIORS
-from offroad_data.dataset.shards import SceneRow, read_info, read_rows, read_scenes
+from offroad_data.dataset.shards import SceneRow, read_info, read_rows, read_scenes, tensor_numpy
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
 
@@ -18,7 +18,7 @@ def dataset_summary(folder: Path) -> dict[str, Any]:
     """Counts by behaviour, tag and split; channel ranges; quality figures; path lengths."""
     info = read_info(folder)
     table = read_scenes(folder)
-    feats = table.column("features").combine_chunks().to_numpy_ndarray()
+    feats = tensor_numpy(table, "features")
     channels = {}
     for i, c in enumerate(info["channels"]):
         v = feats[:, i]
@@ -82,7 +82,7 @@ def validate_dataset(folder: Path) -> str:
             raise OffroadDataError(f"{where}: start is not the first lattice state")
         if tuple(path[-1, :2]) != (rec["goal"]["row"], rec["goal"]["col"]):
             raise OffroadDataError(f"{where}: goal is not the last lattice cell")
-    feats = table.column("features").combine_chunks().to_numpy_ndarray()
+    feats = tensor_numpy(table, "features")
     if not np.isfinite(feats).all():
         raise OffroadDataError(f"{folder}: features hold NaN or inf")
     return (f"{folder}: valid: {table.num_rows} scenes in {len(info['shards'])} shard(s), "

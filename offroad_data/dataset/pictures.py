@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 from offroad_data.dataset.inspect import behaviours_of
-from offroad_data.dataset.shards import read_info, read_scenes
+from offroad_data.dataset.shards import read_info, read_scenes, tensor_numpy
 from offroad_data.drawing import colorize, write_png
 from offroad_data.errors import OffroadDataError
 
@@ -75,8 +75,8 @@ def render_dataset(folder: str | Path, png: str | Path, *, scene_id: str | None 
     else:
         rows, cols = grid or (4, 4)
         picks = list(range(min(len(ids), rows * cols)))
-    feats = table.column("features").combine_chunks().to_numpy_ndarray()
-    labels = table.column("labels").combine_chunks().to_numpy_ndarray()
+    feats = tensor_numpy(table, "features")
+    labels = tensor_numpy(table, "labels")
     tiles = []
     for k in picks:
         rec = table.slice(k, 1).to_pylist()[0]

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from scipy.stats import rankdata
 
-from offroad_data.dataset.shards import read_info, read_scenes
+from offroad_data.dataset.shards import read_info, read_scenes, tensor_numpy
 from offroad_data.errors import OffroadDataError
 
 TRUTH = ("negative_obstacle_truth", "positive_obstacle_truth", "road_truth")
@@ -46,8 +46,8 @@ def separability(folder: str | Path, *, max_cells: int = 200_000, seed: int = 0
         raise OffroadDataError(f"{folder}: no {', '.join(missing)} label; separability needs "
                                "the simulator's truth (build from bags with ground truth)")
     table = read_scenes(folder)
-    feats = table.column("features").combine_chunks().to_numpy_ndarray()
-    labels = table.column("labels").combine_chunks().to_numpy_ndarray().astype(bool)
+    feats = tensor_numpy(table, "features")
+    labels = tensor_numpy(table, "labels").astype(bool)
     neg, pos, road = (labels[:, info["labels"].index(name)] for name in TRUTH)
     classes = {"pit": neg, "positive": pos & ~neg, "road": road & ~neg & ~pos}
     rng = np.random.default_rng(seed)

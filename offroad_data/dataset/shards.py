@@ -4,12 +4,19 @@ Layout (names fixed here once):
 
     info.json            format, version, grid, channels, labels, lattice, counts, provenance
     stats.json           per-channel mean and std over the training split
-    data/shard-00000.parquet ...
+    data/shard-00000.parquet ...        written by synth and split: numbered in order
+    data/shard-00000-00000.parquet ...  written by build: shard-<source>-<part>, the scenes of
+                                        the bag (or KITTI drive) provenance.sources[source]
+                                        (a shard never holds two bags'), in parts of
+                                        shard_size scenes (``writer``)
 
-One row is one scene. Tensors use Arrow's fixed-shape tensor extension type, so pandas,
-DuckDB, Polars and Hugging Face datasets read the files as they are. Every shard is written
-under a temporary name and renamed; info.json is written last, so a folder without it is not
-a dataset (and never looks like a whole one).
+info.json lists the shards in the order of their scenes (upgrade keeps their names);
+readers follow that list.
+One row is one scene. Tensors are stored as Hugging Face datasets stores Array3D (nested
+lists, ``tensors``), so pyarrow, pandas, DuckDB, Polars and HF datasets read the files as they
+are; ``tensor_numpy`` gives a column as an (S, C, H, W) array. Every shard is written under a
+temporary name and renamed; info.json is written last, so a folder without it is not a
+dataset (and never looks like a whole one).
 """
 
 from __future__ import annotations
@@ -17,7 +24,8 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from dataclasses import dataclass
+import os
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +36,9 @@ import pyarrow.parquet as pq
 import schemas
 from offroad_data import __version__
 from offroad_data.atomic import atomic_path, atomic_write, staged
+from offroad_data.dataset.rows import SceneRow, arrow_schema, rows_of_table
+from offroad_data.dataset.rows import rows_table as _table  # (a name tests patch)
+from offroad_data.dataset.tensors import same_schema, tensor_numpy
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
 
@@ -35,81 +46,14 @@ INFO = "info.json"
 STATS = "stats.json"
 DATA = "data"
 SHARD = "shard-{:05d}.parquet"
+SOURCE_SHARD = "shard-{:05d}-{:05d}.parquet"  # a build's: source (bag) index, part
 FORMAT = "offroad-scenes"
-VERSION = 1
-
-
-@dataclass(frozen=True)
-class SceneRow:
-    """A scene as stored: the arrays and the metadata of one row."""
-
-    scene_id: str
-    source: str
-    behavior: str
-    derived_from: str | None
-    tags: list[str]
-    split: str
-    t_start_ns: int
-    t_end_ns: int
-    features: np.ndarray  # (C, H, W) float32
-    labels: np.ndarray  # (L, H, W) uint8
-    T_world_grid: np.ndarray  # (3, 3)
-    z_ref: float
-    trajectory: np.ndarray  # (K, 3) col, row, t
-    lattice_path: np.ndarray  # (P, 3) row, col, orientation
-    start: tuple[int, int, int]
-    goal: tuple[int, int]
-    quality: dict[str, float]
-
-
-QUALITY_FIELDS = ("registration_rmse_m", "observed_fraction", "lattice_fit_mean_cells",
-                  "lattice_fit_max_cells", "trajectory_length_m")
-
-
-def arrow_schema(channels: int, labels: int, size: int) -> pa.Schema:
-    """The Arrow schema of a shard; checked against schemas/dataset.json on write and read."""
-    point = pa.struct([("col", pa.float32()), ("row", pa.float32()), ("t", pa.float32())])
-    state = pa.struct([("row", pa.int16()), ("col", pa.int16()), ("orientation", pa.int8())])
-    return pa.schema([
-        ("scene_id", pa.string()), ("source", pa.string()), ("behavior", pa.string()),
-        ("derived_from", pa.string()), ("tags", pa.list_(pa.string())), ("split", pa.string()),
-        ("t_start_ns", pa.int64()), ("t_end_ns", pa.int64()),
-        ("features", pa.fixed_shape_tensor(pa.float32(), [channels, size, size])),
-        ("labels", pa.fixed_shape_tensor(pa.uint8(), [labels, size, size])),
-        ("T_world_grid", pa.list_(pa.float64(), 9)), ("z_ref", pa.float64()),
-        ("trajectory", pa.list_(point)), ("lattice_path", pa.list_(state)),
-        ("start", state), ("goal", pa.struct([("row", pa.int16()), ("col", pa.int16())])),
-        ("quality", pa.struct([(q, pa.float64()) for q in QUALITY_FIELDS])),
-    ])
-
-
-def _table(rows: list[SceneRow], schema: pa.Schema) -> pa.Table:
-    feats = np.stack([r.features for r in rows]).astype(np.float32)
-    labs = np.stack([r.labels for r in rows]).astype(np.uint8)
-    cols: dict[str, Any] = {
-        "scene_id": [r.scene_id for r in rows], "source": [r.source for r in rows],
-        "behavior": [r.behavior for r in rows], "derived_from": [r.derived_from for r in rows],
-        "tags": [r.tags for r in rows], "split": [r.split for r in rows],
-        "t_start_ns": [r.t_start_ns for r in rows], "t_end_ns": [r.t_end_ns for r in rows],
-        "T_world_grid": [np.asarray(r.T_world_grid, float).ravel().tolist() for r in rows],
-        "z_ref": [r.z_ref for r in rows],
-        "trajectory": [[{"col": float(p[0]), "row": float(p[1]), "t": float(p[2])}
-                        for p in r.trajectory] for r in rows],
-        "lattice_path": [[{"row": int(s[0]), "col": int(s[1]), "orientation": int(s[2])}
-                          for s in r.lattice_path] for r in rows],
-        "start": [dict(zip(("row", "col", "orientation"), r.start, strict=True)) for r in rows],
-        "goal": [dict(zip(("row", "col"), r.goal, strict=True)) for r in rows],
-        "quality": [{q: float(r.quality.get(q, np.nan)) for q in QUALITY_FIELDS} for r in rows],
-    }
-    arrays = []
-    for f in schema:
-        if f.name == "features":
-            arrays.append(pa.FixedShapeTensorArray.from_numpy_ndarray(feats))
-        elif f.name == "labels":
-            arrays.append(pa.FixedShapeTensorArray.from_numpy_ndarray(labs))
-        else:
-            arrays.append(pa.array(cols[f.name], type=f.type))
-    return pa.Table.from_arrays(arrays, schema=schema)
+VERSION = 2  # 2: tensors as HF datasets' Array3D (nested lists); 1: Arrow fixed_shape_tensor
+OLD_VERSIONS = (1,)  # read by offroad-data upgrade only
+# What the values mean (columns, channels, units): version 2 changed only how the tensors are
+# laid out, so a cost function trained on a version 1 dataset fits it upgraded. Checkpoints
+# record this number; bump it with a change of content, not of storage.
+CONTENT_VERSION = 1
 
 
 def check_output(out: Path, overwrite: bool) -> None:
@@ -152,11 +96,7 @@ def _write_into(out: Path, rows: list[SceneRow], *, channels: list[str], labels:
     shards = []
     for k in range(0, len(rows), shard_size):
         table = _table(rows[k:k + shard_size], schema)
-        path = out / DATA / SHARD.format(k // shard_size)
-        with atomic_path(path) as tmp:
-            pq.write_table(table, tmp, compression="zstd")
-        shards.append({"file": f"{DATA}/{path.name}", "rows": table.num_rows,
-                       "sha256": hashlib.sha256(path.read_bytes()).hexdigest()})
+        shards.append(write_shard(out, f"{DATA}/{SHARD.format(k // shard_size)}", table))
     train = [r for r in rows if r.split == "train"] or rows
     feats = np.stack([r.features for r in train]).astype(np.float64)
     stats = {"split": "train" if any(r.split == "train" for r in rows) else "all",
@@ -171,6 +111,17 @@ def _write_into(out: Path, rows: list[SceneRow], *, channels: list[str], labels:
         counts["by_split"][r.split] = counts["by_split"].get(r.split, 0) + 1
         for t in r.tags:
             counts["by_tag"][t] = counts["by_tag"].get(t, 0) + 1
+    return write_info(out, size=size, resolution=resolution, channels=channels, labels=labels,
+                      lattice=lattice, counts=counts, shards=shards, provenance=provenance,
+                      where=where)
+
+
+def write_info(out: Path, *, size: int, resolution: float, channels: list[str],
+               labels: list[str], lattice: Lattice, counts: dict[str, Any],
+               shards: list[dict[str, Any]], provenance: dict[str, Any],
+               where: Path) -> dict[str, Any]:
+    """info.json into ``out`` (a dataset's shards and stats.json already there), checked
+    against the schema as ``where``'s; returns it."""
     info = {
         "format": FORMAT, "version": VERSION, "tool": f"offroad-data {__version__}",
         "grid": {"height": size, "width": size, "resolution": resolution},
@@ -182,14 +133,27 @@ def _write_into(out: Path, rows: list[SceneRow], *, channels: list[str], labels:
     return info
 
 
+def write_shard(folder: Path, file: str, table: pa.Table) -> dict[str, Any]:
+    """Write one shard atomically; returns its entry in info.json (file, rows, sha256)."""
+    path = Path(folder) / file
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        # row groups of 8 scenes: a reader of a few scenes decodes 8, not the shard's 64
+        # (offroad_irl.lazy); no dictionary: without it the sample bag's shard is 30 % smaller
+        pq.write_table(table, tmp, compression="zstd", row_group_size=8, use_dictionary=False)
+    return {"file": file, "rows": table.num_rows,
+            "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+
+
 def is_dataset(path: Path) -> bool:
     """Whether ``path`` is a dataset folder (or an unfinished one: ``data/`` without info)."""
     path = Path(path)
     return (path / INFO).exists() or (path.is_dir() and (path / DATA).is_dir())
 
 
-def read_info(folder: Path) -> dict[str, Any]:
-    """info.json of a dataset folder, checked; a clear error when the folder is not one."""
+def read_info(folder: Path, *, old_versions: bool = False) -> dict[str, Any]:
+    """info.json of a dataset folder, checked; a clear error when the folder is not one or
+    is of an older format version (``old_versions``: accept those, for ``upgrade``)."""
     folder = Path(folder)
     path = folder / INFO
     if not path.exists():
@@ -197,7 +161,15 @@ def read_info(folder: Path) -> dict[str, Any]:
                                "leaves none)")
     try:
         info = json.loads(path.read_text())
-        schemas.check("dataset", info, str(path))
+        old = isinstance(info, dict) and info.get("format") == FORMAT \
+            and info.get("version") in OLD_VERSIONS
+        if old and not old_versions:
+            raise OffroadDataError(
+                f"{folder}: dataset format version {info['version']} (tensors as Arrow "
+                f"fixed_shape_tensor, which Hugging Face datasets cannot read); this toolkit "
+                f"reads version {VERSION}. Rewrite it with: offroad-data upgrade {folder} "
+                "--out NEW_FOLDER")
+        schemas.check("dataset", {**info, "version": VERSION} if old else info, str(path))
     except (ValueError, json.JSONDecodeError, UnicodeDecodeError) as err:
         raise OffroadDataError(f"bad dataset {path}: {err}") from err
     try:
@@ -252,80 +224,50 @@ def read_stats(folder: Path, info: dict[str, Any] | None = None) -> dict[str, An
 
 
 def read_scenes(folder: Path) -> pa.Table:
-    """All shards of a dataset as one Arrow table, each shard's checksum, row count and
-    schema checked against info.json."""
+    """All shards of a dataset as one Arrow table, each shard's checksum, row count, schema
+    and tensor shapes checked against info.json. Shards are read side by side (Parquet
+    decoding and sha256 release the GIL); the first failing shard, in order, is reported."""
     info = read_info(folder)
     expected = arrow_schema(len(info["channels"]), len(info["labels"]), info["grid"]["height"])
-    tables = []
-    for shard in info["shards"]:
-        path = Path(folder) / shard["file"]
-        if not path.exists():
-            raise OffroadDataError(f"{path} is missing (listed in {INFO})")
-        data = path.read_bytes()
-        if hashlib.sha256(data).hexdigest() != shard["sha256"]:
-            raise OffroadDataError(f"{path}: sha256 differs from {INFO}: the shard changed "
-                                   "or belongs to another dataset (offroad-data validate)")
-        try:
-            table = pq.read_table(pa.BufferReader(data))
-        except (OSError, pa.ArrowException) as err:
-            raise OffroadDataError(f"{path}: not a readable Parquet shard ({err})") from err
-        if table.num_rows != shard["rows"]:
-            raise OffroadDataError(f"{path}: {table.num_rows} rows, {INFO} says {shard['rows']}")
-        if not table.schema.equals(expected, check_metadata=False):
-            raise OffroadDataError(f"{path}: its schema differs from the dataset's "
-                                   f"({len(info['channels'])} channels, {len(info['labels'])} "
-                                   "labels); the shard was written by another build")
-        tables.append(table)
-    return pa.concat_tables(tables)
+
+    def one(shard: dict[str, Any]) -> pa.Table:
+        table = read_shard(folder, shard, expected, info)
+        try:  # the rows' shapes; no copy, so it costs little
+            tensor_numpy(table, "features"), tensor_numpy(table, "labels")
+        except OffroadDataError as err:
+            raise OffroadDataError(f"{Path(folder) / shard['file']}: {err}") from err
+        return table
+
+    workers = min(len(info["shards"]), os.cpu_count() or 1)
+    if workers == 1:
+        return pa.concat_tables([one(s) for s in info["shards"]])
+    with ThreadPoolExecutor(workers) as pool:
+        return pa.concat_tables(list(pool.map(one, info["shards"])))
+
+
+def read_shard(folder: Path, shard: dict[str, Any], expected: pa.Schema,
+               info: dict[str, Any]) -> pa.Table:
+    """One shard of info.json's list, its checksum, row count and schema checked."""
+    path = Path(folder) / shard["file"]
+    if not path.exists():
+        raise OffroadDataError(f"{path} is missing (listed in {INFO})")
+    data = path.read_bytes()
+    if hashlib.sha256(data).hexdigest() != shard["sha256"]:
+        raise OffroadDataError(f"{path}: sha256 differs from {INFO}: the shard changed "
+                               "or belongs to another dataset (offroad-data validate)")
+    try:
+        table = pq.read_table(pa.BufferReader(data))
+    except (OSError, pa.ArrowException) as err:
+        raise OffroadDataError(f"{path}: not a readable Parquet shard ({err})") from err
+    if table.num_rows != shard["rows"]:
+        raise OffroadDataError(f"{path}: {table.num_rows} rows, {INFO} says {shard['rows']}")
+    if not same_schema(table.schema, expected):
+        raise OffroadDataError(f"{path}: its schema differs from the dataset's "
+                               f"({len(info['channels'])} channels, {len(info['labels'])} "
+                               "labels); the shard was written by another build")
+    return table
 
 
 def read_rows(folder: Path) -> list[SceneRow]:
     """Every scene of a dataset as a SceneRow (the inverse of write_dataset's rows)."""
     return rows_of_table(read_scenes(folder))
-
-
-def write_rows_file(path: Path, rows: list[SceneRow], channels: int, labels: int) -> None:
-    """Rows as one Parquet file with the shards' schema (the build's resume cache), written
-    atomically; ``read_rows_file`` reads them back as a dataset's shards would give them."""
-    size = rows[0].features.shape[-1] if rows else 1
-    table = _table(rows, arrow_schema(channels, labels, size)) if rows else \
-        arrow_schema(channels, labels, size).empty_table()
-    with atomic_path(path) as tmp:
-        pq.write_table(table, tmp, compression="zstd")
-
-
-def read_rows_file(path: Path, channels: int, labels: int) -> list[SceneRow]:
-    """The rows of ``write_rows_file``; OffroadDataError when the file does not parse or has
-    another schema."""
-    try:
-        table = pq.read_table(path)
-    except (OSError, pa.ArrowException) as err:
-        raise OffroadDataError(f"{path}: not a readable Parquet file ({err})") from err
-    if table.num_rows:
-        size = table.schema.field("features").type.shape[-1]
-        if not table.schema.equals(arrow_schema(channels, labels, size), check_metadata=False):
-            raise OffroadDataError(f"{path}: its schema is not that of this build's scenes")
-    return rows_of_table(table)
-
-
-def rows_of_table(table: pa.Table) -> list[SceneRow]:
-    """The rows of a table with the shards' schema."""
-    if not table.num_rows:
-        return []
-    feats = table.column("features").combine_chunks().to_numpy_ndarray()
-    labels = table.column("labels").combine_chunks().to_numpy_ndarray()
-    rows = []
-    for k, rec in enumerate(table.drop_columns(["features", "labels"]).to_pylist()):
-        rows.append(SceneRow(
-            scene_id=rec["scene_id"], source=rec["source"], behavior=rec["behavior"],
-            derived_from=rec["derived_from"], tags=list(rec["tags"]), split=rec["split"],
-            t_start_ns=rec["t_start_ns"], t_end_ns=rec["t_end_ns"], features=feats[k],
-            labels=labels[k], T_world_grid=np.array(rec["T_world_grid"]).reshape(3, 3),
-            z_ref=rec["z_ref"],
-            trajectory=np.array([[p["col"], p["row"], p["t"]] for p in rec["trajectory"]],
-                                np.float64).reshape(-1, 3),
-            lattice_path=np.array([[s["row"], s["col"], s["orientation"]]
-                                   for s in rec["lattice_path"]], np.int64).reshape(-1, 3),
-            start=(rec["start"]["row"], rec["start"]["col"], rec["start"]["orientation"]),
-            goal=(rec["goal"]["row"], rec["goal"]["col"]), quality=dict(rec["quality"])))
-    return rows

@@ -1,4 +1,4 @@
-"""Regenerate the golden dataset tests/golden/scenes-v1 (format version 1):
+"""Regenerate the golden dataset tests/golden/scenes-v2 (format version 2):
 
     python tests/golden/make_golden.py
 
@@ -6,6 +6,11 @@ Two hand-made scenes with known content: a sloping road with one pit, and a flat
 test `test_golden_dataset_still_reads` checks that the files committed here still read and
 validate, and that their content is what this script put in, so a format change that breaks
 old datasets fails the tests.
+
+tests/golden/scenes-v1 is what an earlier version of this script wrote (format version 1:
+tensors as Arrow fixed_shape_tensor, 7 channels). It is kept as it is, never regenerated:
+the tests check that it is refused with a clear message and that `offroad-data upgrade`
+rewrites it with every value unchanged.
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ from offroad_data.dataset.scenes import CHANNELS
 from offroad_data.dataset.shards import SceneRow, write_dataset
 from offroad_data.lattice import Lattice
 
-OUT = Path(__file__).resolve().parent / "scenes-v1"
+OUT = Path(__file__).resolve().parent / "scenes-v2"
 LABELS = ["negative_obstacle_truth", "positive_obstacle_truth", "road_truth"]
 
 

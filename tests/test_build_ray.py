@@ -1,0 +1,250 @@
+"""offroad-data build in every executor (one process, a process pool, Ray tasks): the same
+dataset byte for byte, each bag written as its own shards as it finishes, errors that name
+the bag, an older dataset kept, a dead Ray worker retried."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from cli.data import main
+from conftest import REPO
+from offroad_data.dataset import build as build_mod
+from offroad_data.dataset import rows as rows_mod
+from offroad_data.dataset import shards as shards_mod
+from offroad_data.dataset.build import CACHE, build_dataset, load_build_config
+from offroad_data.dataset.shards import read_info, read_scenes
+from offroad_data.dataset.tensors import tensor_numpy
+from offroad_data.sim.config import SimConfig
+from offroad_data.sim.simulate import simulate
+
+SAMPLE = REPO / "sample_data" / "sample.bag"
+# Small windows close together, so that short drives give several scenes and several shards.
+CONFIG = """[build]
+shard_size = 2
+[build.scenes.windows]
+size = 40
+spacing = 3.0
+min_length = 3.0
+"""
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    """The sample bag (8 scenes: 4 shards) and an 8 s drive (1 scene), and the config."""
+    folder = tmp_path_factory.mktemp("raybags")
+    cfg = SimConfig.from_dict({"seed": 1, "duration": 8.0, "scan_rate": 1.0})
+    bag = simulate(cfg, folder / "short.bag", progress=False).bag
+    config = folder / "build.toml"
+    config.write_text(CONFIG)
+    return [SAMPLE, bag], config
+
+
+def _args(bags, config, out, *more):
+    return ["build", *sum((["--bag", str(b)] for b in bags), []), "--out", str(out),
+            "--config", str(config), "--quiet", *more]
+
+
+def _files(folder):
+    """Every file of a dataset folder and its bytes, by relative path."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def serial(inputs, tmp_path_factory):
+    """The dataset built with --jobs 1, recording every call of the bag writer; nothing may
+    read scenes back into memory while it builds."""
+    bags, config = inputs
+    out = tmp_path_factory.mktemp("serial") / "ds"
+    calls = []
+    real = build_mod.write_entry
+
+    def spy(cache, key, rows, **kwargs):
+        calls.append({"sources": {r.source for r in rows}, "rows": len(rows)})
+        return real(cache, key, rows, **kwargs)
+
+    def never(*args, **kwargs):
+        raise AssertionError("the build read scenes back")
+
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(build_mod, "write_entry", spy)
+        m.setattr(rows_mod, "rows_of_table", never)
+        m.setattr(shards_mod, "rows_of_table", never)
+        r = CliRunner().invoke(main, _args(bags, config, out, "--jobs", "1"))
+    assert r.exit_code == 0, r.output
+    return out, calls
+
+
+@pytest.fixture(scope="module")
+def ray_session():
+    """A local Ray of 2 CPUs for this module's builds (they use it rather than start one)."""
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             logging_level=logging.WARNING, object_store_memory=256 * 2**20)
+    yield ray
+    ray.shutdown()
+
+
+def test_each_bag_is_written_on_its_own_as_it_finishes(serial, inputs):
+    out, calls = serial
+    bags, _ = inputs
+    # one writer call a bag, holding that bag's scenes only
+    assert [c["sources"] for c in calls] == [{b.name} for b in bags]
+    info = read_info(out)
+    assert sum(c["rows"] for c in calls) == info["counts"]["scenes"] == 9
+    # shard-<source>-<part>, in order; no shard holds two bags' scenes
+    assert [s["file"] for s in info["shards"]] == [
+        "data/shard-00000-00000.parquet", "data/shard-00000-00001.parquet",
+        "data/shard-00000-00002.parquet", "data/shard-00000-00003.parquet",
+        "data/shard-00001-00000.parquet"]
+    names = [Path(src["bag"]).name for src in info["provenance"]["sources"]]
+    by_shard = [names[int(s["file"].split("-")[1])] for s in info["shards"]
+                for _ in range(s["rows"])]
+    assert by_shard == read_scenes(out).column("source").to_pylist()
+    assert not (out / CACHE).exists()
+
+
+def test_merged_statistics_match_those_of_all_scenes_at_once(serial):
+    out, _ = serial
+    feats = tensor_numpy(read_scenes(out), "features").astype(np.float64)
+    stats = json.loads((out / "stats.json").read_text())
+    assert stats["split"] == "train" and stats["scenes"] == len(feats)
+    for i, (name, s) in enumerate(stats["channels"].items()):
+        assert s["mean"] == pytest.approx(feats[:, i].mean(), rel=1e-12, abs=1e-15), name
+        assert s["std"] == pytest.approx(feats[:, i].std(), rel=1e-12, abs=1e-15), name
+
+
+def test_process_pool_builds_the_same_bytes(serial, inputs, tmp_path):
+    bags, config = inputs
+    out = tmp_path / "pool"
+    r = CliRunner().invoke(main, _args(bags, config, out, "--jobs", "2"))
+    assert r.exit_code == 0, r.output
+    assert _files(out) == _files(serial[0])
+
+
+def test_ray_builds_the_same_bytes_and_skips_a_finished_bag(serial, inputs, ray_session,
+                                                           tmp_path, monkeypatch):
+    """On a local Ray of 2 workers: shards, info.json and stats.json byte for byte those of
+    --jobs 1. The first bag's entry is in the cache already (as a killed build leaves it):
+    it is linked into the dataset as it is, not built again."""
+    bags, config = inputs
+    first = tmp_path / "first"  # a build stopped after its bags reached the cache
+    with monkeypatch.context() as m:
+        m.setattr(build_mod, "write_built", lambda *a, **k: (_ for _ in ()).throw(
+            KeyboardInterrupt()))
+        with pytest.raises(KeyboardInterrupt):
+            build_dataset(bags[:1], first, load_build_config(config))
+    out = tmp_path / "ray"
+    shutil.copytree(first / CACHE, out / CACHE)
+    (entry,) = (out / CACHE).glob("*.json")
+    kept = {p.name: p.stat().st_ino for p in (out / CACHE).glob(f"{entry.stem}-*.parquet")}
+    assert len(kept) == 4
+    r = CliRunner().invoke(main, _args(bags, config, out, "--executor", "ray"))
+    assert r.exit_code == 0, r.output
+    assert _files(out) == _files(serial[0])
+    linked = {f"{entry.stem}-{p.stem[-5:]}.parquet": p.stat().st_ino
+              for p in (out / "data").glob("shard-00000-*.parquet")}
+    assert linked == kept  # the very files of the entry: the bag was not built again
+
+
+def test_a_failing_bag_is_named_and_the_older_dataset_kept(serial, inputs, ray_session,
+                                                          tmp_path):
+    bags, config = inputs
+    junk = tmp_path / "junk.bag"
+    junk.write_bytes(np.random.default_rng(0).bytes(20_000))
+    shutil.copytree(bags[1].with_suffix(".truth"), junk.with_suffix(".truth"))
+    out = tmp_path / "ds"
+    shutil.copytree(serial[0], out)
+    before = _files(out)
+    r = CliRunner().invoke(main, _args([bags[1], junk], config, out, "--executor", "ray",
+                                       "--overwrite"))
+    assert r.exit_code == 1 and f"ERROR: {junk}: not a ROS bag" in r.output, r.output
+    assert "Traceback" not in r.output and "RayTaskError" not in r.output, r.output
+    after = {k: v for k, v in _files(out).items() if not k.startswith(CACHE)}
+    assert after == before
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".ds.")]  # no staging left
+
+
+def _ray_task_pids(name):
+    """Processes running the Ray task ``name`` that descend from this process."""
+    def parent(pid):
+        with open(f"/proc/{pid}/stat") as fh:
+            return int(fh.read().rsplit(")", 1)[1].split()[1])
+
+    found = []
+    for p in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{p}/cmdline", "rb") as fh:
+                if not fh.read().startswith(f"ray::{name}".encode()):
+                    continue
+            q = int(p)
+            while q > 1 and q != os.getpid():
+                q = parent(q)
+        except OSError:
+            continue
+        if q == os.getpid():
+            found.append(int(p))
+    return found
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_ray_worker_that_dies_is_retried(serial, inputs, ray_session, tmp_path):
+    bags, config = inputs
+    out, errors = tmp_path / "killed", []
+
+    def run():
+        try:
+            build_dataset(bags, out, load_build_config(config), executor="ray")
+        except BaseException as err:  # reported below
+            errors.append(err)
+
+    thread = threading.Thread(target=run)
+    thread.start()
+    killed, deadline = None, time.time() + 120
+    while killed is None and thread.is_alive() and time.time() < deadline:
+        pids = _ray_task_pids("build_bag")
+        if pids:
+            killed = pids[0]
+            os.kill(killed, signal.SIGKILL)  # a worker this test's Ray started
+        time.sleep(0.05)
+    thread.join(300)
+    assert killed is not None, "no build_bag task was seen running"
+    assert not errors, errors
+    assert _files(out) == _files(serial[0])
+
+
+def test_without_ray_the_error_says_how_to_install_it(inputs, tmp_path, monkeypatch):
+    bags, config = inputs
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray: ImportError
+    out = tmp_path / "ds"
+    r = CliRunner().invoke(main, _args(bags, config, out, "--executor", "ray"))
+    assert r.exit_code == 1 and 'pip install -e ".[ray]"' in r.output, r.output
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(("more", "message"), [
+    (["--ray-address", "auto"], "--ray-address needs --executor ray"),
+    (["--executor", "ray", "--ray-address", "auto", "--jobs", "2"], "leave --jobs out"),
+])
+def test_options_that_do_not_go_together_are_refused(inputs, tmp_path, more, message):
+    bags, config = inputs
+    r = CliRunner().invoke(main, _args(bags, config, tmp_path / "ds", *more))
+    assert r.exit_code == 1 and message in r.output, r.output
+
+
+def test_a_uri_output_is_refused(inputs):
+    bags, config = inputs
+    r = CliRunner().invoke(main, _args(bags, config, "s3://bucket/scenes"))
+    assert r.exit_code == 1 and "not a URI" in r.output and "mount" in r.output, r.output
