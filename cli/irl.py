@@ -40,25 +40,40 @@ def main() -> None:
 @device_option
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its checkpoint.")
 @overwrite_option("a run already in --out")
+@click.option("--distributed", is_flag=True,
+              help="One rank of a torchrun job (DDP: gloo on CPU, nccl on cuda:LOCAL_RANK); "
+                   "each step's batch is split over the ranks (docs/irl.md).")
+@click.option("--dist-timeout", type=click.FloatRange(min=1), default=1800.0, show_default=True,
+              help="With --distributed: seconds a rank waits for the others before failing.")
 @quiet_option
 def train(data: tuple[Path, ...], out: Path, config_file: Path | None, model: str | None,
           iterations: int | None, device: str, resume: bool, overwrite: bool,
-          quiet: bool) -> None:
+          distributed: bool, dist_timeout: float, quiet: bool) -> None:
     """Train a cost function on the 'train' scenes of DATA (one or more datasets)."""
+    from offroad_irl.distributed import train_distributed
     from offroad_irl.train import load_train_config, resume_config
     from offroad_irl.train import train as run
 
     if resume and overwrite:
         raise click.UsageError("--resume and --overwrite exclude each other")
-    try:
+
+    def config():  # read on rank 0 alone in a distributed run
         if resume and config_file is None and model is None:
-            cfg = resume_config(out, iterations)
+            return resume_config(out, iterations)
+        return load_train_config(config_file, model=model, iterations=iterations)
+
+    try:
+        if distributed:
+            last = train_distributed(list(data), out, config, device=device, resume=resume,
+                                     overwrite=overwrite, progress=not quiet,
+                                     timeout_s=dist_timeout)
         else:
-            cfg = load_train_config(config_file, model=model, iterations=iterations)
-        last = run(list(data), out, cfg, device=device, resume=resume, overwrite=overwrite,
-                   progress=not quiet)
+            last = run(list(data), out, config(), device=device, resume=resume,
+                       overwrite=overwrite, progress=not quiet)
     except ERRORS as err:
         fail(err)
+    if last is None:  # a rank other than 0: rank 0 reports
+        return
     fig = ", ".join(f"{k} {last[k]:.3f}" for k in ("loss", "expert_reward", "policy_reward",
                                                   "val_hd_cells") if k in last)
     click.echo(f"{out}: step {last.get('step', '?')}: {fig}")

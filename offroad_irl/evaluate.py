@@ -53,11 +53,12 @@ def evaluate(run: str | Path, data: list[str | Path], *, split: str = "test",
     scenes = scenes.select_split(split)
     n = samples or cfg.samples
     gen = torch.Generator().manual_seed(seed)
-    masks = {name: scenes.label(name) for name in NEGATIVE_MASKS if scenes.label(name) is not None}
+    names = [name for name in NEGATIVE_MASKS if name in scenes.label_names]
     rows = []
     for k0 in range(0, len(scenes), cfg.batch_size):
         idx = list(range(k0, min(k0 + cfg.batch_size, len(scenes))))
         batch = make_batch(scenes, idx, lattice, dev)
+        masks = {name: scenes.subset(idx).label(name) for name in names}  # (B, H, W) each
         cost, _, log_policy = plan(net, batch, lattice, cfg)
         reward = (-cost).cpu().numpy()
         sampled = sample_paths(log_policy, batch.start, batch.goal, lattice, n=n,
@@ -79,16 +80,16 @@ def evaluate(run: str | Path, data: list[str | Path], *, split: str = "test",
                                                          for p in sampled[j]])),
                    "expert_turns_per_m": turns_per_metre(scenes.paths[k], scenes.resolution)}
             for name, mask in masks.items():
-                if mask[k].any():
-                    row[f"crosses_{name}"] = crosses(mask[k], best[j])
-                    row[f"expert_crosses_{name}"] = crosses(mask[k], scenes.paths[k])
+                if mask[j].any():
+                    row[f"crosses_{name}"] = crosses(mask[j], best[j])
+                    row[f"expert_crosses_{name}"] = crosses(mask[j], scenes.paths[k])
             rows.append(row)
     summary: dict[str, Any] = {"scenes": len(rows), "split": split, "samples": n,
                                "model": cfg.model, "step": int(state["step"])}
     for key in ("hd_cells", "hd_m", "reached", "expert_reward", "policy_reward",
                 "planned_hd_cells", "sampled_turns_per_m", "expert_turns_per_m"):
         summary[key] = float(np.mean([r[key] for r in rows]))
-    for name in masks:
+    for name in names:
         hits = [r[f"crosses_{name}"] for r in rows if f"crosses_{name}" in r]
         summary[f"crosses_{name}"] = float(np.mean(hits)) if hits else None
         summary[f"scenes_with_{name}"] = len(hits)
@@ -160,14 +161,11 @@ def obstacle_costs(run: str | Path, data: list[str | Path], *, split: str = "tes
     """
     state, scenes, cfg, lattice, net, dev = _load(run, data, device)
     scenes = scenes.select_split(split)
-    neg = scenes.label("negative_obstacle_truth")
-    source = "truth"
-    if neg is None:
-        neg, source = scenes.label("negative_obstacle"), "detected"
-    if neg is None:
+    neg_name = next((n for n in ("negative_obstacle_truth", "negative_obstacle")
+                     if n in scenes.label_names), None)
+    if neg_name is None:
         raise OffroadIrlError(f"{', '.join(map(str, data))}: no negative-obstacle mask")
-    road = scenes.label("road_truth")
-    pos = scenes.label("positive_obstacle_truth")
+    source = "truth" if neg_name == "negative_obstacle_truth" else "detected"
     size = scenes.features.shape[-1]
     rr, cc = np.mgrid[0:size, 0:size]
     ob_costs, road_costs = [], []
@@ -176,23 +174,26 @@ def obstacle_costs(run: str | Path, data: list[str | Path], *, split: str = "tes
         idx = list(range(k0, min(k0 + cfg.batch_size, len(scenes))))
         batch = make_batch(scenes, idx, lattice, dev)
         cost = net(batch.features).cpu().numpy()
+        sub = scenes.subset(idx)  # the batch's masks, (B, H, W) each
+        neg, road, pos = (sub.label(n) for n in (neg_name, "road_truth",
+                                                  "positive_obstacle_truth"))
         for j, k in enumerate(idx):
-            if not neg[k].any():
+            if not neg[j].any():
                 continue
             if road is not None:
-                flat = road[k].copy()
+                flat = road[j].copy()
             else:
                 from scipy.spatial import cKDTree
 
                 d = cKDTree(scenes.paths[k][:, :2] + 0.0).query(
                     np.column_stack([rr.ravel(), cc.ravel()]))[0].reshape(size, size)
                 flat = d * scenes.resolution <= 2.5
-            flat &= ~neg[k]
+            flat &= ~neg[j]
             if pos is not None:
-                flat &= ~pos[k]
-            ob_costs.append(float(cost[j][neg[k]].mean()))
+                flat &= ~pos[j]
+            ob_costs.append(float(cost[j][neg[j]].mean()))
             road_costs.append(float(cost[j][flat].mean()))
-            ob_cells.append(cost[j][neg[k]])
+            ob_cells.append(cost[j][neg[j]])
             road_cells.append(cost[j][flat])
     ranks = _rank_correlations(scenes, net, lattice, cfg.batch_size, dev)
     if not ob_costs:
@@ -208,15 +209,17 @@ def _rank_correlations(scenes, net, lattice, batch_size: int, dev) -> dict[str, 
     """Spearman correlation of learned and true cost on each scene's observed cells."""
     if COST_LABEL not in scenes.label_names or "observed" not in scenes.channels:
         return {}
-    codes = scenes.labels[:, scenes.label_names.index(COST_LABEL)]
-    observed = scenes.features[:, scenes.channels.index("observed")] > 0
+    code, obs = scenes.label_names.index(COST_LABEL), scenes.channels.index("observed")
     rhos = []
     for k0 in range(0, len(scenes), batch_size):
         idx = list(range(k0, min(k0 + batch_size, len(scenes))))
-        cost = net(make_batch(scenes, idx, lattice, dev).features).cpu().numpy()
-        for j, k in enumerate(idx):
-            known = observed[k] & (codes[k] > 0)
-            rho = spearman(cost[j][known], codes[k][known])
+        features = make_batch(scenes, idx, lattice, dev).features
+        cost = net(features).cpu().numpy()
+        observed = (features[:, obs] > 0).cpu().numpy()
+        codes = scenes.subset(idx).labels[:, code]  # (B, H, W) uint8
+        for j in range(len(idx)):
+            known = observed[j] & (codes[j] > 0)
+            rho = spearman(cost[j][known], codes[j][known])
             if rho is not None:
                 rhos.append(rho)
     if not rhos:

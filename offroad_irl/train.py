@@ -15,6 +15,7 @@ import json
 import math
 import pickle  # for its error type only: checkpoints are read with weights_only=True
 import sys
+from contextlib import ExitStack, nullcontext
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -28,7 +29,9 @@ from offroad_data.lattice import Lattice
 from offroad_irl import __version__
 from offroad_irl.choices import DEVICES, MODELS, PLANNING_LATTICES
 from offroad_irl.data import SceneSet, load_scenes
+from offroad_irl.distributed import SOLO, World
 from offroad_irl.errors import DivergedError, OffroadIrlError, PlanningError
+from offroad_irl.lazy import reading_ahead
 from offroad_irl.metrics import expert_visitation, hausdorff, path_reward
 from offroad_irl.model import CostNet
 from offroad_irl.paths import sample_paths
@@ -231,9 +234,10 @@ def make_batch(scenes: SceneSet, index: list[int], lattice: Lattice,
         raise OffroadIrlError(f"scene {bad[0]}: its demonstration has no path on the "
                               f"{lattice.name} lattice")
     mu = np.stack([expert_visitation(p, (h, w), weighted=move_reward == "length")
-                   for p in own])
+                   for p in own]) if own else np.zeros((0, h, w))  # a rank's empty part
     mu[np.arange(len(sub)), sub.goal[:, 0], sub.goal[:, 1]] = 0.0
-    return Batch(sub.ids, torch.from_numpy(sub.features).to(device),
+    features = np.asarray(sub.features)  # reads these scenes only (a SceneArray's rows)
+    return Batch(sub.ids, torch.from_numpy(features).to(device),
                  torch.from_numpy(start).to(device), torch.from_numpy(sub.goal).to(device),
                  torch.from_numpy(mu).float().to(device), sub.paths, own)
 
@@ -265,18 +269,47 @@ def policy_visitation(log_policy: torch.Tensor, batch: Batch, lattice: Lattice,
     return (d * expected_move_length(log_policy, lattice)).sum(1)
 
 
-def train_step(net: CostNet, optimizer: torch.optim.Optimizer, batch: Batch, lattice: Lattice,
-               cfg: TrainConfig, generator: torch.Generator) -> dict[str, float]:
-    """One MaxEnt gradient step on a batch; returns the step's figures."""
+FIGURES = ("loss", "expert_reward", "policy_reward", "mu_mass_expert", "mu_mass_policy")
+
+
+def train_step(net: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: Batch,
+               lattice: Lattice, cfg: TrainConfig, generator: torch.Generator, *,
+               world: World = SOLO) -> dict[str, float]:
+    """One MaxEnt gradient step on a batch; returns the step's figures (means over its scenes).
+
+    In a distributed run ``batch`` is this rank's part of the step's batch (maybe empty) and
+    ``net`` is under DDP, which averages the ranks' gradients: each rank scales its backward
+    pass by ranks / B (B: the whole batch's scenes), so that the average is the whole
+    batch's sum_k (mu_D - mu_E)_k / B, the single-process gradient. The figures are summed
+    over the ranks; an error on any rank raises on every rank before the gradients meet.
+    """
     net.train()
+    mine: dict[str, torch.Tensor] = {}
+
+    def local() -> dict[str, float]:
+        mine["cost"], mine["mu_e"], sums = _step_figures(net, batch, lattice, cfg, generator)
+        return sums
+
+    total = world.sum(world.together(local))
+    optimizer.zero_grad(set_to_none=True)
+    mine["cost"].backward((batch.mu_d - mine["mu_e"]) / (total["scenes"] / world.size))
+    optimizer.step()
+    return {k: total[k] / total["scenes"] for k in FIGURES}
+
+
+def _step_figures(net: torch.nn.Module, batch: Batch, lattice: Lattice, cfg: TrainConfig,
+                  generator: torch.Generator
+                  ) -> tuple[torch.Tensor, torch.Tensor, dict[str, float]]:
+    """The cost map (with autograd), mu_E (goal cells zero) and the figures summed over the
+    batch's scenes (``scenes``: how many)."""
+    b = len(batch.ids)
+    if b == 0:  # a rank without a scene this step still joins the gradients' all-reduce
+        cost = net(batch.features)
+        return cost, torch.zeros_like(cost.detach()), dict.fromkeys((*FIGURES, "scenes"), 0.0)
     cost, v, log_policy = plan(net, batch, lattice, cfg)
     mu_e = policy_visitation(log_policy, batch, lattice, cfg)
-    b = len(batch.ids)
     bi = torch.arange(b, device=mu_e.device)
     mu_e[bi, batch.goal[:, 0], batch.goal[:, 1]] = 0.0
-    optimizer.zero_grad(set_to_none=True)
-    cost.backward((batch.mu_d - mu_e) / b)
-    optimizer.step()
     with torch.no_grad():
         c = cost.detach()
         v0 = v[bi, batch.start[:, 2], batch.start[:, 0], batch.start[:, 1]]
@@ -288,10 +321,10 @@ def train_step(net: CostNet, optimizer: torch.optim.Optimizer, batch: Batch, lat
     expert_r = [path_reward(reward[k], batch.demos[k], cfg.discount) for k in range(b)]
     policy_r = [np.mean([path_reward(reward[k], p, cfg.discount) for p in sampled[k]])
                 for k in range(b)]
-    return {"loss": float(nll.mean()), "expert_reward": float(np.mean(expert_r)),
-            "policy_reward": float(np.mean(policy_r)),
-            "mu_mass_expert": float(batch.mu_d.sum((1, 2)).mean()),
-            "mu_mass_policy": float(mu_e.sum((1, 2)).mean())}
+    return cost, mu_e, {"loss": float(nll.double().sum()), "expert_reward": float(np.sum(expert_r)),
+                        "policy_reward": float(np.sum(policy_r)),
+                        "mu_mass_expert": float(batch.mu_d.double().sum()),
+                        "mu_mass_policy": float(mu_e.double().sum()), "scenes": float(b)}
 
 
 @torch.no_grad()
@@ -417,6 +450,13 @@ def _order(seed: int, epoch: int, n: int) -> np.ndarray:
     return np.random.default_rng([seed, epoch]).permutation(n)
 
 
+def _pick(train_idx: list[int], cfg: TrainConfig, step: int) -> list[int]:
+    """The scenes of step ``step`` (from 0): its slice of its epoch's permutation."""
+    epoch, k = divmod(step, math.ceil(len(train_idx) / cfg.batch_size))
+    order = _order(cfg.seed, epoch, len(train_idx))
+    return [train_idx[i] for i in order[k * cfg.batch_size:(k + 1) * cfg.batch_size]]
+
+
 def _validation(scenes: SceneSet, cfg: TrainConfig) -> SceneSet | None:
     """The first ``val_scenes`` scenes of the data's ``val`` split; None without one (then no
     validation figures are reported: training scenes are never reported as validation)."""
@@ -427,30 +467,36 @@ def _validation(scenes: SceneSet, cfg: TrainConfig) -> SceneSet | None:
 
 
 def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: str = "auto",
-          resume: bool = False, overwrite: bool = False, progress: bool = True
-          ) -> dict[str, Any]:
+          resume: bool = False, overwrite: bool = False, progress: bool = True,
+          world: World = SOLO) -> dict[str, Any]:
     """Train a cost network on the datasets; writes checkpoint, metrics and config to ``out``.
 
     ``resume`` continues the run in ``out`` from its checkpoint (the same steps, batches and
     samples as an uninterrupted run); ``overwrite`` replaces a run there: the new run is
     trained in a folder beside it and swapped in when it is complete, so a run that fails
-    leaves the old one as it was. ``out`` is locked while training runs.
+    leaves the old one as it was. ``out`` is locked while training runs. With ``world`` (one
+    rank of a distributed run, ``offroad_irl.distributed``) rank 0 alone locks, reads and
+    writes ``out``.
     """
     out = Path(out)
-    with locked(out):
-        if overwrite and not resume and (out / CHECKPOINT).exists():
-            with staged([out]) as (new,):
-                return _train(data, new, cfg, device=device, resume=False, overwrite=False,
-                              progress=progress)
-        return _train(data, out, cfg, device=device, resume=resume, overwrite=overwrite,
-                      progress=progress)
+    with ExitStack() as stack:
+        def claim() -> tuple[Path, bool]:  # the lock, and the folder an overwrite trains in
+            stack.enter_context(locked(out))
+            if overwrite and not resume and (out / CHECKPOINT).exists():
+                (new,) = stack.enter_context(staged([out]))
+                return new, False
+            return out, overwrite
+
+        into, wipe = world.on_main(claim)
+        return _train(data, into, cfg, device=device, resume=resume, overwrite=wipe,
+                      progress=progress, world=world)
 
 
-def _train(data: list[str | Path], out: Path, cfg: TrainConfig, *, device: str, resume: bool,
-           overwrite: bool, progress: bool) -> dict[str, Any]:
-    from tqdm import tqdm
-
-    dev = resolve_device(device)
+def _training_scenes(data: list[str | Path], cfg: TrainConfig
+                     ) -> tuple[SceneSet, list[int], Lattice, list[np.ndarray | None] | None,
+                                list[str]]:
+    """The scenes, the indices of those to train on, the planning lattice, the demonstrations
+    on it (None: the stored ones) and the ids of training scenes left out (no path on it)."""
     scenes = load_scenes(data).with_label_channels(cfg.label_channels)
     train_idx = [k for k, s in enumerate(scenes.split) if s == "train"]
     if not train_idx:
@@ -466,13 +512,18 @@ def _train(data: list[str | Path], out: Path, cfg: TrainConfig, *, device: str, 
             demos[k] = p
         left_out = [scenes.ids[k] for k in train_idx if demos[k] is None]
         train_idx = [k for k in train_idx if demos[k] is not None]
-        if left_out:
-            print(f"train: {len(left_out)} training scenes have no path on the {lattice.name} "
-                  f"lattice and are left out (first: {left_out[0]})", file=sys.stderr)
         if not train_idx:
             raise OffroadIrlError(f"{', '.join(map(str, data))}: no training scene's "
                                   f"demonstration has a path on the {lattice.name} lattice")
-    state: dict[str, Any] | None = None
+    return scenes, train_idx, lattice, demos, left_out
+
+
+def _open_run(out: Path, cfg: TrainConfig, scenes: SceneSet, data: list[str | Path],
+              dev: torch.device, resume: bool, overwrite: bool, left_out: list[str],
+              world: World) -> tuple[dict[str, Any] | None, float]:
+    """Check and prepare the run folder (rank 0's work): the checkpoint's model, optimizer
+    and step to resume from (None for a new run), and the best validation figure so far."""
+    state = None
     if resume:
         state = load_checkpoint(out)
         check_compatible(state, scenes, ", ".join(map(str, data)))
@@ -481,6 +532,11 @@ def _train(data: list[str | Path], out: Path, cfg: TrainConfig, *, device: str, 
             raise OffroadIrlError(f"{out}: --resume with a config that differs from the run's "
                                   "(only --iterations may change); drop the options or start a "
                                   "new run")
+        if state.get("optimizer") is None:
+            raise OffroadIrlError(f"{out}: an exported cost function (no optimizer state); "
+                                  "it plans and evaluates but does not resume training")
+        state = {k: state[k] for k in ("model", "optimizer", "step")}
+        _truncate_metrics(out / METRICS, int(state["step"]))
     elif (out / CHECKPOINT).exists() and not overwrite:
         raise OffroadIrlError(f"{out} already holds a run; pass --resume to continue it, "
                               "--overwrite to replace it, or choose another folder")
@@ -488,26 +544,42 @@ def _train(data: list[str | Path], out: Path, cfg: TrainConfig, *, device: str, 
         for name in (CHECKPOINT, BEST, METRICS, CONFIG):
             (out / name).unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
+    ranks = {"ranks": world.size, "backend": "nccl" if dev.type == "cuda" else "gloo"}
+    atomic_write(out / CONFIG, json.dumps({"train": cfg.to_dict(), "data": [str(d) for d in data],
+                                           "device": str(dev), "tool": f"offroad-irl {__version__}",
+                                           "left_out": left_out,
+                                           **({"distributed": ranks} if world.size > 1 else {})},
+                                          indent=2) + "\n")
+    best_hd = min((json.loads(ln).get("val_hd_cells", math.inf)  # a resumed run's best so far
+                   for ln in (out / METRICS).read_text().splitlines() if ln.strip()),
+                  default=math.inf) if (out / METRICS).exists() else math.inf
+    return state, best_hd
+
+
+def _train(data: list[str | Path], out: Path, cfg: TrainConfig, *, device: str, resume: bool,
+           overwrite: bool, progress: bool, world: World) -> dict[str, Any]:
+    from tqdm import tqdm
+
+    dev = resolve_device(device) if world.size == 1 else world.device
+    scenes, train_idx, lattice, demos, left_out = world.together(_training_scenes, data, cfg)
+    if left_out and world.main:
+        print(f"train: {len(left_out)} training scenes have no path on the {lattice.name} "
+              f"lattice and are left out (first: {left_out[0]})", file=sys.stderr)
+    world.same(hashlib.sha256("\n".join(scenes.ids[k] for k in train_idx).encode()).hexdigest(),
+               f"{', '.join(map(str, data))}: the training scenes")
+    state, best_hd = world.on_main(_open_run, out, cfg, scenes, data, dev, resume, overwrite,
+                                   left_out, world)
     torch.manual_seed(cfg.seed)
     net = build_net(cfg, len(scenes.channels), scenes.stats).to(dev)
     optimizer = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     step = 0
     if state is not None:
         net.load_state_dict(state["model"])
-        if state.get("optimizer") is None:
-            raise OffroadIrlError(f"{out}: an exported cost function (no optimizer state); "
-                                  "it plans and evaluates but does not resume training")
         optimizer.load_state_dict(state["optimizer"])
         step = int(state["step"])
-        _truncate_metrics(out / METRICS, step)
-    atomic_write(out / CONFIG, json.dumps({"train": cfg.to_dict(), "data": [str(d) for d in data],
-                                           "device": str(dev), "tool": f"offroad-irl {__version__}",
-                                           "left_out": left_out}, indent=2) + "\n")
-    val = _validation(scenes, cfg)
+    model = world.wrap(net)  # DDP in a distributed run (rank 0's weights, then averaged grads)
+    val = _validation(scenes, cfg) if world.main else None
     per_epoch = math.ceil(len(train_idx) / cfg.batch_size)
-    best_hd = min((json.loads(ln).get("val_hd_cells", math.inf)  # a resumed run's best so far
-                   for ln in (out / METRICS).read_text().splitlines() if ln.strip()),
-                  default=math.inf) if (out / METRICS).exists() else math.inf
 
     def checkpoint(path: Path | None = None) -> None:
         save_checkpoint(path or out / CHECKPOINT, {
@@ -518,30 +590,12 @@ def _train(data: list[str | Path], out: Path, cfg: TrainConfig, *, device: str, 
             "schema": scenes.schema, "stats": scenes.stats, "step": step,
             "resolution": scenes.resolution})
 
-    bar = tqdm(total=cfg.iterations, initial=step, disable=not progress, unit="step",
-               desc="train")
+    bar = tqdm(total=cfg.iterations, initial=step, disable=not (progress and world.main),
+               unit="step", desc="train")
     last: dict[str, Any] = {}
-    with open(out / METRICS, "a") as log:
-        while step < cfg.iterations:
-            epoch, k = divmod(step, per_epoch)
-            for group in optimizer.param_groups:  # the learning rate decays once per epoch
-                group["lr"] = cfg.lr * cfg.lr_decay ** epoch
-            order = _order(cfg.seed, epoch, len(train_idx))
-            pick = [train_idx[i] for i in order[k * cfg.batch_size:(k + 1) * cfg.batch_size]]
-            gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
-            batch = make_batch(scenes, pick, lattice, dev, cfg.move_reward, demos)
-            try:
-                rec: dict[str, Any] = train_step(net, optimizer, batch, lattice, cfg, gen)
-            except DivergedError as err:
-                raise DivergedError(f"{out}: training diverged at step {step + 1}: {err}; lower "
-                                    f"train.lr (now {cfg.lr:g})") from err
-            except PlanningError as err:
-                raise PlanningError(f"{err}; raise train.n_iter / train.n_steps") from err
-            if not math.isfinite(rec["loss"]):
-                raise DivergedError(f"{out}: training diverged at step {step + 1}: the loss is "
-                                    f"{rec['loss']}; lower train.lr (now {cfg.lr:g})")
-            step += 1
-            rec = {"step": step, "epoch": epoch, "lr": optimizer.param_groups[0]["lr"], **rec}
+    with open(out / METRICS, "a") if world.main else nullcontext() as log:
+        def record(rec: dict[str, Any]) -> dict[str, Any]:  # rank 0: validate, log, save
+            nonlocal best_hd
             if val is not None and (step % cfg.eval_every == 0 or step == cfg.iterations):
                 hd = hausdorff_of(net, val, lattice, cfg, dev,
                                   torch.Generator().manual_seed(cfg.seed))
@@ -553,16 +607,41 @@ def _train(data: list[str | Path], out: Path, cfg: TrainConfig, *, device: str, 
                     checkpoint(out / BEST)
             log.write(json.dumps(rec) + "\n")
             log.flush()
-            last = rec
             if step % cfg.checkpoint_every == 0 or step == cfg.iterations:
                 checkpoint()
+            return rec
+
+        while step < cfg.iterations:
+            epoch = step // per_epoch
+            for group in optimizer.param_groups:  # the learning rate decays once per epoch
+                group["lr"] = cfg.lr * cfg.lr_decay ** epoch
+            gen = torch.Generator().manual_seed(world.seed(cfg.seed * 1_000_003 + step))
+            batch = world.together(make_batch, scenes, world.part(_pick(train_idx, cfg, step)),
+                                   lattice, dev, cfg.move_reward, demos)
+            coming = world.part(_pick(train_idx, cfg, step + 1)) \
+                if step + 1 < cfg.iterations else []
+            try:  # the next batch's scenes are decoded while this step computes
+                with reading_ahead(scenes.subset(coming).features):
+                    rec: dict[str, Any] = train_step(model, optimizer, batch, lattice, cfg,
+                                                     gen, world=world)
+            except DivergedError as err:
+                raise DivergedError(f"{out}: training diverged at step {step + 1}: {err}; lower "
+                                    f"train.lr (now {cfg.lr:g})") from err
+            except PlanningError as err:
+                raise PlanningError(f"{err}; raise train.n_iter / train.n_steps") from err
+            if not math.isfinite(rec["loss"]):
+                raise DivergedError(f"{out}: training diverged at step {step + 1}: the loss is "
+                                    f"{rec['loss']}; lower train.lr (now {cfg.lr:g})")
+            step += 1
+            rec = {"step": step, "epoch": epoch, "lr": optimizer.param_groups[0]["lr"], **rec}
+            last = world.on_main(record, rec)
             bar.update(1)
             bar.set_postfix(loss=f"{rec['loss']:.2f}",
-                            **({"val_hd": f"{rec['val_hd_cells']:.2f}"}
-                               if "val_hd_cells" in rec else {}))
+                            **({"val_hd": f"{last['val_hd_cells']:.2f}"}
+                               if "val_hd_cells" in last else {}))
     bar.close()
     if not last:  # resumed a finished run
-        checkpoint()
+        world.on_main(checkpoint)
     return last
 
 
@@ -588,9 +667,15 @@ def export_model(run: str | Path, out: str | Path, *, overwrite: bool = False
 
 
 def _truncate_metrics(path: Path, step: int) -> None:
-    """Drop lines past the checkpoint's step (a run killed between checkpoints wrote them)."""
+    """Drop lines past the checkpoint's step (a run killed between checkpoints wrote them,
+    the last perhaps cut short)."""
     if not path.exists():
         return
-    keep = [ln for ln in path.read_text().splitlines() if ln.strip()
-            and json.loads(ln)["step"] <= step]
+    keep = []
+    for ln in path.read_text().splitlines():
+        try:
+            if json.loads(ln)["step"] <= step:
+                keep.append(ln)
+        except json.JSONDecodeError:  # an empty line, or one cut short by the kill
+            continue
     atomic_write(path, "".join(ln + "\n" for ln in keep))
