@@ -11,3 +11,12 @@ def hash_file(h: Any, path: str | Path) -> None:
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
+
+
+def sha256_file(path: str | Path) -> str:
+    """The sha256 hex digest of one file's contents."""
+    import hashlib
+
+    h = hashlib.sha256()
+    hash_file(h, path)
+    return h.hexdigest()

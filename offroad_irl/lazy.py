@@ -15,7 +15,6 @@ row group's tensor shapes and the features' finiteness are checked when it is de
 
 from __future__ import annotations
 
-import hashlib
 import os
 import threading
 from collections import OrderedDict
@@ -34,6 +33,7 @@ from offroad_data.dataset.rows import arrow_schema
 from offroad_data.dataset.shards import INFO
 from offroad_data.dataset.tensors import same_schema, tensor_chunks
 from offroad_data.errors import OffroadDataError
+from offroad_data.hashing import sha256_file
 from offroad_irl.errors import OffroadIrlError
 
 CACHE_BYTES = 256 * 2**20  # decoded row groups kept, in bytes of their arrays
@@ -64,7 +64,7 @@ def open_shards(folder: Path, info: dict[str, Any], first: int = 0
         path = folder / shard["file"]
         if not path.exists():
             raise OffroadDataError(f"{path} is missing (listed in {INFO})")
-        if _sha256(path) != shard["sha256"]:
+        if sha256_file(path) != shard["sha256"]:
             raise OffroadDataError(f"{path}: sha256 differs from {INFO}: the shard changed "
                                    "or belongs to another dataset (offroad-data validate)")
         try:
@@ -96,13 +96,6 @@ def open_shards(folder: Path, info: dict[str, Any], first: int = 0
                 first += rows
     return pa.concat_tables([t for t, _, _ in done]), groups
 
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 class ShardReader:

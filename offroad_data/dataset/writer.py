@@ -24,7 +24,6 @@ Chan, Golub and LeVeque (1979) does, without the cancellation of sums of squares
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import re
@@ -42,6 +41,7 @@ from offroad_data.dataset import shards
 from offroad_data.dataset.rows import SceneRow, arrow_schema
 from offroad_data.dataset.tensors import same_schema
 from offroad_data.errors import OffroadDataError
+from offroad_data.hashing import sha256_file
 from offroad_data.lattice import Lattice
 
 CACHE = ".build-cache"
@@ -171,7 +171,7 @@ def read_entry(cache: Path, key: str, *, channels: int, labels: int, size: int
         for p in parts:
             file = cache / p["file"]
             if Path(p["file"]).name != p["file"] or not file.is_file() or \
-                    _sha256(file) != p["sha256"] or \
+                    sha256_file(file) != p["sha256"] or \
                     not same_schema(pq.read_schema(file), expected):
                 return None
         moments = doc["moments"]
@@ -247,13 +247,6 @@ def check_folder(out: str | Path) -> None:
             "such as NFS that every Ray worker sees at the same path), not a URI; mount the "
             "bucket (s3fs, gcsfuse, ...) and give the mount's path")
 
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _link(src: Path, dst: Path) -> None:
