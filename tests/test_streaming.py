@@ -159,6 +159,22 @@ def test_the_cache_is_bounded_in_bytes(data, monkeypatch):
     assert none.features.reader.decoded == 2 and none.features.reader._held == 0
 
 
+def test_reading_ahead_fills_the_cache_for_the_next_read(data):
+    from offroad_irl.lazy import reading_ahead
+
+    scenes = load_scenes([data])
+    reader = scenes.features.reader
+    with reading_ahead(scenes.subset([13, 21]).features):
+        pass  # (a training step computes here)
+    assert reader.decoded == 2
+    scenes.features[[21, 13]]
+    assert reader.decoded == 2  # both found in the cache
+    with reading_ahead(np.zeros((3, 9, 32, 32), np.float32)), \
+            reading_ahead(scenes.features.take([])):
+        pass  # arrays in memory and empty batches: nothing to read
+    assert reader.decoded == 2
+
+
 def test_nan_features_are_refused_naming_the_scene_when_read(tmp_path):
     data = _write(tmp_path / "d", n_train=20, n_test=0, n_val=0)  # shards of 12 and 8
     info = json.loads((data / INFO).read_text())
