@@ -117,7 +117,9 @@ def map_command(bags: tuple[Path, ...], kitti: Path | None, out: Path, map_optio
 @click.option("--kitti", "drives", multiple=True, type=click.Path(path_type=Path),
               help="A KITTI raw drive folder (YYYY_MM_DD_drive_NNNN_sync or _extract); repeat "
                    "for several drives.")
-@click.option("--out", required=True, type=click.Path(path_type=Path), help="Dataset folder.")
+@click.option("--out", required=True,
+              help="Dataset folder, or a pyarrow.fs URI (s3://bucket/prefix, gs://..., "
+                   "hdfs://..., file://...).")
 @click.option("--map", "map_mode", type=click.Choice(MAP_MODES), default=None,
               help="Window content as seen on entering (online, the default) or from the whole "
                    "drive.")
@@ -134,11 +136,11 @@ def map_command(bags: tuple[Path, ...], kitti: Path | None, out: Path, map_optio
                    "(ray; needs pip install -e \".[ray]\").")
 @click.option("--ray-address", default=None,
               help="The Ray cluster to run on (auto: the one `ray start` joined this machine "
-                   "to); default: start a local Ray. The bags and --out must be seen at the same "
-                   "path by every worker.")
+                   "to); default: start a local Ray. The bags and a folder --out must be seen at "
+                   "the same path by every worker.")
 @overwrite_option("an existing dataset")
 @quiet_option
-def build(bags: tuple[Path, ...], drives: tuple[Path, ...], out: Path, map_mode: str | None,
+def build(bags: tuple[Path, ...], drives: tuple[Path, ...], out: str, map_mode: str | None,
           spacing: float | None, config_file: Path | None, map_options: dict,
           no_register: bool, jobs: int | None, executor: str, ray_address: str | None,
           overwrite: bool, quiet: bool) -> None:

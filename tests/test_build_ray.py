@@ -1,6 +1,7 @@
 """offroad-data build in every executor (one process, a process pool, Ray tasks): the same
 dataset byte for byte, each bag written as its own shards as it finishes, errors that name
-the bag, an older dataset kept, a dead Ray worker retried."""
+the bag, an older dataset kept, a dead Ray worker retried; and an output at a pyarrow.fs
+URI (file://), built and resumed to the same bytes."""
 
 from __future__ import annotations
 
@@ -244,7 +245,60 @@ def test_options_that_do_not_go_together_are_refused(inputs, tmp_path, more, mes
     assert r.exit_code == 1 and message in r.output, r.output
 
 
-def test_a_uri_output_is_refused(inputs):
+def test_a_uri_output_on_ray_builds_the_same_bytes(serial, inputs, ray_session, tmp_path,
+                                                   monkeypatch):
+    """--out file://...: pyarrow.fs's LocalFileSystem, through the same calls as an object
+    store (streams, copies, listings, no rename). The workers write the cache at the URI;
+    the dataset is byte for byte that of --jobs 1 and the cache is gone after."""
     bags, config = inputs
-    r = CliRunner().invoke(main, _args(bags, config, "s3://bucket/scenes"))
-    assert r.exit_code == 1 and "not a URI" in r.output and "mount" in r.output, r.output
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "bucket" / "scenes"
+    r = CliRunner().invoke(main, _args(bags, config, f"file://{out}", "--executor", "ray"))
+    assert r.exit_code == 0, r.output
+    assert _files(out) == _files(serial[0])
+    assert not (out / CACHE).exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bucket"]  # no 'file:' folder
+
+
+def test_a_uri_output_resumes_and_keeps_an_older_dataset(inputs, tmp_path, monkeypatch):
+    """At a URI: a build stopped before the dataset is written resumes from the cache there
+    (the bag is not built again); a dataset there is refused without --overwrite, and kept
+    when a bag of the new build fails."""
+    bags, config = inputs
+    short = bags[1:]
+    local = tmp_path / "local"
+    assert CliRunner().invoke(main, _args(short, config, local)).exit_code == 0
+    out = tmp_path / "store" / "ds"
+    uri = f"file://{out}"
+    with monkeypatch.context() as m:
+        m.setattr(build_mod, "write_built", lambda *a, **k: (_ for _ in ()).throw(
+            KeyboardInterrupt()))
+        with pytest.raises(KeyboardInterrupt):
+            build_dataset(short, uri, load_build_config(config))
+    assert not (out / "info.json").exists() and len(list((out / CACHE).glob("*.json"))) == 1
+    with monkeypatch.context() as m:
+        m.setattr(build_mod, "build_map", lambda *a, **k: pytest.fail("built again"))
+        r = CliRunner().invoke(main, _args(short, config, uri))
+    assert r.exit_code == 0, r.output
+    assert _files(out) == _files(local)
+    r = CliRunner().invoke(main, _args(short, config, uri))
+    assert r.exit_code == 1 and f"{uri} already holds a dataset" in r.output, r.output
+    junk = tmp_path / "junk.bag"
+    junk.write_bytes(np.random.default_rng(0).bytes(20_000))
+    shutil.copytree(short[0].with_suffix(".truth"), junk.with_suffix(".truth"))
+    r = CliRunner().invoke(main, _args([*short, junk], config, uri, "--overwrite"))
+    assert r.exit_code == 1 and f"ERROR: {junk}: not a ROS bag" in r.output, r.output
+    assert {k: v for k, v in _files(out).items() if not k.startswith(CACHE)} == _files(local)
+
+
+@pytest.mark.parametrize("out, message", [
+    ("nosuchfs://bucket/scenes", "pyarrow.fs cannot open it"),
+    ("s3:/bucket/scenes", "neither a folder path nor a URI"),
+])
+def test_an_output_that_is_no_folder_nor_uri_is_refused(inputs, tmp_path, monkeypatch, out,
+                                                        message):
+    bags, config = inputs
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(main, _args(bags, config, out))
+    assert r.exit_code == 1 and f"--out {out}: {message}" in r.output, r.output
+    assert not list(tmp_path.iterdir())

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import tempfile
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -32,6 +33,7 @@ import numpy as np
 from offroad_data import __version__
 from offroad_data.atomic import locked
 from offroad_data.config import load_section
+from offroad_data.dataset import remote
 from offroad_data.dataset.labels import (
     DETECTED_LABEL,
     TRUTH_LABELS,
@@ -40,6 +42,7 @@ from offroad_data.dataset.labels import (
     truth_datum,
     truth_offset,
 )
+from offroad_data.dataset.remote import RemoteStore, open_output
 from offroad_data.dataset.rows import SceneRow
 from offroad_data.dataset.scenes import CHANNELS, Scene, SceneConfig, WindowCutter, assemble_scenes
 from offroad_data.dataset.shards import check_output
@@ -47,7 +50,6 @@ from offroad_data.dataset.writer import (
     CACHE,
     CACHE_VERSION,
     BagEntry,
-    check_folder,
     read_entry,
     write_built,
     write_entry,
@@ -152,11 +154,13 @@ def build_dataset(bags: Sequence[str | Path], out: str | Path, config: BuildConf
     from offroad_data.dataset.rayexec import check_executor
 
     check_executor(executor, ray_address, jobs)
-    check_folder(out)
-    with locked(out):
-        return _build(bags, Path(out), config or BuildConfig(), overwrite=overwrite,
-                      progress=progress, jobs=jobs, kitti=kitti, executor=executor,
-                      ray_address=ray_address)
+    options = {"overwrite": overwrite, "progress": progress, "jobs": jobs, "kitti": kitti,
+               "executor": executor, "ray_address": ray_address}
+    where = open_output(out)
+    if isinstance(where, RemoteStore):  # no lock at a URI: one build at a time (``remote``)
+        return _build(bags, where, config or BuildConfig(), **options)
+    with locked(where):
+        return _build(bags, where, config or BuildConfig(), **options)
 
 
 def open_drives(folders: Sequence[str | Path], cfg: MapConfig, with_bags: bool
@@ -177,7 +181,8 @@ def open_drives(folders: Sequence[str | Path], cfg: MapConfig, with_bags: bool
     return [open_drive(f, cfg.calib) for f in folders]
 
 
-def _build(bags: Sequence[str | Path], out: Path, cfg: BuildConfig, *, overwrite: bool,
+def _build(bags: Sequence[str | Path], out: Path | RemoteStore, cfg: BuildConfig, *,
+           overwrite: bool,
            progress: bool, jobs: int | None, kitti: Sequence[str | Path], executor: str,
            ray_address: str | None) -> BuildSummary:
     lattice = Lattice.kinematic()
@@ -192,8 +197,13 @@ def _build(bags: Sequence[str | Path], out: Path, cfg: BuildConfig, *, overwrite
         raise OffroadDataError("some bags have simulator ground truth and some do not (KITTI "
                                "drives never have it); build them into separate datasets")
     labels = [DETECTED_LABEL] + (list(TRUTH_LABELS) if truth and all(truth) else [])
-    check_output(out, overwrite)
-    cache = out / CACHE
+    if isinstance(out, RemoteStore):
+        remote.check_output(out, overwrite)
+        cache: Path | RemoteStore = out.child(CACHE)
+        work: Path | str = cache.uri  # what workers write to: they open the URI themselves
+    else:
+        check_output(out, overwrite)
+        cache = work = out / CACHE
     shape = {"channels": len(CHANNELS), "labels": len(labels), "size": cfg.scenes.windows.size}
     seen: dict[str, str] = {}
     sources, todo, keys = [], [], []
@@ -216,22 +226,25 @@ def _build(bags: Sequence[str | Path], out: Path, cfg: BuildConfig, *, overwrite
         keys.append(key)
         if read_entry(cache, key, **shape) is None:  # else: finished by an interrupted build
             todo.append((bag, digest, key))
-    cache.mkdir(parents=True, exist_ok=True)
+    if isinstance(cache, RemoteStore):
+        cache.mkdir()
+    else:
+        cache.mkdir(parents=True, exist_ok=True)
     if executor == "ray":
         from offroad_data.dataset.rayexec import build_on_ray
 
-        build_on_ray(todo, cfg, labels, cache, address=ray_address, cpus=jobs, progress=progress)
+        build_on_ray(todo, cfg, labels, work, address=ray_address, cpus=jobs, progress=progress)
     elif (jobs or 1) > 1 and len(todo) > 1:
         from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [(bag, pool.submit(build_bag, bag, digest, cfg, labels, cache, False, key))
+            futures = [(bag, pool.submit(build_bag, bag, digest, cfg, labels, work, False, key))
                        for bag, digest, key in todo]
             for bag, f in futures:
                 _named(bag, f.result)
     else:
         for bag, digest, key in todo:
-            _named(bag, lambda b=bag, d=digest, k=key: build_bag(b, d, cfg, labels, cache,
+            _named(bag, lambda b=bag, d=digest, k=key: build_bag(b, d, cfg, labels, work,
                                                                   progress, k))
     entries: list[BagEntry] = []
     for src, key in zip(sources, keys, strict=True):  # in the order the bags were given
@@ -255,7 +268,7 @@ def _build(bags: Sequence[str | Path], out: Path, cfg: BuildConfig, *, overwrite
                                f"(windows skipped: {summary.skipped or 'none'}; mapping "
                                f"skipped or fixed: {mapped or 'nothing'})")
     # the old folder, resume cache included, is removed once the new one is in place
-    write_built(out, cache, entries, channels=list(CHANNELS), labels=labels, lattice=lattice,
+    write_built(out, entries, channels=list(CHANNELS), labels=labels, lattice=lattice,
                 size=shape["size"], resolution=cfg.scenes.windows.resolution,
                 provenance={"sources": sources, "config": _jsonable(asdict(cfg)),
                             "map_files": {k: {"path": getattr(cfg.map, k), "sha256": d}
@@ -294,9 +307,15 @@ def _named(bag: Path | KittiDrive, call: Any) -> Any:
 
 
 def build_bag(bag: Path | KittiDrive, digest: str, cfg: BuildConfig, labels: list[str],
-              cache: Path, progress: bool, key: str) -> None:
+              cache: Path | str, progress: bool, key: str) -> None:
     """Map one bag (or KITTI drive), cut and assemble its scenes, and write them as its
-    shards into the build cache (``writer.write_entry``)."""
+    shards into the build cache (``writer.write_entry``): a folder, or a URI (``str``) to
+    which they are copied from a local temporary folder (``remote.upload_entry``)."""
+    if isinstance(cache, str):
+        with tempfile.TemporaryDirectory(prefix="offroad-data-bag-") as tmp:
+            build_bag(bag, digest, cfg, labels, Path(tmp), progress, key)
+            remote.upload_entry(RemoteStore.open(cache), key, Path(tmp))
+        return
     lattice = Lattice.kinematic()
     map_cfg = cfg.map
     kitti = isinstance(bag, KittiDrive)

@@ -4,7 +4,8 @@ A task runs ``build.build_bag`` (mapping, windows, demonstrations, labels) and w
 bag's shards into the output folder's resume cache (``writer``), so the output folder, the
 bags and the files the config names must be seen at the same path by every worker: local
 disk for a local Ray, a shared mount (NFS, ...) for a cluster; paths are made absolute before
-they are sent. The driver waits for the tasks, then writes the dataset as every executor
+they are sent. The output may instead be a URI (``s3://...``: ``remote``), which each worker
+opens itself. The driver waits for the tasks, then writes the dataset as every executor
 does. A worker that dies (killed, out of memory, its node lost) is retried up to ``RETRIES``
 times by Ray; an error of the toolkit (a bad bag) is not retried and reaches the user naming
 the bag, the other tasks cancelled. Ray is an optional extra: ``pip install -e ".[ray]"``.
@@ -86,17 +87,19 @@ def connected(address: str | None, cpus: int | None) -> Iterator[Any]:
 
 
 def build_on_ray(todo: Sequence[tuple[Path | KittiDrive, str, str]], cfg: Any,
-                 labels: list[str], cache: Path, *, address: str | None, cpus: int | None,
-                 progress: bool) -> None:
+                 labels: list[str], cache: Path | str, *, address: str | None,
+                 cpus: int | None, progress: bool) -> None:
     """Build the bags of ``todo`` ((bag, sha256, cache key) each) as Ray tasks, one CPU each;
-    returns when every bag's entry is in ``cache``, raises the first failure naming its bag."""
+    returns when every bag's entry is in ``cache`` (a folder, or a URI: ``remote``), raises
+    the first failure naming its bag."""
     from offroad_data.dataset.build import build_bag, input_name
 
     if not todo:
         return
     with connected(address, cpus) as ray:
         task = ray.remote(num_cpus=1, max_retries=RETRIES, retry_exceptions=False)(build_bag)
-        work_cfg, work_cache = portable_config(cfg), cache.absolute()
+        work_cfg = portable_config(cfg)
+        work_cache = cache if isinstance(cache, str) else cache.absolute()
         refs = {task.remote(portable(bag), digest, work_cfg, labels, work_cache, False, key):
                 (input_name(bag), key) for bag, digest, key in todo}
         pending = list(refs)
@@ -116,7 +119,8 @@ def build_on_ray(todo: Sequence[tuple[Path | KittiDrive, str, str]], cfg: Any,
             for ref in pending:  # a failed bag (or Ctrl-C) stops the others
                 ray.cancel(ref, force=True)
             raise
-    _wait_visible(cache, [key for _, key in refs.values()])
+    if not isinstance(cache, str):  # a store's objects show once written
+        _wait_visible(cache, [key for _, key in refs.values()])
 
 
 def portable(bag: Path | KittiDrive) -> Path | KittiDrive:

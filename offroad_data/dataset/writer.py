@@ -15,7 +15,8 @@ into the new dataset as ``data/shard-<source>-<part>.parquet`` (``shards.SOURCE_
 the bag's index in ``provenance.sources``), merges the summaries in the order the bags were
 given and writes stats.json and info.json last, inside ``atomic.staged`` (``write_built``).
 So the dataset, its bytes and its statistics are the same whichever executor built the bags,
-and memory holds one bag's scenes per worker, never the whole dataset's.
+and memory holds one bag's scenes per worker, never the whole dataset's. An output at a URI
+(``s3://...``) has the same cache and dataset, copied rather than linked (``remote``).
 
 Per-channel statistics: each bag keeps the count, mean and sum of squared deviations of every
 channel's values (float64); ``Moments.merge`` combines two exactly as the pairwise update of
@@ -26,7 +27,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,20 +34,18 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from offroad_data.atomic import atomic_write, staged
-from offroad_data.dataset import shards
+from offroad_data.dataset import remote, shards
+from offroad_data.dataset.remote import RemoteStore
 from offroad_data.dataset.rows import SceneRow, arrow_schema
 from offroad_data.dataset.tensors import same_schema
 from offroad_data.errors import OffroadDataError
-from offroad_data.hashing import sha256_file
 from offroad_data.lattice import Lattice
 
 CACHE = ".build-cache"
 CACHE_VERSION = 4  # 4: a bag's own shards and its moments; 3: one rows file a bag (format 2)
 PART = "{key}-{part:05d}.parquet"
-URI = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*:$")  # the first part of s3://..., gs://...
 
 
 @dataclass(frozen=True)
@@ -154,25 +152,26 @@ def write_entry(cache: Path, key: str, rows: list[SceneRow], *, channels: int, l
     return entry
 
 
-def read_entry(cache: Path, key: str, *, channels: int, labels: int, size: int
+def read_entry(cache: Path | RemoteStore, key: str, *, channels: int, labels: int, size: int
                ) -> BagEntry | None:
-    """A finished bag's entry; None where it is missing, of another key, does not parse, or a
-    shard it lists is missing, changed or of another schema (the bag is built again)."""
-    path = cache / f"{key}.json"
-    if not path.is_file():
+    """A finished bag's entry (in a local cache folder or at a URI); None where it is
+    missing, of another key, does not parse, or a shard it lists is missing, changed or of
+    another schema (the bag is built again)."""
+    files = remote.store(cache)
+    if not files.is_file(f"{key}.json"):
         return None
     try:
-        doc = json.loads(path.read_text())
+        doc = json.loads(files.read_text(f"{key}.json"))
         if doc.get("key") != key:
             return None
         parts = [{"file": str(p["file"]), "rows": int(p["rows"]), "sha256": str(p["sha256"])}
                  for p in doc["parts"]]
         expected = arrow_schema(channels, labels, size)
         for p in parts:
-            file = cache / p["file"]
-            if Path(p["file"]).name != p["file"] or not file.is_file() or \
-                    sha256_file(file) != p["sha256"] or \
-                    not same_schema(pq.read_schema(file), expected):
+            name = p["file"]
+            if Path(name).name != name or not files.is_file(name) or \
+                    files.sha256(name) != p["sha256"] or \
+                    not same_schema(files.schema(name), expected):
                 return None
         moments = doc["moments"]
         entry = BagEntry(
@@ -209,43 +208,38 @@ def channel_stats(entries: list[BagEntry], channels: list[str]) -> dict[str, Any
                          for i, c in enumerate(channels)}}
 
 
-def write_built(out: Path, cache: Path, entries: list[BagEntry], *, channels: list[str],
+def write_built(out: Path | RemoteStore, entries: list[BagEntry], *, channels: list[str],
                 labels: list[str], lattice: Lattice, size: int, resolution: float,
                 provenance: dict[str, Any]) -> dict[str, Any]:
-    """The dataset of the bags' entries (in the order of ``provenance.sources``): their shards
-    linked in (copied where the file system has no hard links), then stats.json and
-    info.json, into a folder swapped in for ``out`` when complete; returns the info. A
-    failure leaves ``out`` as it was, resume cache included."""
+    """The dataset of the bags' entries (in the order of ``provenance.sources``) from the
+    resume cache in ``out``: their shards linked in (copied where the file system has no hard
+    links), then stats.json and info.json, into a folder swapped in for ``out`` when complete;
+    returns the info. A failure leaves ``out`` as it was, resume cache included. At a URI the
+    shards are copied in place (``remote.write_built``)."""
     counts: dict[str, Any] = {"scenes": sum(e.scenes for e in entries), "by_behavior": {},
                               "by_tag": {}, "by_split": {}}
     for e in entries:
         for what, by in e.counts.items():
             for k, n in by.items():
                 counts[what][k] = counts[what].get(k, 0) + n
-    with staged([out]) as (new,):
-        (new / shards.DATA).mkdir(parents=True)
-        listed = []
-        for source, e in enumerate(entries):
-            for part, p in enumerate(e.parts):
-                file = f"{shards.DATA}/{shards.SOURCE_SHARD.format(source, part)}"
-                _link(cache / p["file"], new / file)
-                listed.append({"file": file, "rows": p["rows"], "sha256": p["sha256"]})
+    moved = [(p["file"], f"{shards.DATA}/{shards.SOURCE_SHARD.format(source, part)}", p)
+             for source, e in enumerate(entries) for part, p in enumerate(e.parts)]
+    listed = [{"file": dst, "rows": p["rows"], "sha256": p["sha256"]} for _, dst, p in moved]
+
+    def write_rest(new: Path) -> dict[str, Any]:
         atomic_write(new / shards.STATS,
                      json.dumps(channel_stats(entries, channels), indent=2) + "\n")
         return shards.write_info(new, size=size, resolution=resolution, channels=channels,
                                  labels=labels, lattice=lattice, counts=counts, shards=listed,
-                                 provenance=provenance, where=out)
+                                 provenance=provenance, where=Path(str(out)))
 
-
-def check_folder(out: str | Path) -> None:
-    """Refuse an output that is a URI (``s3://...``): the build writes a folder that the
-    driver and every worker see at the same path (local disk, NFS or another shared mount)."""
-    parts = Path(out).parts
-    if parts and URI.match(parts[0]):
-        raise OffroadDataError(
-            f"--out {out}: build writes a folder path (on local disk, or on a shared mount "
-            "such as NFS that every Ray worker sees at the same path), not a URI; mount the "
-            "bucket (s3fs, gcsfuse, ...) and give the mount's path")
+    if isinstance(out, RemoteStore):
+        return remote.write_built(out, CACHE, [(src, dst) for src, dst, _ in moved], write_rest)
+    with staged([out]) as (new,):
+        (new / shards.DATA).mkdir(parents=True)
+        for src, dst, _ in moved:
+            _link(out / CACHE / src, new / dst)
+        return write_rest(new)
 
 
 

@@ -1,0 +1,225 @@
+"""``offroad-data build --out URI``: a dataset written to a ``pyarrow.fs`` filesystem.
+
+``--out`` may be a folder path or a URI that ``pyarrow.fs.FileSystem.from_uri`` opens:
+``s3://bucket/prefix`` (S3 and S3-compatible stores), ``gs://bucket/prefix`` (Google Cloud
+Storage), ``hdfs://host:port/path``, ``file:///path``; credentials as pyarrow finds them (the
+environment, the cloud's configuration files). Each worker builds its bag's shards in a local
+temporary folder, as every build does, then copies them into ``URI/.build-cache/`` and its
+summary last (``upload_entry``); the driver checks each summary as it does on disk (the
+shards' sha256, rows and schema, read back from the store: ``writer.read_entry``), then copies
+the shards into ``URI/data/``, writes stats.json, and info.json last (``write_built``).
+
+An object store has no rename, so the dataset is not swapped in as a folder is:
+- until info.json is written the URI is no dataset (every reader refuses it) and the resume
+  cache holds the bags finished; the same command resumes;
+- ``--overwrite`` of a dataset at a URI deletes its info.json only once every bag is built,
+  then its shards and stats.json, then writes the new ones: a failure in those last copies
+  leaves no dataset there (the cache is kept, and the same command writes it);
+- there is no lock: run one build into a URI at a time.
+
+``Store`` is the few file operations the build needs, on a local folder (``LocalStore``) or
+at a URI (``RemoteStore``), so that one ``read_entry`` serves both.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import pyarrow as pa
+import pyarrow.fs as pafs
+import pyarrow.parquet as pq
+
+from offroad_data.dataset import shards
+from offroad_data.errors import OffroadDataError
+from offroad_data.hashing import sha256_file
+
+SCHEME = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*://")  # s3://, gs://, hdfs://, file://, ...
+MANGLED = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]+:/(?!/)")  # s3:/bucket (one letter: C:/...)
+BLOCK = 1 << 20  # bytes hashed at a time
+
+
+def is_uri(out: str | Path) -> bool:
+    """Whether ``out`` names a URI (``scheme://...``) rather than a folder path."""
+    return isinstance(out, str) and bool(SCHEME.match(out))
+
+
+def open_output(out: str | Path) -> Path | RemoteStore:
+    """A build's output: a folder, or the store at a URI; a name that looks like a URI with
+    a slash lost (``s3:/bucket``, what ``pathlib.Path("s3://bucket")`` makes) is refused."""
+    if is_uri(out):
+        return RemoteStore.open(str(out))
+    if MANGLED.match(str(out)):
+        raise OffroadDataError(f"--out {out}: neither a folder path nor a URI (a URI has "
+                               "'://'; from Python, pass it as a str, not a pathlib.Path)")
+    return Path(out)
+
+
+class Store(Protocol):
+    """A folder's files by name (``a/b`` below the folder)."""
+
+    def is_file(self, name: str) -> bool: ...
+    def read_text(self, name: str) -> str: ...
+    def sha256(self, name: str) -> str: ...
+    def schema(self, name: str) -> pa.Schema: ...
+
+
+@dataclass(frozen=True)
+class LocalStore:
+    """A folder on this machine's file system."""
+
+    folder: Path
+
+    def is_file(self, name: str) -> bool:
+        return (self.folder / name).is_file()
+
+    def read_text(self, name: str) -> str:
+        return (self.folder / name).read_text()
+
+    def sha256(self, name: str) -> str:
+        return sha256_file(self.folder / name)
+
+    def schema(self, name: str) -> pa.Schema:
+        return pq.read_schema(self.folder / name)
+
+    def __str__(self) -> str:
+        return str(self.folder)
+
+
+@dataclass(frozen=True)
+class RemoteStore:
+    """A folder at a URI: ``fs`` the filesystem ``pyarrow.fs`` opened for it, ``root`` the
+    folder's path on it."""
+
+    uri: str
+    fs: Any
+    root: str
+
+    @classmethod
+    def open(cls, uri: str) -> RemoteStore:
+        """The store at ``uri``; an error naming it where pyarrow cannot open it (an unknown
+        scheme, a filesystem pyarrow was built without, bad credentials)."""
+        try:
+            fs, root = pafs.FileSystem.from_uri(uri)
+        except (pa.ArrowException, OSError, ValueError) as err:
+            raise OffroadDataError(f"--out {uri}: pyarrow.fs cannot open it ({err}); give a "
+                                   "folder path or a URI such as s3://bucket/prefix, "
+                                   "gs://bucket/prefix, hdfs://host:port/path or "
+                                   "file:///path") from err
+        return cls(uri=uri.rstrip("/"), fs=fs, root=root.rstrip("/"))
+
+    def child(self, name: str) -> RemoteStore:
+        return RemoteStore(uri=f"{self.uri}/{name}", fs=self.fs, root=self.path(name))
+
+    def path(self, name: str) -> str:
+        return f"{self.root}/{name}" if self.root else name
+
+    def _kind(self, name: str) -> Any:
+        try:
+            return self.fs.get_file_info(self.path(name)).type
+        except OSError as err:
+            raise OffroadDataError(f"{self.uri}/{name}: {err}") from err
+
+    def is_file(self, name: str) -> bool:
+        return self._kind(name) == pafs.FileType.File
+
+    def exists(self, name: str) -> bool:
+        return self._kind(name) != pafs.FileType.NotFound
+
+    def names(self) -> list[str]:
+        """The names directly in the folder (none where it does not exist)."""
+        found = self.fs.get_file_info(pafs.FileSelector(self.root, allow_not_found=True))
+        return sorted(Path(f.path).name for f in found)
+
+    def read_text(self, name: str) -> str:
+        with self.fs.open_input_stream(self.path(name)) as fh:
+            return fh.read().decode()
+
+    def write_bytes(self, name: str, data: bytes | str) -> None:
+        with self.fs.open_output_stream(self.path(name)) as fh:
+            fh.write(data.encode() if isinstance(data, str) else data)
+
+    def sha256(self, name: str) -> str:
+        h = hashlib.sha256()
+        with self.fs.open_input_stream(self.path(name)) as fh:
+            for block in iter(lambda: fh.read(BLOCK), b""):
+                h.update(block)
+        return h.hexdigest()
+
+    def schema(self, name: str) -> pa.Schema:
+        return pq.read_schema(self.path(name), filesystem=self.fs)
+
+    def mkdir(self) -> None:
+        self.fs.create_dir(self.root, recursive=True)
+
+    def upload(self, local: Path, name: str) -> None:
+        """Copy a local file to ``name`` (a store's object is whole or absent: a failed copy
+        leaves no partial file to be read as complete; the entry's sha256 checks it too)."""
+        pafs.copy_files(str(local), self.path(name), source_filesystem=pafs.LocalFileSystem(),
+                        destination_filesystem=self.fs)
+
+    def copy(self, name: str, to: RemoteStore, to_name: str) -> None:
+        self.fs.copy_file(self.path(name), to.path(to_name))
+
+    def delete(self, name: str) -> None:
+        if self.is_file(name):
+            self.fs.delete_file(self.path(name))
+
+    def delete_dir(self, name: str) -> None:
+        if self.exists(name):
+            self.fs.delete_dir(self.path(name))
+
+    def __str__(self) -> str:
+        return self.uri
+
+
+def store(folder: Path | RemoteStore) -> Store:
+    return folder if isinstance(folder, RemoteStore) else LocalStore(Path(folder))
+
+
+def check_output(out: RemoteStore, overwrite: bool) -> None:
+    """As ``shards.check_output`` for a folder: refuse a URI that holds another dataset
+    (without overwrite) or other files."""
+    if out.is_file(shards.INFO):
+        if not overwrite:
+            raise OffroadDataError(f"{out} already holds a dataset; pass --overwrite to "
+                                   "replace it")
+        return
+    other = [n for n in out.names() if n not in (shards.DATA, shards.STATS, ".build-cache")]
+    if other:
+        raise OffroadDataError(f"{out} is not empty and is not a dataset (it holds "
+                               f"{', '.join(other[:3])}); choose another URI")
+
+
+def upload_entry(cache: RemoteStore, key: str, local: Path) -> None:
+    """A bag's shards, then (last) its summary, from a local cache folder into ``cache``."""
+    doc = json.loads((local / f"{key}.json").read_text())
+    for p in doc["parts"]:
+        cache.upload(local / p["file"], p["file"])
+    cache.upload(local / f"{key}.json", f"{key}.json")
+
+
+def write_built(out: RemoteStore, cache: str, listed: list[tuple[str, str]],
+                write_rest: Any) -> dict[str, Any]:
+    """The dataset at ``out``: the shards of its cache folder ``cache`` copied in
+    (``listed``: (cache file, dataset file) each), then stats.json and info.json, which
+    ``write_rest(folder)`` writes into a local folder (as on disk) to be copied last; the
+    cache is removed after. Returns the info."""
+    out.delete(shards.INFO)  # first: from here until the new one, no dataset is read here
+    out.delete(shards.STATS)
+    out.delete_dir(shards.DATA)
+    data = out.child(shards.DATA)
+    data.mkdir()
+    for src, dst in listed:
+        out.copy(f"{cache}/{src}", out, dst)
+    with tempfile.TemporaryDirectory(prefix="offroad-data-") as tmp:
+        info = write_rest(Path(tmp))
+        out.upload(Path(tmp) / shards.STATS, shards.STATS)
+        out.upload(Path(tmp) / shards.INFO, shards.INFO)
+    out.delete_dir(cache)
+    return info
