@@ -1,7 +1,7 @@
 """offroad-data build in every executor (one process, a process pool, Ray tasks): the same
 dataset byte for byte, each bag written as its own shards as it finishes, errors that name
 the bag, an older dataset kept, a dead Ray worker retried; and an output at a pyarrow.fs
-URI (file://), built and resumed to the same bytes."""
+URI (file://, and s3:// on a local S3 server), built and resumed to the same bytes."""
 
 from __future__ import annotations
 
@@ -289,6 +289,46 @@ def test_a_uri_output_resumes_and_keeps_an_older_dataset(inputs, tmp_path, monke
     r = CliRunner().invoke(main, _args([*short, junk], config, uri, "--overwrite"))
     assert r.exit_code == 1 and f"ERROR: {junk}: not a ROS bag" in r.output, r.output
     assert {k: v for k, v in _files(out).items() if not k.startswith(CACHE)} == _files(local)
+
+
+@pytest.fixture()
+def s3(monkeypatch):
+    """A bucket on a local S3 server (moto), and the URI options that reach it."""
+    server = pytest.importorskip("moto.server")
+    for k in ("AWS_ACCESS_KEY_ID", "AWS_SECRET_ACCESS_KEY"):
+        monkeypatch.setenv(k, "testing")  # moto takes any; never a real account's
+    srv = server.ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
+    srv.start()
+    host, port = srv.get_host_and_port()
+    options = f"endpoint_override={host}:{port}&scheme=http&region=us-east-1"
+    import pyarrow.fs as pafs
+
+    pafs.FileSystem.from_uri(f"s3://fleet?{options}&allow_bucket_creation=true")[0] \
+        .create_dir("fleet")
+    yield options
+    srv.stop()
+
+
+def test_an_s3_output_builds_the_same_bytes(serial, inputs, s3, tmp_path):
+    """Into a bucket of a local S3 server, by two processes: an object store (no folders, no
+    rename, multipart uploads). The objects are byte for byte the files of --jobs 1, and
+    the cache is gone after."""
+    import pyarrow.fs as pafs
+
+    bags, config = inputs
+    uri = f"s3://fleet/datasets/scenes?{s3}"
+    r = CliRunner().invoke(main, _args(bags, config, uri, "--jobs", "2"))
+    assert r.exit_code == 0, r.output
+    fs, root = pafs.FileSystem.from_uri(uri)
+    found = fs.get_file_info(pafs.FileSelector(root, recursive=True))
+    got = {}
+    for f in found:
+        if f.type == pafs.FileType.File:
+            with fs.open_input_stream(f.path) as fh:
+                got[f.path[len(root) + 1:]] = fh.read()
+    assert got == _files(serial[0])
+    r = CliRunner().invoke(main, _args(bags, config, uri))
+    assert r.exit_code == 1 and "already holds a dataset" in r.output, r.output
 
 
 @pytest.mark.parametrize("out, message", [

@@ -111,10 +111,13 @@ class RemoteStore:
                                    "folder path or a URI such as s3://bucket/prefix, "
                                    "gs://bucket/prefix, hdfs://host:port/path or "
                                    "file:///path") from err
-        return cls(uri=uri.rstrip("/"), fs=fs, root=root.rstrip("/"))
+        return cls(uri=uri, fs=fs, root=root.rstrip("/"))
 
     def child(self, name: str) -> RemoteStore:
-        return RemoteStore(uri=f"{self.uri}/{name}", fs=self.fs, root=self.path(name))
+        """The folder ``name`` below; its URI keeps this one's options (``?region=...``)."""
+        base, mark, options = self.uri.partition("?")
+        return RemoteStore(uri=f"{base.rstrip('/')}/{name}{mark}{options}", fs=self.fs,
+                           root=self.path(name))
 
     def path(self, name: str) -> str:
         return f"{self.root}/{name}" if self.root else name
