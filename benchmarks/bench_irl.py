@@ -167,7 +167,8 @@ def main() -> None:
 
     # one training step of the cost network at the same setting
     from offroad_irl.model import CostNet
-    from offroad_irl.train import Batch, TrainConfig, train_step
+    from offroad_irl.steps import Batch, train_step
+    from offroad_irl.trainconfig import TrainConfig
 
     torch.manual_seed(0)
     net = CostNet(7).to(dev)

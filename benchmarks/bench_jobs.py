@@ -19,7 +19,7 @@ from pathlib import Path
 
 def main() -> None:
     from offroad_irl.study import _pool, _train_one
-    from offroad_irl.train import TrainConfig
+    from offroad_irl.trainconfig import TrainConfig
 
     ap = argparse.ArgumentParser()
     ap.add_argument("data", type=Path)

@@ -94,6 +94,7 @@ def child(data: Path, run: Path, steps: int, in_memory: bool) -> None:
     import offroad_irl.train as train_mod
     from offroad_irl.data import in_memory as whole
     from offroad_irl.data import load_scenes
+    from offroad_irl.trainconfig import TrainConfig
 
     t0 = time.perf_counter()
     scenes = load_scenes([data])
@@ -102,8 +103,8 @@ def child(data: Path, run: Path, steps: int, in_memory: bool) -> None:
         scenes = whole(scenes)
         train_mod.load_scenes = lambda folders: scenes  # train on these
     load_s = time.perf_counter() - t0
-    cfg = train_mod.TrainConfig(iterations=steps, batch_size=BATCH, eval_every=10**6,
-                                checkpoint_every=10**6)
+    cfg = TrainConfig(iterations=steps, batch_size=BATCH, eval_every=10**6,
+                      checkpoint_every=10**6)
     t0 = time.perf_counter()
     train_mod.train([data], run, cfg, device="cpu", progress=False)
     train_s = time.perf_counter() - t0 - (0 if in_memory else load_s)  # (train loads again)

@@ -50,9 +50,10 @@ def train(data: tuple[Path, ...], out: Path, config_file: Path | None, model: st
           iterations: int | None, device: str, resume: bool, overwrite: bool,
           distributed: bool, dist_timeout: float, quiet: bool) -> None:
     """Train a cost function on the 'train' scenes of DATA (one or more datasets)."""
+    from offroad_irl.checkpoints import resume_config
     from offroad_irl.distributed import train_distributed
-    from offroad_irl.train import load_train_config, resume_config
     from offroad_irl.train import train as run
+    from offroad_irl.trainconfig import load_train_config
 
     if resume and overwrite:
         raise click.UsageError("--resume and --overwrite exclude each other")
@@ -129,7 +130,7 @@ def plan(run: Path, data: tuple[Path, ...], scene_id: str | None, png: Path, sam
 def export(run: Path, out: Path, overwrite: bool) -> None:
     """Ship a trained cost function: RUN's best.pt (else its last checkpoint) without the
     optimizer state, a few hundred KB, which plan and eval read like a run."""
-    from offroad_irl.train import export_model
+    from offroad_irl.checkpoints import export_model
 
     try:
         meta = export_model(run, out, overwrite=overwrite)

@@ -2,8 +2,18 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 # kinematic: the paper's planner on the kinematic lattice; wulfmeier: the position-only
 # baseline (Wulfmeier et al.) on the holonomic lattice.
 MODELS = ("kinematic", "wulfmeier")
 DEVICES = ("auto", "cpu", "cuda")
 PLANNING_LATTICES = ("dataset", "turning")  # the kinematic model's lattice ([train] lattice)
+
+
+def check_choice(name: str, value: object, choices: Sequence[str]) -> None:
+    """Refuse a config value that is not one of ``choices`` (OffroadIrlError naming both)."""
+    if value not in choices:
+        from offroad_irl.errors import OffroadIrlError
+
+        raise OffroadIrlError(f"{name} must be one of {', '.join(choices)}, got {value!r}")

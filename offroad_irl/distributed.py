@@ -30,7 +30,7 @@ from offroad_data.errors import OffroadDataError
 from offroad_irl.errors import DivergedError, OffroadIrlError, PlanningError
 
 if TYPE_CHECKING:
-    from offroad_irl.train import TrainConfig
+    from offroad_irl.trainconfig import TrainConfig
 
 T = TypeVar("T")
 ENV = ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT")  # set by torchrun
@@ -193,7 +193,7 @@ def environment() -> tuple[int, int, int]:
 
 def rank_device(device: str, local_rank: int) -> torch.device:
     """The device of a rank: cuda:LOCAL_RANK for cuda (and auto where there is one), else cpu."""
-    from offroad_irl.train import resolve_device
+    from offroad_irl.trainconfig import resolve_device
 
     dev = resolve_device(device)
     if dev.type != "cuda":
@@ -235,7 +235,8 @@ def train_distributed(data: list[str | Path], out: str | Path,
     """``train`` as one rank of a torchrun job: ``config`` (a TrainConfig, or a function that
     makes one: it runs on rank 0 only, so a ``--resume`` may read the checkpoint there) is
     rank 0's for every rank. Returns the last step's figures on rank 0, None on the others."""
-    from offroad_irl.train import TrainConfig, train
+    from offroad_irl.train import train
+    from offroad_irl.trainconfig import TrainConfig
 
     with process_group(device, timeout_s=timeout_s) as world:
         cfg = TrainConfig.from_dict(world.on_main(

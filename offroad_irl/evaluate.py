@@ -11,20 +11,14 @@ import torch
 
 from offroad_data.dataset.labels import COST_LABEL
 from offroad_data.dataset.separability import auc
+from offroad_irl.checkpoints import check_compatible, load_checkpoint, net_from_checkpoint
 from offroad_irl.data import SceneSet, load_scenes
 from offroad_irl.errors import OffroadIrlError
 from offroad_irl.metrics import crosses, hausdorff, path_reward, spearman, turns_per_metre
 from offroad_irl.paths import best_path, sample_paths
 from offroad_irl.planning import state_visitation
-from offroad_irl.train import (
-    TrainConfig,
-    check_compatible,
-    load_checkpoint,
-    make_batch,
-    net_from_checkpoint,
-    plan,
-    resolve_device,
-)
+from offroad_irl.steps import make_batch, plan
+from offroad_irl.trainconfig import TrainConfig, resolve_device
 
 NEGATIVE_MASKS = ("negative_obstacle", "negative_obstacle_truth")
 

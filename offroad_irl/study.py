@@ -27,7 +27,7 @@ from offroad_data.choices import LABEL_SOURCES, MAP_MODES
 from offroad_data.config import check_sections, from_dict, read_toml, to_dict
 from offroad_data.errors import OffroadDataError
 from offroad_irl import __version__
-from offroad_irl.choices import MODELS
+from offroad_irl.choices import MODELS, check_choice
 from offroad_irl.errors import OffroadIrlError
 
 EXPERIMENTS = {"E1": "F_onroad", "E2": "F_avoid-obs", "E3": "F_cross-obs1",
@@ -60,12 +60,8 @@ class StudyConfig:
         if bad or not self.models:
             raise OffroadIrlError(f"models must be some of {', '.join(MODELS)}, got "
                                   f"{self.models}")
-        if self.labels not in LABEL_SOURCES:
-            raise OffroadIrlError(f"labels must be one of {', '.join(LABEL_SOURCES)}, got "
-                                  f"{self.labels!r}")
-        if self.map_mode not in MAP_MODES:
-            raise OffroadIrlError(f"map_mode must be one of {', '.join(MAP_MODES)}, got "
-                                  f"{self.map_mode!r}")
+        check_choice("labels", self.labels, LABEL_SOURCES)
+        check_choice("map_mode", self.map_mode, MAP_MODES)
         if not self.flat_seeds and not self.negative_seeds:
             raise OffroadIrlError("flat_seeds and negative_seeds are both empty: no drive")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
@@ -102,7 +98,7 @@ def load_study(path: str | Path, quick: bool) -> dict[str, Any]:
     from offroad_data.demos.split import SplitConfig
     from offroad_data.demos.synth import SynthConfig
     from offroad_data.sim.config import SimConfig
-    from offroad_irl.train import TrainConfig
+    from offroad_irl.trainconfig import TrainConfig
 
     doc = read_toml(path, error=OffroadIrlError)
     check_sections(doc, str(path), error=OffroadIrlError)
@@ -255,7 +251,7 @@ def _train_one(what: str, exp: Path, run: Path, cfg: Any, resume: bool, jobs: in
 def stage_train(doc: dict[str, Any], exp: Path, work: Path) -> dict[str, Path]:
     """Train every experiment's cost function with each model and seed not trained yet,
     ``[study] jobs`` runs at a time; returns the run folders by ``run_key``."""
-    from offroad_irl.train import CHECKPOINT, load_checkpoint
+    from offroad_irl.checkpoints import CHECKPOINT, load_checkpoint
 
     study: StudyConfig = doc["study"]
     runs, todo = {}, []
@@ -297,7 +293,7 @@ def stage_train(doc: dict[str, Any], exp: Path, work: Path) -> dict[str, Path]:
 
 def _chosen(run: Path) -> Path:
     """The checkpoint to evaluate: the one the validation curve picked, else the last."""
-    from offroad_irl.train import BEST
+    from offroad_irl.checkpoints import BEST
 
     return run / BEST if (run / BEST).exists() else run
 
@@ -435,7 +431,7 @@ def same_section(name: str, was: dict[str, Any], part: dict[str, Any]) -> bool:
     ``SPEED_KEYS``."""
     from offroad_data.demos.split import SplitConfig
     from offroad_data.demos.synth import SynthConfig
-    from offroad_irl.train import TrainConfig
+    from offroad_irl.trainconfig import TrainConfig
 
     classes = {"study": StudyConfig, "split": SplitConfig, "synth": SynthConfig,
                "train": TrainConfig, "eval": EvalConfig}
@@ -488,7 +484,7 @@ def stage_models(doc: dict[str, Any], runs: dict[str, Path], work: Path) -> list
     """The cost functions to ship: each experiment's kinematic run of the first seed,
     exported (``offroad-irl export``: best.pt without the optimizer state) into
     ``work/models/<cost function>``, ready for ``offroad-irl plan``."""
-    from offroad_irl.train import export_model
+    from offroad_irl.checkpoints import export_model
 
     first = doc["study"].seeds[0]
     out = []

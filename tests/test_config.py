@@ -130,7 +130,7 @@ def _split(path):
 
 
 def _train(path):
-    from offroad_irl.train import load_train_config
+    from offroad_irl.trainconfig import load_train_config
 
     return load_train_config(path)
 

@@ -15,9 +15,11 @@ from cli.irl import main as irl_cli
 from offroad_data.dataset.scenes import CHANNELS
 from offroad_data.dataset.shards import write_dataset
 from offroad_data.lattice import Lattice
+from offroad_irl.checkpoints import load_checkpoint, save_checkpoint
 from offroad_irl.errors import OffroadIrlError
 from offroad_irl.evaluate import evaluate
-from offroad_irl.train import TrainConfig, load_checkpoint, save_checkpoint, train
+from offroad_irl.train import train
+from offroad_irl.trainconfig import TrainConfig
 
 SMALL = dict(batch_size=5, n_iter=90, n_steps=90, hidden=16, samples=10, eval_every=1000,
              checkpoint_every=1000)

@@ -456,7 +456,8 @@ def test_length_weighted_visitation_is_the_gradient_of_the_soft_value(name):
     """The MaxEnt identity with rewards per cell of length: dV(start)/dR(s) is the expected
     number of visits of s times the expected length of the move made from it, which is what
     training's policy_visitation returns."""
-    from offroad_irl.train import Batch, TrainConfig, policy_visitation
+    from offroad_irl.steps import Batch, policy_visitation
+    from offroad_irl.trainconfig import TrainConfig
 
     lattice = LATTICES[name]
     rng = np.random.default_rng(12)

@@ -267,7 +267,8 @@ def test_a_failed_train_overwrite_leaves_the_old_run(tmp_path, monkeypatch):
     from irl_scenes import write_block_dataset
 
     from offroad_irl import train as train_mod
-    from offroad_irl.train import TrainConfig, train
+    from offroad_irl.train import train
+    from offroad_irl.trainconfig import TrainConfig
 
     data = write_block_dataset(tmp_path / "b", n_train=5, n_test=0, seed=4)
     cfg = TrainConfig(batch_size=5, n_iter=60, n_steps=60, hidden=8, samples=2,
@@ -295,8 +296,10 @@ def test_a_checkpoint_edited_after_it_was_saved_is_refused(tmp_path):
     import torch
     from irl_scenes import write_block_dataset
 
+    from offroad_irl.checkpoints import load_checkpoint
     from offroad_irl.errors import OffroadIrlError
-    from offroad_irl.train import TrainConfig, load_checkpoint, train
+    from offroad_irl.train import train
+    from offroad_irl.trainconfig import TrainConfig
 
     data = write_block_dataset(tmp_path / "b", n_train=3, n_test=0, seed=4)
     run = tmp_path / "run"

@@ -22,8 +22,8 @@ NAMES = ("F_onroad", "F_avoid-obs", "F_cross-obs1", "F_cross-obs2")
 def test_a_shipped_cost_function_fits_and_plans_on_the_sample_bags_dataset(name, sample_shards,
                                                                            tmp_path):
     from cli.irl import main as irl_cli
+    from offroad_irl.checkpoints import check_compatible, load_checkpoint
     from offroad_irl.data import load_scenes
-    from offroad_irl.train import check_compatible, load_checkpoint
 
     folder = MODELS / name
     ck = folder / "checkpoint.pt"

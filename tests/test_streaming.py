@@ -20,10 +20,12 @@ from offroad_data.dataset.scenes import CHANNELS
 from offroad_data.dataset.shards import INFO, read_scenes, tensor_numpy, write_dataset, write_shard
 from offroad_data.dataset.tensors import tensor_array, tensor_field
 from offroad_data.lattice import Lattice
+from offroad_irl.checkpoints import load_checkpoint
 from offroad_irl.data import in_memory, load_scenes
 from offroad_irl.errors import OffroadIrlError
 from offroad_irl.evaluate import evaluate, obstacle_costs
-from offroad_irl.train import TrainConfig, load_checkpoint, train
+from offroad_irl.train import train
+from offroad_irl.trainconfig import TrainConfig
 
 SMALL = dict(batch_size=5, n_iter=60, n_steps=60, hidden=8, samples=4, eval_every=2,
              checkpoint_every=1000, val_scenes=3)

@@ -22,8 +22,10 @@ from irl_scenes import write_block_dataset
 
 from cli.irl import main as irl_cli
 from conftest import REPO
+from offroad_irl.checkpoints import load_checkpoint
 from offroad_irl.distributed import ENV, World
-from offroad_irl.train import TrainConfig, load_checkpoint, train
+from offroad_irl.train import train
+from offroad_irl.trainconfig import TrainConfig
 
 CFG = dict(batch_size=3, n_iter=48, n_steps=48, hidden=8, samples=3, lr=3e-3, eval_every=2,
            checkpoint_every=2)

@@ -137,7 +137,7 @@ def test_demonstrations_are_projected_onto_the_turning_lattice(tmp_path):
 
     from offroad_irl.data import load_scenes
     from offroad_irl.metrics import path_reward
-    from offroad_irl.train import planning_demos, start_states
+    from offroad_irl.steps import planning_demos, start_states
 
     scenes = load_scenes([write_block_dataset(tmp_path / "b", n_train=8, n_test=0, seed=2)])
     lat = Lattice.turning(4.0)
@@ -175,7 +175,8 @@ def test_a_diverging_training_says_so(tmp_path):
     from irl_scenes import write_block_dataset
 
     from offroad_irl.errors import DivergedError
-    from offroad_irl.train import TrainConfig, train
+    from offroad_irl.train import train
+    from offroad_irl.trainconfig import TrainConfig
 
     data = write_block_dataset(tmp_path / "b", n_train=5, n_test=0, seed=3)
     cfg = TrainConfig(batch_size=5, n_iter=60, n_steps=60, hidden=8, samples=2,
