@@ -331,6 +331,19 @@ def test_an_s3_output_builds_the_same_bytes(serial, inputs, s3, tmp_path):
     assert r.exit_code == 1 and "already holds a dataset" in r.output, r.output
 
 
+def test_an_unreachable_store_is_named_without_its_options(inputs, monkeypatch):
+    """A store that does not answer stops the build with the toolkit's error, naming the
+    URI but not its options (which may hold credentials)."""
+    pytest.importorskip("moto.server")  # (the S3 client, as the test above uses it)
+    bags, config = inputs
+    for k in ("AWS_ACCESS_KEY_ID", "AWS_SECRET_ACCESS_KEY"):
+        monkeypatch.setenv(k, "testing")
+    uri = "s3://fleet/scenes?endpoint_override=127.0.0.1:9&scheme=http&region=us-east-1"
+    r = CliRunner().invoke(main, _args(bags, config, uri))
+    assert r.exit_code == 1 and "ERROR: s3://fleet/scenes/info.json: " in r.output, r.output
+    assert "endpoint_override" not in r.output and "Traceback" not in r.output, r.output
+
+
 @pytest.mark.parametrize("out, message", [
     ("nosuchfs://bucket/scenes", "pyarrow.fs cannot open it"),
     ("s3:/bucket/scenes", "neither a folder path nor a URI"),

@@ -27,9 +27,12 @@ import hashlib
 import json
 import re
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
+from urllib.parse import urlsplit
 
 import pyarrow as pa
 import pyarrow.fs as pafs
@@ -107,7 +110,8 @@ class RemoteStore:
         try:
             fs, root = pafs.FileSystem.from_uri(uri)
         except (pa.ArrowException, OSError, ValueError) as err:
-            raise OffroadDataError(f"--out {uri}: pyarrow.fs cannot open it ({err}); give a "
+            shown = RemoteStore(uri=uri, fs=None, root="").shown
+            raise OffroadDataError(f"--out {shown}: pyarrow.fs cannot open it ({err}); give a "
                                    "folder path or a URI such as s3://bucket/prefix, "
                                    "gs://bucket/prefix, hdfs://host:port/path or "
                                    "file:///path") from err
@@ -122,11 +126,24 @@ class RemoteStore:
     def path(self, name: str) -> str:
         return f"{self.root}/{name}" if self.root else name
 
-    def _kind(self, name: str) -> Any:
+    @property
+    def shown(self) -> str:
+        """The URI as errors show it: without its options and any credentials in it."""
+        parts = urlsplit(self.uri)
+        return f"{parts.scheme}://{parts.netloc.rpartition('@')[2]}{parts.path}".rstrip("/")
+
+    @contextmanager
+    def _io(self, name: str) -> Iterator[None]:
+        """An I/O error of the store (unreachable, denied, gone) as the toolkit's error,
+        naming the object."""
         try:
-            return self.fs.get_file_info(self.path(name)).type
+            yield
         except OSError as err:
-            raise OffroadDataError(f"{self.uri}/{name}: {err}") from err
+            raise OffroadDataError(f"{self.shown}/{name}: {err}") from err
+
+    def _kind(self, name: str) -> Any:
+        with self._io(name):
+            return self.fs.get_file_info(self.path(name)).type
 
     def is_file(self, name: str) -> bool:
         return self._kind(name) == pafs.FileType.File
@@ -136,49 +153,54 @@ class RemoteStore:
 
     def names(self) -> list[str]:
         """The names directly in the folder (none where it does not exist)."""
-        found = self.fs.get_file_info(pafs.FileSelector(self.root, allow_not_found=True))
+        with self._io(""):
+            found = self.fs.get_file_info(pafs.FileSelector(self.root, allow_not_found=True))
         return sorted(Path(f.path).name for f in found)
 
     def read_text(self, name: str) -> str:
-        with self.fs.open_input_stream(self.path(name)) as fh:
+        with self._io(name), self.fs.open_input_stream(self.path(name)) as fh:
             return fh.read().decode()
-
-    def write_bytes(self, name: str, data: bytes | str) -> None:
-        with self.fs.open_output_stream(self.path(name)) as fh:
-            fh.write(data.encode() if isinstance(data, str) else data)
 
     def sha256(self, name: str) -> str:
         h = hashlib.sha256()
-        with self.fs.open_input_stream(self.path(name)) as fh:
+        with self._io(name), self.fs.open_input_stream(self.path(name)) as fh:
             for block in iter(lambda: fh.read(BLOCK), b""):
                 h.update(block)
         return h.hexdigest()
 
     def schema(self, name: str) -> pa.Schema:
-        return pq.read_schema(self.path(name), filesystem=self.fs)
+        with self._io(name):  # a file that is no Parquet raises ArrowInvalid, not this
+            return pq.read_schema(self.path(name), filesystem=self.fs)
 
     def mkdir(self) -> None:
-        self.fs.create_dir(self.root, recursive=True)
+        with self._io(""):
+            self.fs.create_dir(self.root, recursive=True)
 
     def upload(self, local: Path, name: str) -> None:
         """Copy a local file to ``name`` (a store's object is whole or absent: a failed copy
         leaves no partial file to be read as complete; the entry's sha256 checks it too)."""
-        pafs.copy_files(str(local), self.path(name), source_filesystem=pafs.LocalFileSystem(),
-                        destination_filesystem=self.fs)
+        with self._io(name):
+            pafs.copy_files(str(local), self.path(name),
+                            source_filesystem=pafs.LocalFileSystem(),
+                            destination_filesystem=self.fs)
 
-    def copy(self, name: str, to: RemoteStore, to_name: str) -> None:
-        self.fs.copy_file(self.path(name), to.path(to_name))
+    def copy(self, name: str, to_name: str) -> None:
+        """Copy ``name`` to ``to_name`` in the store (server side where it can)."""
+        with self._io(name):
+            self.fs.copy_file(self.path(name), self.path(to_name))
 
     def delete(self, name: str) -> None:
         if self.is_file(name):
-            self.fs.delete_file(self.path(name))
+            with self._io(name):
+                self.fs.delete_file(self.path(name))
 
     def delete_dir(self, name: str) -> None:
         if self.exists(name):
-            self.fs.delete_dir(self.path(name))
+            with self._io(name):
+                self.fs.delete_dir(self.path(name))
 
     def __str__(self) -> str:
-        return self.uri
+        return self.shown
 
 
 def store(folder: Path | RemoteStore) -> Store:
@@ -219,7 +241,7 @@ def write_built(out: RemoteStore, cache: str, listed: list[tuple[str, str]],
     data = out.child(shards.DATA)
     data.mkdir()
     for src, dst in listed:
-        out.copy(f"{cache}/{src}", out, dst)
+        out.copy(f"{cache}/{src}", dst)
     with tempfile.TemporaryDirectory(prefix="offroad-data-") as tmp:
         info = write_rest(Path(tmp))
         out.upload(Path(tmp) / shards.STATS, shards.STATS)
