@@ -355,3 +355,11 @@ def test_an_output_that_is_no_folder_nor_uri_is_refused(inputs, tmp_path, monkey
     r = CliRunner().invoke(main, _args(bags, config, out))
     assert r.exit_code == 1 and f"--out {out}: {message}" in r.output, r.output
     assert not list(tmp_path.iterdir())
+
+
+def test_training_from_a_uri_says_to_copy_it_down(tmp_path):
+    from cli.irl import main as irl
+
+    r = CliRunner().invoke(irl, ["train", "s3://fleet/datasets/scenes", "--out",
+                                 str(tmp_path / "run")])
+    assert r.exit_code == 1 and "a URI; datasets are read from folders" in r.output, r.output

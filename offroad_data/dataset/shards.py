@@ -25,6 +25,7 @@ import hashlib
 import json
 import math
 import os
+import re
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -157,6 +158,10 @@ def read_info(folder: Path, *, old_versions: bool = False) -> dict[str, Any]:
     folder = Path(folder)
     path = folder / INFO
     if not path.exists():
+        if re.match(r"^[A-Za-z][A-Za-z0-9+.-]+:/", str(folder)):  # s3://... as a Path
+            raise OffroadDataError(f"{folder}: a URI; datasets are read from folders: copy "
+                                   "it down (pyarrow.fs.copy_files(URI, FOLDER)) or mount "
+                                   "the bucket")
         raise OffroadDataError(f"{folder} is not a dataset (no {INFO}; an unfinished build "
                                "leaves none)")
     try:
