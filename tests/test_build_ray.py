@@ -309,26 +309,47 @@ def s3(monkeypatch):
     srv.stop()
 
 
+def _objects(uri):
+    """Every object below a URI and its bytes, by relative path."""
+    import pyarrow.fs as pafs
+
+    fs, root = pafs.FileSystem.from_uri(uri)
+    got = {}
+    for f in fs.get_file_info(pafs.FileSelector(root, recursive=True)):
+        if f.type == pafs.FileType.File:
+            with fs.open_input_stream(f.path) as fh:
+                got[f.path[len(root) + 1:]] = fh.read()
+    return got
+
+
 def test_an_s3_output_builds_the_same_bytes(serial, inputs, s3, tmp_path):
     """Into a bucket of a local S3 server, by two processes: an object store (no folders, no
     rename, multipart uploads). The objects are byte for byte the files of --jobs 1, and
     the cache is gone after."""
-    import pyarrow.fs as pafs
-
     bags, config = inputs
     uri = f"s3://fleet/datasets/scenes?{s3}"
     r = CliRunner().invoke(main, _args(bags, config, uri, "--jobs", "2"))
     assert r.exit_code == 0, r.output
-    fs, root = pafs.FileSystem.from_uri(uri)
-    found = fs.get_file_info(pafs.FileSelector(root, recursive=True))
-    got = {}
-    for f in found:
-        if f.type == pafs.FileType.File:
-            with fs.open_input_stream(f.path) as fh:
-                got[f.path[len(root) + 1:]] = fh.read()
-    assert got == _files(serial[0])
+    assert _objects(uri) == _files(serial[0])
     r = CliRunner().invoke(main, _args(bags, config, uri))
     assert r.exit_code == 1 and "already holds a dataset" in r.output, r.output
+
+
+def test_an_s3_output_on_ray_with_credentials_in_the_uri(serial, inputs, s3, ray_session,
+                                                        monkeypatch):
+    """Ray's workers (started before this test set any environment) open the store with the
+    credentials the URI carries; messages never show them."""
+    for k in ("AWS_ACCESS_KEY_ID", "AWS_SECRET_ACCESS_KEY"):
+        monkeypatch.delenv(k)
+    bags, config = inputs
+    uri = f"s3://testing:testing@fleet/datasets/ray?{s3}"
+    r = CliRunner().invoke(main, _args(bags, config, uri, "--executor", "ray"))
+    assert r.exit_code == 0, r.output
+    assert _objects(uri) == _files(serial[0])
+    r = CliRunner().invoke(main, _args(bags, config, uri, "--executor", "ray"))
+    assert r.exit_code == 1, r.output
+    assert "ERROR: s3://fleet/datasets/ray already holds a dataset" in r.output, r.output
+    assert "testing" not in r.output, r.output
 
 
 def test_an_unreachable_store_is_named_without_its_options(inputs, monkeypatch):
