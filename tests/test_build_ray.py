@@ -333,6 +333,11 @@ def test_an_s3_output_builds_the_same_bytes(serial, inputs, s3, tmp_path):
     assert _objects(uri) == _files(serial[0])
     r = CliRunner().invoke(main, _args(bags, config, uri))
     assert r.exit_code == 1 and "already holds a dataset" in r.output, r.output
+    import pyarrow.fs as pafs  # the README's way down: copy it, then read it as a folder
+
+    pafs.copy_files(uri, str(tmp_path / "scenes"))
+    r = CliRunner().invoke(main, ["validate", str(tmp_path / "scenes")])
+    assert r.exit_code == 0, r.output
 
 
 def test_an_s3_output_on_ray_with_credentials_in_the_uri(serial, inputs, s3, ray_session,
