@@ -29,7 +29,8 @@ import torch
 import torch.nn.functional as F
 
 from offroad_data.lattice import Lattice
-from offroad_irl.planning import NEG, soft_value_iteration, state_visitation
+from offroad_irl.planning import NEG, soft_value_iteration
+from offroad_irl.visitation import state_visitation
 
 B, H, W, K, T = 5, 100, 100, 150, 120
 

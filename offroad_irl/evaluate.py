@@ -16,9 +16,9 @@ from offroad_irl.data import SceneSet, load_scenes
 from offroad_irl.errors import OffroadIrlError
 from offroad_irl.metrics import crosses, hausdorff, path_reward, spearman, turns_per_metre
 from offroad_irl.paths import best_path, sample_paths
-from offroad_irl.planning import state_visitation
 from offroad_irl.steps import make_batch, plan
 from offroad_irl.trainconfig import TrainConfig, resolve_device
+from offroad_irl.visitation import state_visitation
 
 NEGATIVE_MASKS = ("negative_obstacle", "negative_obstacle_truth")
 

@@ -1,4 +1,4 @@
-"""Planning on the lattice: soft value iteration (RL ConvNet) and state visitation (Svf ConvNet).
+"""Planning on the lattice: soft value iteration (RL ConvNet; its visitation: ``visitation``).
 
 Algorithms 3 and 4 of the paper, batched over scenes, in torch, on whatever device the
 reward lives on. States are (orientation, row, col); every array is indexed as
@@ -18,7 +18,8 @@ any lattice (the holonomic baseline has one orientation and eight shifted maps).
 
 Unreachable values use a large finite sentinel inside the loop (``-inf`` there costs two to
 three times more and risks NaN); the results carry ``-inf`` where the sentinel stands.
-Sampling paths from the policy and the path of highest reward are in ``offroad_irl.paths``.
+State visitation (Algorithm 4) is in ``offroad_irl.visitation``; sampling paths from the
+policy and the path of highest reward are in ``offroad_irl.paths``.
 """
 
 from __future__ import annotations
@@ -29,14 +30,14 @@ import torch.nn.functional as F
 
 from offroad_data.lattice import Lattice
 from offroad_irl.errors import PlanningError
-from offroad_irl.tables import Tables, circulant, lattice_tables
+from offroad_irl.tables import Tables, lattice_tables
 
 MOVE_REWARDS = ("state", "length")
 NEG = -1e30  # sentinel for "cannot reach the goal" inside the loops
 _UNREACHED = NEG / 2  # anything below this is the sentinel plus rounding
 
 
-def _check_cells(name: str, cells: torch.Tensor, shape: tuple[int, int], batch: int,
+def check_cells(name: str, cells: torch.Tensor, shape: tuple[int, int], batch: int,
                  width: int, scene_ids: list[str] | None) -> None:
     if cells.shape != (batch, width):
         raise PlanningError(f"{name} must be ({batch}, {width}), got {tuple(cells.shape)}")
@@ -44,11 +45,11 @@ def _check_cells(name: str, cells: torch.Tensor, shape: tuple[int, int], batch: 
            | (cells[:, 1] >= shape[1]))
     if bad.any():
         b = int(torch.nonzero(bad)[0, 0])
-        raise PlanningError(f"{_scene(b, scene_ids)}: {name} {cells[b].tolist()} lies outside "
+        raise PlanningError(f"{scene_name(b, scene_ids)}: {name} {cells[b].tolist()} lies outside "
                             f"the {shape[0]} x {shape[1]} grid")
 
 
-def _scene(b: int, scene_ids: list[str] | None) -> str:
+def scene_name(b: int, scene_ids: list[str] | None) -> str:
     return f"scene {scene_ids[b]!r}" if scene_ids else f"scene {b} of the batch"
 
 
@@ -118,7 +119,7 @@ def soft_value_iteration(reward: torch.Tensor, goal: torch.Tensor, lattice: Latt
         raise PlanningError(f"n_iter must be at least 1, got {n_iter}")
     b, h, w = reward.shape
     goal = torch.as_tensor(goal, dtype=torch.long, device=reward.device)
-    _check_cells("goal", goal, (h, w), b, 2, None)
+    check_cells("goal", goal, (h, w), b, 2, None)
     if move_reward not in MOVE_REWARDS:
         raise PlanningError(f"move_reward must be one of {', '.join(MOVE_REWARDS)}, got "
                             f"{move_reward!r}")
@@ -173,7 +174,7 @@ def _values_read(v: torch.Tensor, bi: torch.Tensor, goal: torch.Tensor, pad: int
     return vp * discount if discount != 1.0 else vp
 
 
-def _swept_reach(lattice: Lattice) -> int:
+def swept_reach(lattice: Lattice) -> int:
     """The farthest any swept cell lies from its move's start, in rows or columns."""
     return max([abs(x) for row in lattice.swept for cells in row for c in cells for x in c],
                default=0)
@@ -184,7 +185,7 @@ def swept_rewards(reward: torch.Tensor, lattice: Lattice) -> torch.Tensor:
     end, summed; the sentinel where one of them lies outside the grid (no such move)."""
     b, h, w = reward.shape
     m, n = lattice.next_orientation.shape
-    p = _swept_reach(lattice)
+    p = swept_reach(lattice)
     rp = F.pad(reward, (p, p, p, p), value=NEG)
     out = []
     for j in range(m):
@@ -348,159 +349,12 @@ def check_reachable(v: torch.Tensor, start: torch.Tensor, *,
     """Raise naming the first scene whose start state has no path to its goal."""
     start = torch.as_tensor(start, dtype=torch.long, device=v.device)
     b, _, h, w = v.shape
-    _check_cells("start", start, (h, w), b, 3, scene_ids)
+    check_cells("start", start, (h, w), b, 3, scene_ids)
     val = v[torch.arange(b, device=v.device), start[:, 2], start[:, 0], start[:, 1]]
     dead = ~torch.isfinite(val)
     if dead.any():
         k = int(torch.nonzero(dead)[0, 0])
         raise PlanningError(
-            f"{_scene(k, scene_ids)}: the start state {start[k].tolist()} cannot reach the goal "
+            f"{scene_name(k, scene_ids)}: the start state {start[k].tolist()} cannot reach the goal "
             "within the value iteration's steps (walled off, or a path longer than n_iter; "
             "raise the iterations)")
-
-
-def state_visitation(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
-                     lattice: Lattice, *, n_steps: int = 120, per_orientation: bool = False,
-                     scene_ids: list[str] | None = None) -> torch.Tensor:
-    """Algorithm 4 (Svf ConvNet): expected visits of each state over T = n_steps transitions.
-
-    Layer 0 is the start state (B, 3) long (row, col, orientation); each layer pushes the
-    previous one through the policy to the successor cells; mass that reaches the goal
-    (B, 2) is counted on arrival and goes no further. Returns the sum of layers 0..T,
-    (B, H, W), or (B, M, H, W) with ``per_orientation``. A start whose every action has
-    probability 0 (it cannot reach the goal) is an error naming the scene.
-    """
-    b, m, n, h, w = log_policy.shape
-    if (m, n) != tuple(lattice.next_orientation.shape):
-        raise PlanningError(f"log_policy has {m} orientations x {n} actions; the lattice "
-                            f"{lattice.name!r} has {lattice.next_orientation.shape}")
-    dev = log_policy.device
-    start = torch.as_tensor(start, dtype=torch.long, device=dev)
-    goal = torch.as_tensor(goal, dtype=torch.long, device=dev)
-    _check_cells("start", start, (h, w), b, 3, scene_ids)
-    _check_cells("goal", goal, (h, w), b, 2, scene_ids)
-    bi = torch.arange(b, device=dev)
-    at_goal = (start[:, 0] == goal[:, 0]) & (start[:, 1] == goal[:, 1])
-    lp0 = log_policy[bi, start[:, 2], :, start[:, 0], start[:, 1]]
-    dead = ~torch.isfinite(lp0).any(1) & ~at_goal
-    if dead.any():
-        k = int(torch.nonzero(dead)[0, 0])
-        raise PlanningError(f"{_scene(k, scene_ids)}: the start state {start[k].tolist()} "
-                            "cannot reach the goal (no action has a path to it)")
-    t = lattice_tables(lattice)
-    # the structured push needs sources that wrap round the orientations; the general
-    # push is correct for any lattice, so every other lattice takes it
-    with torch.no_grad():
-        if lattice.sweeps:
-            total, last = _visitation_general(log_policy, start, goal, t, n_steps)
-            total = total + _swept_visits(log_policy, total - last, goal, lattice)
-        elif t.push_src is not None and circulant(t.push_src, m) is not None:
-            total = _visitation_structured(log_policy, start, goal, t, n_steps)
-        else:
-            total = _visitation_general(log_policy, start, goal, t, n_steps)[0]
-    return total if per_orientation else total.sum(1)
-
-
-def _swept_visits(log_policy, pushed, goal, lattice: Lattice) -> torch.Tensor:
-    """Visits of the cells that moves sweep: the mass pushed out of each state over all steps
-    (``pushed``, (B, M, H, W), before the goal absorbs it) times each move's probability,
-    added at every cell the move sweeps; under the orientation the move starts from."""
-    b, m, n, h, w = log_policy.shape
-    bi = torch.arange(b, device=log_policy.device)
-    pushed = pushed.clone()
-    pushed[bi, :, goal[:, 0], goal[:, 1]] = 0.0
-    p = _swept_reach(lattice)
-    out = log_policy.new_zeros(b, m, h + 2 * p, w + 2 * p)
-    pol = torch.exp(log_policy)
-    for j in range(m):
-        for i in range(n):
-            if not lattice.swept[j][i]:
-                continue
-            flow = pushed[:, j] * pol[:, j, i]
-            for dr, dc in lattice.swept[j][i]:
-                out[:, j, p + dr:p + dr + h, p + dc:p + dc + w] += flow
-    return out[:, :, p:p + h, p:p + w]
-
-
-def _visitation_structured(log_policy, start, goal, t: Tables, n_steps: int) -> torch.Tensor:
-    """Each target orientation k takes D shifted maps, slot s of each from orientation
-    J[s, k] = k + c[s] (mod M; a lattice whose ``circulant`` is not None): per step one
-    multiply-add per (slot, offset, orientation, cell), then D x M shifted reads."""
-    b, m, n, h, w = log_policy.shape
-    p = t.pad
-    dev = log_policy.device
-    bi = torch.arange(b, device=dev)
-    src = t.push_src.to(dev)  # (S, M)
-    act = t.push_action.to(dev)  # (S, D, M)
-    n_slots, n_off = act.shape[:2]
-    # pol[b, s, d, k] = pi[b, J[s, k], action(s, d, k)], 0 for an empty slot
-    pol = torch.exp(log_policy)
-    pol = torch.cat([pol, pol.new_zeros(b, m, 1, h, w)], 2)
-    jj = src[:, None, :].expand(n_slots, n_off, m)
-    ii = torch.where(act < 0, n, act)
-    pol = pol[:, jj, ii]  # indexed as [b, slot, offset, orientation, row, col]
-    shift = circulant(src, m)
-    # Orientation wraps around: d lives in two ping-pong buffers padded by q orientations
-    # on each side (copies of the far end), so slot s reads orientation k + shift[s] as a
-    # view. The pushed mass is gathered instead: D'[k](s) = sum_d A[d, k](s - offset(d, k)),
-    # read from A padded with p cells of zeros, so no scatter and no clearing per step.
-    q = max(abs(x) for x in shift)
-    bufs = [log_policy.new_zeros(b, m + 2 * q, h, w) for _ in range(2)]
-    bufs[0][bi, q + start[:, 2], start[:, 0], start[:, 1]] = 1.0
-    total = bufs[0][:, q:q + m].clone()
-    acc_pad = log_policy.new_zeros(b, n_off, m, h + 2 * p, w + 2 * p)
-    acc = acc_pad[..., p:p + h, p:p + w]
-    reads = [[acc_pad[:, dd, k, p - t.push_offset[dd][k][0]:p - t.push_offset[dd][k][0] + h,
-                      p - t.push_offset[dd][k][1]:p - t.push_offset[dd][k][1] + w]
-              for dd in range(n_off)] for k in range(m)]
-    for it in range(n_steps):
-        cur, nxt = bufs[it % 2], bufs[(it + 1) % 2]
-        if q:
-            cur[:, :q] = cur[:, m:m + q]
-            cur[:, m + q:] = cur[:, q:2 * q]
-        cur[bi, :, goal[:, 0], goal[:, 1]] = 0.0  # absorbed: counted on arrival, not pushed on
-        sources = [cur[:, q + c:q + c + m].unsqueeze(1) for c in shift]
-        torch.mul(pol[:, 0], sources[0], out=acc)
-        for s in range(1, n_slots):
-            acc.addcmul_(pol[:, s], sources[s])
-        for k in range(m):
-            out = nxt[:, q + k]
-            if n_off == 1:
-                out.copy_(reads[k][0])
-            else:
-                torch.add(reads[k][0], reads[k][1], out=out)
-                for extra in reads[k][2:]:
-                    out += extra
-        total += nxt[:, q:q + m]
-    return total
-
-
-def _visitation_general(log_policy, start, goal, t: Tables, n_steps: int
-                        ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Any lattice: the policy regrouped by landing (orientation, offset). Returns the sum
-    of the layers and the last layer."""
-    b, m, n, h, w = log_policy.shape
-    p = t.pad
-    dev = log_policy.device
-    bi = torch.arange(b, device=dev)
-    flat = torch.exp(log_policy).reshape(b, m * n, h, w)
-    flat = torch.cat([flat, flat.new_zeros(b, 1, h, w)], 1)
-    idx = t.push_flat.to(dev)
-    idx = torch.where(idx < 0, m * n, idx)
-    pol = flat[:, idx.T]  # indexed as [b, slot, group, row, col]
-    push_j = t.push_j.to(dev)
-    d = log_policy.new_zeros(b, m, h, w)
-    d[bi, start[:, 2], start[:, 0], start[:, 1]] = 1.0
-    total = d.clone()
-    out = log_policy.new_zeros(b, m, h + 2 * p, w + 2 * p)
-    for _ in range(n_steps):
-        d[bi, :, goal[:, 0], goal[:, 1]] = 0.0
-        acc = torch.mul(d[:, push_j[0]], pol[:, 0])  # indexed as [b, group, row, col]
-        for s in range(1, push_j.shape[0]):
-            acc.addcmul_(d[:, push_j[s]], pol[:, s])
-        out.zero_()
-        for g, (k, dr, dc) in enumerate(t.push_target):
-            out[:, k, p + dr:p + dr + h, p + dc:p + dc + w] += acc[:, g]
-        d = out[:, :, p:p + h, p:p + w].clone()
-        total += d
-    return total, d

@@ -28,7 +28,8 @@ def stage_timing(work: Path, *, quick: bool = False) -> dict[str, float]:
     import torch
 
     from offroad_data.lattice import Lattice
-    from offroad_irl.planning import soft_value_iteration, state_visitation
+    from offroad_irl.planning import soft_value_iteration
+    from offroad_irl.visitation import state_visitation
 
     path = work / "timing.json"
     if path.exists():

@@ -9,7 +9,8 @@ import torch
 from offroad_data.lattice import Lattice
 from offroad_irl.errors import PlanningError
 from offroad_irl.paths import best_path, sample_paths
-from offroad_irl.planning import check_reachable, soft_value_iteration, state_visitation
+from offroad_irl.planning import check_reachable, soft_value_iteration
+from offroad_irl.visitation import state_visitation
 
 
 def odd_lattice() -> Lattice:
@@ -181,7 +182,7 @@ def test_value_iteration_and_visitation_match_brute_force(name, n_iter, n_steps,
 
 def test_every_code_path_agrees():
     """The in-place and autograd value iterations; the structured and general visitation."""
-    from offroad_irl import planning, tables
+    from offroad_irl import tables, visitation
 
     assert tables.lattice_tables(LATTICES["kinematic"]).push_src is not None
     assert tables.lattice_tables(LATTICES["odd"]).push_src is None
@@ -197,8 +198,8 @@ def test_every_code_path_agrees():
         torch.testing.assert_close(va.detach(), v, atol=1e-9, rtol=0)
         torch.testing.assert_close(lpa.detach(), lp, atol=1e-9, rtol=0)
     tab = tables.lattice_tables(lattice)
-    mu = planning._visitation_structured(lp, start, goal, tab, 30)
-    mu_general = planning._visitation_general(lp, start, goal, tab, 30)[0]
+    mu = visitation._visitation_structured(lp, start, goal, tab, 30)
+    mu_general = visitation._visitation_general(lp, start, goal, tab, 30)[0]
     torch.testing.assert_close(mu, mu_general, atol=1e-12, rtol=0)
 
 

@@ -12,7 +12,8 @@ from test_planning import brute_best_cost
 from offroad_data.lattice import Lattice, hermite
 from offroad_data.latticegraph import state_moves
 from offroad_irl.paths import best_path, sample_paths
-from offroad_irl.planning import soft_value_iteration, state_visitation
+from offroad_irl.planning import soft_value_iteration
+from offroad_irl.visitation import state_visitation
 
 R = 18.0  # 4.5 m at 0.25 m cells
 
