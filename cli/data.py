@@ -322,8 +322,12 @@ def inspect(paths: tuple[Path, ...], as_json: bool, png: Path | None,
         fail(OffroadDataError("several paths need --scene (the scene to compare)"))
     path = paths[0]
 
-    from offroad_data.dataset.shards import is_dataset
+    from offroad_data.dataset.shards import is_dataset, refuse_uri
 
+    try:
+        refuse_uri(path)
+    except OffroadDataError as err:
+        fail(err)
     if separability:
         from offroad_data.dataset.separability import format_separability
         from offroad_data.dataset.separability import separability as measure

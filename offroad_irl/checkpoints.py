@@ -13,6 +13,8 @@ from typing import Any
 import torch
 
 from offroad_data.atomic import atomic_path, atomic_write
+from offroad_data.dataset.shards import refuse_uri
+from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
 from offroad_irl import __version__
 from offroad_irl.data import SceneSet
@@ -73,6 +75,10 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     if path.is_dir():
         path = path / CHECKPOINT
     if not path.exists():
+        try:
+            refuse_uri(path)
+        except OffroadDataError as err:
+            raise OffroadIrlError(str(err)) from err
         raise OffroadIrlError(f"{path}: no checkpoint (train a run first)")
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)

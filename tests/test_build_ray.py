@@ -383,9 +383,18 @@ def test_an_output_that_is_no_folder_nor_uri_is_refused(inputs, tmp_path, monkey
     assert not list(tmp_path.iterdir())
 
 
-def test_training_from_a_uri_says_to_copy_it_down(tmp_path):
+@pytest.mark.parametrize("command", [
+    ["irl", "train", "s3://fleet/scenes", "--out", "RUN"],
+    ["irl", "eval", "s3://fleet/runs/e1", "s3://fleet/scenes"],
+    ["data", "inspect", "s3://fleet/scenes"],
+    ["data", "validate", "s3://fleet/scenes"],
+    ["data", "synth", "s3://fleet/scenes", "--behavior", "cross-all", "--out", "RUN"],
+])
+def test_readers_given_a_uri_say_to_copy_it_down(tmp_path, command):
     from cli.irl import main as irl
 
-    r = CliRunner().invoke(irl, ["train", "s3://fleet/datasets/scenes", "--out",
-                                 str(tmp_path / "run")])
-    assert r.exit_code == 1 and "a URI; datasets are read from folders" in r.output, r.output
+    cli = {"irl": irl, "data": main}[command[0]]
+    args = [str(tmp_path / "run") if a == "RUN" else a for a in command[1:]]
+    r = CliRunner().invoke(cli, args)
+    assert r.exit_code == 1 and "a URI; datasets and runs are read from folders" in r.output, \
+        r.output

@@ -43,7 +43,6 @@ from offroad_data.errors import OffroadDataError
 from offroad_data.hashing import sha256_file
 
 SCHEME = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*://")  # s3://, gs://, hdfs://, file://, ...
-MANGLED = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]+:/(?!/)")  # s3:/bucket (one letter: C:/...)
 BLOCK = 1 << 20  # bytes hashed at a time
 
 
@@ -57,7 +56,7 @@ def open_output(out: str | Path) -> Path | RemoteStore:
     a slash lost (``s3:/bucket``, what ``pathlib.Path("s3://bucket")`` makes) is refused."""
     if is_uri(out):
         return RemoteStore.open(str(out))
-    if MANGLED.match(str(out)):
+    if shards.MANGLED_URI.match(str(out)):  # (one letter, C:/..., is a path)
         raise OffroadDataError(f"--out {out}: neither a folder path nor a URI (a URI has "
                                "'://'; from Python, pass it as a str, not a pathlib.Path)")
     return Path(out)

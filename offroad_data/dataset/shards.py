@@ -152,16 +152,25 @@ def is_dataset(path: Path) -> bool:
     return (path / INFO).exists() or (path.is_dir() and (path / DATA).is_dir())
 
 
+MANGLED_URI = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]+:/(?!/)")  # s3://b as a Path: s3:/b
+
+
+def refuse_uri(path: str | Path) -> None:
+    """Refuse a URI (or a URI a path option has made ``s3:/...``) where a folder is read:
+    only ``build --out`` writes to one (``remote``)."""
+    if re.match(r"^[A-Za-z][A-Za-z0-9+.-]+:/", str(path)) and not Path(path).exists():
+        raise OffroadDataError(f"{path}: a URI; datasets and runs are read from folders: copy "
+                               "it down (pyarrow.fs.copy_files(URI, FOLDER)) or mount the "
+                               "bucket")
+
+
 def read_info(folder: Path, *, old_versions: bool = False) -> dict[str, Any]:
     """info.json of a dataset folder, checked; a clear error when the folder is not one or
     is of an older format version (``old_versions``: accept those, for ``upgrade``)."""
     folder = Path(folder)
     path = folder / INFO
     if not path.exists():
-        if re.match(r"^[A-Za-z][A-Za-z0-9+.-]+:/", str(folder)):  # s3://... as a Path
-            raise OffroadDataError(f"{folder}: a URI; datasets are read from folders: copy "
-                                   "it down (pyarrow.fs.copy_files(URI, FOLDER)) or mount "
-                                   "the bucket")
+        refuse_uri(folder)
         raise OffroadDataError(f"{folder} is not a dataset (no {INFO}; an unfinished build "
                                "leaves none)")
     try:
