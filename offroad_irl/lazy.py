@@ -97,7 +97,6 @@ def open_shards(folder: Path, info: dict[str, Any], first: int = 0
     return pa.concat_tables([t for t, _, _ in done]), groups
 
 
-
 class ShardReader:
     """The tensor columns of the scenes of some row groups, read by scene (``read``)."""
 
