@@ -41,6 +41,7 @@ from offroad_data.dataset.rows import SceneRow, arrow_schema, rows_of_table
 from offroad_data.dataset.rows import rows_table as _table  # (a name tests patch)
 from offroad_data.dataset.tensors import same_schema, tensor_numpy
 from offroad_data.errors import OffroadDataError
+from offroad_data.files import check_output_folder, check_own_file
 from offroad_data.lattice import Lattice
 
 INFO = "info.json"
@@ -60,6 +61,7 @@ CONTENT_VERSION = 1
 def check_output(out: Path, overwrite: bool) -> None:
     """Refuse an output folder that holds another dataset (without overwrite) or other files."""
     out = Path(out)
+    check_output_folder(out)
     if (out / INFO).exists() and not overwrite:
         raise OffroadDataError(f"{out} already holds a dataset; pass --overwrite to replace it")
     if out.exists() and not (out / INFO).exists() and any(
@@ -173,6 +175,7 @@ def read_info(folder: Path, *, old_versions: bool = False) -> dict[str, Any]:
         refuse_uri(folder)
         raise OffroadDataError(f"{folder} is not a dataset (no {INFO}; an unfinished build "
                                "leaves none)")
+    check_own_file(path, "dataset file")
     try:
         info = json.loads(path.read_text())
         old = isinstance(info, dict) and info.get("format") == FORMAT \
@@ -219,7 +222,7 @@ def read_stats(folder: Path, info: dict[str, Any] | None = None) -> dict[str, An
     (the network normalises channel k by entry k), each with a finite mean and std >= 0."""
     folder = Path(folder)
     info = read_info(folder) if info is None else info
-    path = folder / STATS
+    path = check_own_file(folder / STATS, "dataset file")
     try:
         stats = json.loads(path.read_text())
         chans = stats["channels"]
@@ -262,10 +265,8 @@ def read_scenes(folder: Path) -> pa.Table:
 def read_shard(folder: Path, shard: dict[str, Any], expected: pa.Schema,
                info: dict[str, Any]) -> pa.Table:
     """One shard of info.json's list, its checksum, row count and schema checked."""
-    path = Path(folder) / shard["file"]
-    if not path.exists():
-        raise OffroadDataError(f"{path} is missing (listed in {INFO})")
-    data = path.read_bytes()
+    path = check_shard_file(Path(folder) / shard["file"])
+    data = read_arrow_buffer(path)
     if hashlib.sha256(data).hexdigest() != shard["sha256"]:
         raise OffroadDataError(f"{path}: sha256 differs from {INFO}: the shard changed "
                                "or belongs to another dataset (offroad-data validate)")
@@ -280,6 +281,27 @@ def read_shard(folder: Path, shard: dict[str, Any], expected: pa.Schema,
                                f"({len(info['channels'])} channels, {len(info['labels'])} "
                                "labels); the shard was written by another build")
     return table
+
+
+def check_shard_file(path: Path) -> Path:
+    """A shard info.json lists: present, a regular file, and not a symbolic link (a dataset
+    holds its own files); OffroadDataError naming it otherwise."""
+    if not os.path.lexists(path):
+        raise OffroadDataError(f"{path} is missing (listed in {INFO})")
+    return check_own_file(path, "shard")
+
+
+def read_arrow_buffer(path: Path) -> pa.Buffer:
+    """A file's bytes in memory that Arrow owns, to hash and then parse without a second read.
+
+    Never a Python ``bytes``: Parquet's reader threads keep slices of the buffer they read
+    and may drop the last one after the call returns. Dropping a Python object needs the
+    GIL, and a native thread that asks for it while the interpreter shuts down is ended by
+    pthread_exit, which aborts the process ("terminate called without an active exception",
+    exit 134) after the command has done its work. An Arrow-allocated buffer is freed
+    without the GIL (tests/test_clean_exit.py)."""
+    with pa.OSFile(str(path)) as f:
+        return f.read_buffer()
 
 
 def read_rows(folder: Path) -> list[SceneRow]:
