@@ -14,6 +14,9 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
+from offroad_data.errors import OffroadDataError
+from offroad_data.files import check_output_folder
+
 
 @contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
@@ -78,9 +81,7 @@ def locked(out: str | Path) -> Iterator[Path]:
     ``.<name>.lock`` beside it, created exclusively, holding this process's pid. A second
     writer gets an OffroadDataError naming the holder's pid; a lock whose process is gone
     (a killed command) is taken over. Yields the lock file's path."""
-    from offroad_data.errors import OffroadDataError
-
-    out = Path(out)
+    out = check_output_folder(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     lock = out.parent / f".{out.name}.lock"
     for _ in range(3):

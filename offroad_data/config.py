@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, TypeVar, Union
 
 from offroad_data.errors import OffroadDataError
+from offroad_data.files import check_input
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -38,6 +39,10 @@ def read_toml(path: str | Path, *, error: type[Exception] = OffroadDataError
               ) -> dict[str, Any]:
     """The parsed TOML file; a missing or malformed file is ``error`` naming it."""
     path = Path(path)
+    try:
+        check_input(path, "config file")
+    except OffroadDataError as err:
+        raise error(str(err)) from None
     try:
         return tomllib.loads(path.read_text())
     except FileNotFoundError as err:

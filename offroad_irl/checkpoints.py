@@ -15,6 +15,7 @@ import torch
 from offroad_data.atomic import atomic_path, atomic_write
 from offroad_data.dataset.shards import refuse_uri
 from offroad_data.errors import OffroadDataError
+from offroad_data.files import check_input
 from offroad_data.lattice import Lattice
 from offroad_irl import __version__
 from offroad_irl.data import SceneSet
@@ -80,6 +81,10 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         except OffroadDataError as err:
             raise OffroadIrlError(str(err)) from err
         raise OffroadIrlError(f"{path}: no checkpoint (train a run first)")
+    try:
+        check_input(path, "checkpoint")
+    except OffroadDataError as err:
+        raise OffroadIrlError(str(err)) from None
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except CHECKPOINT_ERRORS as err:

@@ -30,7 +30,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from offroad_data.dataset.rows import arrow_schema
-from offroad_data.dataset.shards import INFO
+from offroad_data.dataset.shards import INFO, check_shard_file
 from offroad_data.dataset.tensors import same_schema, tensor_chunks
 from offroad_data.errors import OffroadDataError
 from offroad_data.hashing import sha256_file
@@ -61,9 +61,7 @@ def open_shards(folder: Path, info: dict[str, Any], first: int = 0
     expected = arrow_schema(len(info["channels"]), len(info["labels"]), info["grid"]["height"])
 
     def one(shard: dict[str, Any]) -> tuple[pa.Table, pq.FileMetaData, Path]:
-        path = folder / shard["file"]
-        if not path.exists():
-            raise OffroadDataError(f"{path} is missing (listed in {INFO})")
+        path = check_shard_file(folder / shard["file"])
         if sha256_file(path) != shard["sha256"]:
             raise OffroadDataError(f"{path}: sha256 differs from {INFO}: the shard changed "
                                    "or belongs to another dataset (offroad-data validate)")

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from offroad_data.atomic import atomic_write, locked, staged
+from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
 from offroad_irl import __version__
 from offroad_irl.checkpoints import (
@@ -85,8 +86,14 @@ def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: 
             return out, overwrite
 
         into, wipe = world.on_main(claim)
-        return _train(data, into, cfg, device=device, resume=resume, overwrite=wipe,
-                      progress=progress, world=world)
+        try:
+            return _train(data, into, cfg, device=device, resume=resume, overwrite=wipe,
+                          progress=progress, world=world)
+        except (OffroadIrlError, OffroadDataError) as err:
+            if into == out or str(into) not in str(err):
+                raise
+            # an overwrite trains in a folder beside ``out``: the user knows only ``out``
+            raise type(err)(str(err).replace(str(into), str(out))) from err
 
 
 def _training_scenes(data: list[str | Path], cfg: TrainConfig

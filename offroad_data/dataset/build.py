@@ -56,6 +56,7 @@ from offroad_data.dataset.writer import (
 )
 from offroad_data.errors import OffroadDataError
 from offroad_data.hashing import hash_file
+from offroad_data.ingest.bags import bag_paths
 from offroad_data.ingest.kitti import KittiDrive, drive_digest, open_drive
 from offroad_data.lattice import Lattice
 from offroad_data.mapping.chain import MAP_FILES, MapConfig, build_map, check_map_files
@@ -208,6 +209,9 @@ def _build(bags: Sequence[str | Path], out: Path | RemoteStore, cfg: BuildConfig
     seen: dict[str, str] = {}
     sources, todo, keys = [], [], []
     inputs: list[Path | KittiDrive] = [*map(Path, bags), *drives]
+    for bag in inputs:  # every bag checked (a regular file or a bag folder) before any is read
+        if not isinstance(bag, KittiDrive):
+            bag_paths([bag])
     for bag in inputs:
         drive = isinstance(bag, KittiDrive)
         digest = drive_digest(bag) if drive else sha256_of(bag)
@@ -228,24 +232,17 @@ def _build(bags: Sequence[str | Path], out: Path | RemoteStore, cfg: BuildConfig
             todo.append((bag, digest, key))
     if isinstance(cache, RemoteStore):
         cache.mkdir()
+        _build_bags(todo, cfg, labels, work, executor, ray_address, jobs, progress)
     else:
+        made = [p for p in (out, cache) if not p.exists()]
         cache.mkdir(parents=True, exist_ok=True)
-    if executor == "ray":
-        from offroad_data.dataset.rayexec import build_on_ray
-
-        build_on_ray(todo, cfg, labels, work, address=ray_address, cpus=jobs, progress=progress)
-    elif (jobs or 1) > 1 and len(todo) > 1:
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [(bag, pool.submit(build_bag, bag, digest, cfg, labels, work, False, key))
-                       for bag, digest, key in todo]
-            for bag, f in futures:
-                _named(bag, f.result)
-    else:
-        for bag, digest, key in todo:
-            _named(bag, lambda b=bag, d=digest, k=key: build_bag(b, d, cfg, labels, work,
-                                                                  progress, k))
+        try:
+            _build_bags(todo, cfg, labels, work, executor, ray_address, jobs, progress)
+        except BaseException:
+            for folder in reversed(made):  # a failure leaves no empty cache, nor output
+                if folder.is_dir() and not any(folder.iterdir()):
+                    folder.rmdir()
+            raise
     entries: list[BagEntry] = []
     for src, key in zip(sources, keys, strict=True):  # in the order the bags were given
         name = src.get("bag") or src["kitti"]
@@ -277,6 +274,29 @@ def _build(bags: Sequence[str | Path], out: Path | RemoteStore, cfg: BuildConfig
                             "label_source": {name: "detected" if name == DETECTED_LABEL
                                              else "truth" for name in labels}})
     return summary
+
+
+def _build_bags(todo: list[tuple[Any, str, str]], cfg: BuildConfig, labels: list[str],
+                work: Path | str, executor: str, ray_address: str | None, jobs: int | None,
+                progress: bool) -> None:
+    """Build the bags (or drives) of ``todo`` (bag, digest, cache key), each writing its
+    entry into the cache ``work``: in this process, a process pool or on Ray."""
+    if executor == "ray":
+        from offroad_data.dataset.rayexec import build_on_ray
+
+        build_on_ray(todo, cfg, labels, work, address=ray_address, cpus=jobs, progress=progress)
+    elif (jobs or 1) > 1 and len(todo) > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures = [(bag, pool.submit(build_bag, bag, digest, cfg, labels, work, False, key))
+                       for bag, digest, key in todo]
+            for bag, f in futures:
+                _named(bag, f.result)
+    else:
+        for bag, digest, key in todo:
+            _named(bag, lambda b=bag, d=digest, k=key: build_bag(b, d, cfg, labels, work,
+                                                                  progress, k))
 
 
 def cache_key(digest: str, cfg: BuildConfig, labels: list[str],

@@ -9,7 +9,14 @@ from typing import Any
 import numpy as np
 
 from offroad_data.choices import SCENE_BEHAVIORS
-from offroad_data.dataset.shards import SceneRow, read_info, read_rows, read_scenes, tensor_numpy
+from offroad_data.dataset.shards import (
+    SceneRow,
+    check_shard_file,
+    read_info,
+    read_rows,
+    read_scenes,
+    tensor_numpy,
+)
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
 
@@ -55,9 +62,7 @@ def validate_dataset(folder: Path) -> str:
     folder = Path(folder)
     info = read_info(folder)  # checks stats.json too (read_stats)
     for shard in info["shards"]:
-        path = folder / shard["file"]
-        if not path.exists():
-            raise OffroadDataError(f"{path} is missing (listed in info.json)")
+        path = check_shard_file(folder / shard["file"])
         digest = hashlib.sha256(path.read_bytes()).hexdigest()
         if digest != shard["sha256"]:
             raise OffroadDataError(f"{path}: sha256 differs from info.json: the shard changed")

@@ -40,6 +40,7 @@ import pyarrow.parquet as pq
 
 from offroad_data.dataset import shards
 from offroad_data.errors import OffroadDataError
+from offroad_data.files import is_own_file
 from offroad_data.hashing import sha256_file
 
 SCHEME = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*://")  # s3://, gs://, hdfs://, file://, ...
@@ -78,7 +79,9 @@ class LocalStore:
     folder: Path
 
     def is_file(self, name: str) -> bool:
-        return (self.folder / name).is_file()
+        """A regular file of the folder's own: a symbolic link is not taken as one (a
+        dataset never depends on files outside itself)."""
+        return is_own_file(self.folder / name)
 
     def read_text(self, name: str) -> str:
         return (self.folder / name).read_text()

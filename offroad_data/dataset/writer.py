@@ -41,6 +41,7 @@ from offroad_data.dataset.remote import RemoteStore
 from offroad_data.dataset.rows import SceneRow, arrow_schema
 from offroad_data.dataset.tensors import same_schema
 from offroad_data.errors import OffroadDataError
+from offroad_data.files import check_own_file
 from offroad_data.lattice import Lattice
 
 CACHE = ".build-cache"
@@ -245,7 +246,8 @@ def write_built(out: Path | RemoteStore, entries: list[BagEntry], *, channels: l
 
 def _link(src: Path, dst: Path) -> None:
     """A hard link (the resume cache keeps its file until the swap); a copy where the file
-    system has none."""
+    system has none. Never of a symbolic link (``read_entry`` refuses those already)."""
+    check_own_file(src, "build cache file")
     try:
         os.link(src, dst)
     except OSError:

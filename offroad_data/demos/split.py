@@ -15,6 +15,7 @@ from offroad_data.dataset.shards import SceneRow, check_output, read_info, read_
 from offroad_data.demos.synth import SynthConfig
 from offroad_data.demos.synthio import check_labels, synth_rows
 from offroad_data.errors import OffroadDataError
+from offroad_data.files import check_output_folder
 from offroad_data.lattice import Lattice
 
 
@@ -112,6 +113,7 @@ def split_experiments(folders: list[str | Path], out: str | Path, *,
     assert info0 is not None
     if len({r.scene_id for r in rows}) != len(rows):
         raise OffroadDataError("scene ids repeat across the datasets given")
+    check_output_folder(out)
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise OffroadDataError(f"{out} is not empty; pass --overwrite to replace its E1-E4")
     for name in ("E1", "E2", "E3", "E4"):

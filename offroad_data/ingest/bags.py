@@ -10,6 +10,7 @@ and infinite points are dropped and counted.
 from __future__ import annotations
 
 import glob
+import os
 import sqlite3
 import struct
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -27,6 +28,7 @@ from rosbags.serde import SerdeError
 from ruamel.yaml import YAMLError
 
 from offroad_data.errors import OffroadDataError
+from offroad_data.files import check_input
 from offroad_data.ingest.pointcloud import cloud_to_array
 from offroad_data.ingest.rostypes import typestore
 from offroad_data.ingest.velodyne import VELODYNESCAN, PacketDecoder
@@ -118,15 +120,16 @@ def bag_paths(paths: Sequence[str | Path]) -> tuple[list[Path], str]:
     out = [Path(p) for p in paths]
     if not out:
         raise OffroadDataError("no bag given")
-    for p in out:
-        if not p.exists():
-            raise OffroadDataError(f"bag {p} does not exist")
+    for p in out:  # before anything opens them: opening a FIFO waits for a writer
+        check_input(p, "bag", folder=True)
     dirs = [p for p in out if p.is_dir()]
     if dirs:
         if len(out) > 1:
             raise OffroadDataError("give one ROS2 bag folder at a time, or ROS1 .bag files")
-        if not (dirs[0] / "metadata.yaml").exists():
+        if not os.path.lexists(dirs[0] / "metadata.yaml"):
             raise OffroadDataError(f"{dirs[0]} is a folder without metadata.yaml: not a ROS2 bag")
+        for f in sorted(dirs[0].iterdir()):  # metadata.yaml and the storage files
+            check_input(f, "bag file", folder=True)
         return out, "ros2"
     for p in out:
         with open(p, "rb") as f:

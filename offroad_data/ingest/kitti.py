@@ -18,6 +18,7 @@ Bad input is an ``OffroadDataError`` naming the file.
 from __future__ import annotations
 
 import hashlib
+import os
 import re
 import warnings
 from collections.abc import Iterator
@@ -29,6 +30,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from offroad_data.errors import OffroadDataError
+from offroad_data.files import check_input
 from offroad_data.hashing import hash_file
 from offroad_data.ingest.bags import Scan
 from offroad_data.ingest.extrinsics import Extrinsic
@@ -129,7 +131,7 @@ def open_drive(folder: str | Path, calib: str | Path | None = None, *,
                 f"{folder}: no calibration found: {calib} does not exist (it lies in the date "
                 f"folder of the KITTI download, {folder.parent.name}_calib.zip); give it with "
                 "--calib FILE")
-    calib = Path(calib)
+    calib = check_input(calib, "calibration file")
     read_calib(calib)  # a bad calibration fails before any scan is read
     return KittiDrive(*found, calib, *lost)
 
@@ -151,15 +153,16 @@ def _data_files(sensor: Path, suffixes: tuple[str, ...]) -> list[Path]:
         if not f.stem.isdigit():
             raise OffroadDataError(f"{f}: a KITTI data file is named by its index "
                                    "(0000000042)")
+        check_input(f, "KITTI data file")
     return sorted(kinds[0], key=lambda f: int(f.stem))
 
 
 def _stamps_for(path: Path, files: list[Path], what: str) -> tuple[np.ndarray, int]:
     """The stamps of ``files`` (line k holds the stamp of the file of index k) and how many
     records KITTI lost in recording (an empty line, and no file of its index)."""
-    if not path.is_file():
+    if not os.path.lexists(path):
         raise OffroadDataError(f"{path} does not exist (a KITTI drive has one stamp per file)")
-    lines = read_stamps(path)
+    lines = read_stamps(check_input(path, "KITTI timestamps file"))
     index = [int(f.stem) for f in files]
     given = sum(s is not None for s in lines)
     for f, k in zip(files, index, strict=True):
