@@ -126,24 +126,27 @@ def _truth_summary(path: Path) -> dict[str, Any] | None:
 
 def format_bag_info(info: BagInfo) -> str:
     """Human-readable table of a BagInfo."""
+    # columns as wide as their longest entry, two spaces apart (at least the usual widths)
+    wt = max([20, *(len(t.topic) for t in info.topics)]) + 2
+    wm = max([30, *(len(t.msgtype) for t in info.topics)]) + 2
     lines = [
         f"bag       {info.path} ({info.format})",
         f"duration  {info.duration_s:.2f} s   start {info.start_ns} ns",
         "",
-        f"{'topic':<22}{'type':<32}{'count':>7}{'rate Hz':>10}",
+        f"{'topic':<{wt}}{'type':<{wm}}{'count':>7}{'rate Hz':>10}",
     ]
     for t in info.topics:
         rate = f"{t.rate_hz:.2f}" if t.rate_hz is not None else "-"
-        lines.append(f"{t.topic:<22}{t.msgtype:<32}{t.count:>7}{rate:>10}")
+        lines.append(f"{t.topic:<{wt}}{t.msgtype:<{wm}}{t.count:>7}{rate:>10}")
         if t.points and "packets_min" in t.points:
             p = t.points
-            lines.append(f"{'':<22}packets/scan min {p['packets_min']} mean "
+            lines.append(f"{'':<{wt}}packets/scan min {p['packets_min']} mean "
                          f"{p['packets_mean']:.0f} max {p['packets_max']}, returns/scan min "
                          f"{p['points_min']} mean {p['points_mean']:.0f} max {p['points_max']}, "
                          f"firing blocks {' '.join(p['blocks'])}")
         elif t.points:
             p = t.points
-            lines.append(f"{'':<22}points/scan min {p['points_min']} mean {p['points_mean']:.0f}"
+            lines.append(f"{'':<{wt}}points/scan min {p['points_min']} mean {p['points_mean']:.0f}"
                          f" max {p['points_max']}, rings {p['rings']}, point_step "
                          f"{p['point_step']}, fields {' '.join(p['fields'])}")
     if info.truth:

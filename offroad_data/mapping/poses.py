@@ -84,8 +84,14 @@ def geodetic_track(t_ns: np.ndarray, lat: np.ndarray, lon: np.ndarray, alt: np.n
     (``consistent_fixes``), the datum, where not given, the first fix kept; more than
     ``max_lost_share`` of the ``received`` fixes lost is an error naming ``topic``."""
     if len(t_ns) < 2:
+        why = "; ".join(f"{what.removeprefix(topic + ': ')}: {n}"
+                        for what, n in sorted(report.counts.items())
+                        if what.startswith(topic + ": ") and n)
+        order = (": their header stamps run backwards in the order the bag records them"
+                 if "out of time order" in why else "")
         raise OffroadDataError(f"{topic}: {len(t_ns)} usable GNSS fix(es); at least 2 are "
-                               "needed")
+                               f"needed ({received} received"
+                               f"{f'; {why}' if why else ''}){order}")
     lat_a, lon_a, alt_a = np.asarray(lat), np.asarray(lon), np.asarray(alt)
     first = datum or Datum(float(lat_a[0]), float(lon_a[0]), float(alt_a[0]))
     enu = geodetic_to_enu(lat_a, lon_a, alt_a, first.lat, first.lon, first.alt)
@@ -203,7 +209,12 @@ class PoseStream:
     """base_link in the world at any time, from a position and an orientation track."""
 
     def __init__(self, positions: PositionTrack, orientations: OrientationTrack, *,
-                 position_frame: Extrinsic, orientation_frame: Extrinsic) -> None:
+                 position_frame: Extrinsic, orientation_frame: Extrinsic,
+                 extrapolate_ns: int = 0) -> None:
+        """``extrapolate_ns``: how far past either end of the tracks poses are given, at the
+        end's velocity and turn rate (0: the tracks' span only)."""
+        if extrapolate_ns < 0:
+            raise ValueError(f"extrapolate_ns must be >= 0, got {extrapolate_ns}")
         self.datum = positions.datum
         self._ot = orientations.t_ns
         self._t0 = int(orientations.t_ns[0])
@@ -221,19 +232,46 @@ class PoseStream:
             self._gyro_int = np.concatenate([np.zeros((1, 3)), np.cumsum(inc, axis=0)])
         else:
             self._gyro_int = None
-        self.start_ns = max(int(positions.t_ns[0]), int(orientations.t_ns[0]))
-        self.end_ns = min(int(positions.t_ns[-1]), int(orientations.t_ns[-1]))
+        self.start_ns = max(int(positions.t_ns[0]), int(orientations.t_ns[0])) - extrapolate_ns
+        self.end_ns = min(int(positions.t_ns[-1]), int(orientations.t_ns[-1])) + extrapolate_ns
+        # turn rates (rad/s, in the body frame) over the first and last orientation steps
+        rot = base_rot
+        self._rate = [(rot[0].inv() * rot[1]).as_rotvec() / ((self._ot[1] - self._ot[0]) * 1e-9),
+                      (rot[-2].inv() * rot[-1]).as_rotvec() /
+                      ((self._ot[-1] - self._ot[-2]) * 1e-9)] if len(self._ot) > 1 else \
+            [np.zeros(3), np.zeros(3)]
 
     def covers(self, t_ns: int) -> bool:
         return self.start_ns <= t_ns <= self.end_ns
 
     def rotation(self, t_ns: np.ndarray) -> Rotation:
-        s = (np.clip(np.asarray(t_ns), self._ot[0], self._ot[-1]) - self._t0) * 1e-9
-        return self._slerp(s)
+        """world <- base_link at the times; past the track's ends, turning at its end's rate."""
+        t = np.asarray(t_ns)
+        lo, hi = self._ot[0], self._ot[-1]
+        out = self._slerp((np.clip(t, lo, hi) - self._t0) * 1e-9)
+        before, after = np.atleast_1d(t < lo), np.atleast_1d(t > hi)
+        if not (before.any() or after.any()):
+            return out
+        tt = np.atleast_1d(t)
+        q = np.atleast_2d(out.as_quat())
+        for mask, end, rate in ((before, lo, self._rate[0]), (after, hi, self._rate[1])):
+            if mask.any():
+                edge = self._slerp([(end - self._t0) * 1e-9])
+                turn = Rotation.from_rotvec(np.outer((tt[mask] - end) * 1e-9, rate))
+                q[mask] = (edge * turn).as_quat()
+        return Rotation.from_quat(q if t.ndim else q[0])
 
     def position(self, t_ns: np.ndarray) -> np.ndarray:
+        """base_link's world position at the times; past the track's ends, moving at its
+        end's velocity."""
         t = np.asarray(t_ns, dtype=np.float64)
-        return np.stack([np.interp(t, self._pt, self._p[:, k]) for k in range(3)], axis=-1)
+        p = np.stack([np.interp(t, self._pt, self._p[:, k]) for k in range(3)], axis=-1)
+        lo, hi = float(self._pt[0]), float(self._pt[-1])
+        if (t < lo).any() or (t > hi).any():
+            dt = (np.minimum(t - lo, 0.0) + np.maximum(t - hi, 0.0)) * 1e-9
+            v = np.where((t < lo)[..., None], self._v[0], self._v[-1])
+            p = p + v * dt[..., None]
+        return p
 
     def velocity(self, t_ns: np.ndarray) -> np.ndarray:
         t = np.asarray(t_ns, dtype=np.float64)

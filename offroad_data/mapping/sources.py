@@ -148,8 +148,12 @@ def kitti_source(drive: kitti.KittiDrive, cfg: MapConfig, report: IngestReport
     positions, orientations = oxts_tracks(kitti.read_oxts(drive), name, report,
                                           Datum(*cfg.datum) if cfg.datum else None,
                                           cfg.max_lost_share)
+    # KITTI's OXTS records and Velodyne sweeps are not stamped together: the last sweep
+    # ends after the last record (and the first begins before the first), so the poses go
+    # on for one OXTS period past either end, at the end's velocity and turn rate
+    period = int(np.median(np.diff(orientations.t_ns)))
     stream = PoseStream(positions, orientations, position_frame=Extrinsic.identity(),
-                        orientation_frame=Extrinsic.identity())
+                        orientation_frame=Extrinsic.identity(), extrapolate_ns=period)
     lidar = kitti.read_calib(drive.calib)
     first = min(int(drive.scan_ns[0]), int(drive.oxts_ns[0]))
     last = max(int(drive.scan_ns[-1]), int(drive.oxts_ns[-1]))
