@@ -214,7 +214,8 @@ def test_golden_dataset_still_reads():
     labels = tensor_numpy(table, "labels")
     assert feats.dtype == np.float32 and labels.dtype == np.uint8
     # The pit of scene 0: 0.5 m deep, radius 4 cells around (row 50, col 45), labelled.
-    assert feats[0, 0, 50, 45] == pytest.approx(0.01 * 50 - 0.5)
+    # make_golden computes the heights in float32: 0.01 * 50 - 0.5 rounds to within eps32 of 0
+    assert feats[0, 0, 50, 45] == pytest.approx(0.01 * 50 - 0.5, abs=np.finfo(np.float32).eps)
     assert feats[0, 0, 50, 40] == pytest.approx(0.01 * 50)
     assert labels[0, 0, 50, 45] == 1 and labels[0, 0].sum() == labels[0, 0][46:55, 41:50].sum()
     assert feats[1, 0].max() == 0.0 and labels[1, 0].sum() == 0

@@ -122,6 +122,8 @@ def test_merged_statistics_match_those_of_all_scenes_at_once(serial):
     feats = tensor_numpy(read_scenes(out), "features").astype(np.float64)
     stats = json.loads((out / "stats.json").read_text())
     assert stats["split"] == "train" and stats["scenes"] == len(feats)
+    # float64 sums of the float32 values (exact in float64), per bag then merged: rounding
+    # within log2(n) eps64 of mean|x|, which is at most 16 |mean| here: < 1e-13 relative
     for i, (name, s) in enumerate(stats["channels"].items()):
         assert s["mean"] == pytest.approx(feats[:, i].mean(), rel=1e-12, abs=1e-15), name
         assert s["std"] == pytest.approx(feats[:, i].std(), rel=1e-12, abs=1e-15), name

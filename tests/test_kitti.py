@@ -186,6 +186,7 @@ def test_map_gives_the_oxts_poses_and_the_ground_below_the_sensor(tmp_path, name
     assert "mapped 6 scans (0 refined by ICP)" in r.output and "skipped" not in r.output
     t, xyz, quat = _tum(out / "poses_gnss_imu.tum")
     stamps = T0 + np.arange(6) * 100_000_000
+    # float64 seconds near 1.3e9 are 2.4e-7 apart: parsing, int to float and * 1e-9 < 4e-7
     np.testing.assert_allclose(t, stamps * 1e-9, atol=1e-6)
     want_xyz, want_rot = imu_pose(stamps)
     np.testing.assert_allclose(xyz, want_xyz, atol=2e-3)

@@ -276,6 +276,7 @@ def test_heightmap_matches_brute_force_per_cell():
         z = pts[sel, 2]
         got = hm.sample(np.array([[(i + 0.5) * 0.25, (j + 0.5) * 0.25]]))
         assert got["count"][0] == len(z)
+        # the grids are float32 (float64 sums): |z| < 1.5 rounds by < 1e-7
         assert got["max"][0] == pytest.approx(z.max(), abs=1e-6)
         assert got["min"][0] == pytest.approx(z.min(), abs=1e-6)
         assert got["mean"][0] == pytest.approx(z.mean(), abs=1e-6)

@@ -231,11 +231,17 @@ def test_policy_sums_to_one_wherever_the_goal_is_reachable(name):
     h, w = (9, 8) if not lattice.sweeps else (16, 16)  # turns need room
     reward = torch.tensor(rng.uniform(-1.5, 0.5, (2, h, w)), dtype=torch.float32)
     goal = torch.tensor([[4, 4], [0, 7]])
-    v, _, lp = soft_value_iteration(reward, goal, lattice, n_iter=30)
+    v, q, lp = soft_value_iteration(reward, goal, lattice, n_iter=30)
     total = torch.exp(lp).sum(2)
     ok = torch.isfinite(v)
     assert ok.float().mean() > (0.5 if not lattice.sweeps else 0.1)
-    torch.testing.assert_close(total[ok], torch.ones_like(total[ok]), atol=1e-5, rtol=0)
+    # float32 log_policy = Q - V: V's last iteration (N - 1 logaddexps, + R, + the swept
+    # reward) and Q (+ R, + the swept reward) round N + 3 times at magnitude |Q| (each <= eps
+    # |Q| / 2), and the N exponentials and their sum add about 2N eps relative to 1
+    eps, n = torch.finfo(lp.dtype).eps, lattice.n_actions
+    q_max = float(q[torch.isfinite(q)].abs().max())
+    tol = eps * ((n + 3) / 2 * q_max + 2 * n)
+    torch.testing.assert_close(total[ok], torch.ones_like(total[ok]), atol=tol, rtol=0)
     assert (total[~ok] == 0).all() and (lp.permute(0, 1, 3, 4, 2)[~ok] == float("-inf")).all()
     assert not torch.isnan(lp).any() and not torch.isnan(v).any()
 
@@ -249,10 +255,31 @@ def test_float32_agrees_with_float64():
     v64, _, lp64 = soft_value_iteration(r64, goal, lattice, n_iter=60)
     v32, _, lp32 = soft_value_iteration(r64.float(), goal, lattice, n_iter=60)
     fin = torch.isfinite(v64)
-    torch.testing.assert_close(v32[fin].double(), v64[fin], atol=1e-3, rtol=1e-5)
+    # an iteration rounds V N times at magnitude |V| (N - 1 logaddexps and + R, each <= eps
+    # |V| / 2) and does not amplify earlier errors (soft value iteration is non-expansive):
+    # at most 60 (N + 1) / 2 eps max|V|, and the rewards' own rounding to float32 adds eps
+    # max|V| / 2 along a path
+    eps, n = torch.finfo(torch.float32).eps, lattice.n_actions
+    v_max = float(v64[fin].abs().max())
+    tol_v = eps * v_max * (60 * (n + 1) / 2 + 1)
+    torch.testing.assert_close(v32[fin].double(), v64[fin], atol=tol_v, rtol=0)
     mu64 = state_visitation(lp64, start, goal, lattice, n_steps=50)
     mu32 = state_visitation(lp32, start, goal, lattice, n_steps=50)
-    torch.testing.assert_close(mu32.double(), mu64, atol=1e-4, rtol=0)
+    torch.testing.assert_close(mu32.double(), mu64, atol=_visits_tol(lp32, lp64, mu64, 50, n, 1),
+                               rtol=0)
+
+
+def _visits_tol(lp_a: torch.Tensor, lp_b: torch.Tensor, mu: torch.Tensor, n_steps: int,
+                n: int, sides: int) -> float:
+    """How far two visitations of the policies lp_a and lp_b (the same up to rounding) may lie
+    apart: every policy entry is exp(lp), so its relative error is rho = |lp_a - lp_b|, and as
+    visitation only adds and multiplies non-negative terms, t steps compound it to at most
+    t rho of each visit (and each float32 step's products and sums of about N pushes, and the
+    sum of the steps, add (N + 2) eps for each of the ``sides`` computed in float32)."""
+    both = torch.isfinite(lp_a) & torch.isfinite(lp_b)
+    rho = float((lp_a.double() - lp_b.double())[both].abs().max())
+    rho += sides * (n + 2) * torch.finfo(torch.float32).eps
+    return n_steps * rho * float(mu.max())
 
 
 @pytest.mark.parametrize("name", sorted(LATTICES))
@@ -385,10 +412,15 @@ def test_cuda_matches_cpu():
     v, _, lp = soft_value_iteration(reward, goal, lattice, n_iter=80)
     vc, _, lpc = soft_value_iteration(reward.cuda(), goal.cuda(), lattice, n_iter=80)
     fin = torch.isfinite(v)
-    torch.testing.assert_close(vc.cpu()[fin], v[fin], atol=1e-3, rtol=1e-5)
+    # each side within 80 (N + 1) / 2 eps max|V| of the exact values (test_float32_agrees_with_
+    # float64): twice that apart
+    eps, n = torch.finfo(torch.float32).eps, lattice.n_actions
+    tol_v = 2 * 80 * (n + 1) / 2 * eps * float(v[fin].abs().max())
+    torch.testing.assert_close(vc.cpu()[fin], v[fin], atol=tol_v, rtol=0)
     mu = state_visitation(lp, start, goal, lattice, n_steps=100)
     muc = state_visitation(lpc, start.cuda(), goal.cuda(), lattice, n_steps=100)
-    torch.testing.assert_close(muc.cpu(), mu, atol=1e-4, rtol=0)
+    torch.testing.assert_close(muc.cpu(), mu, atol=_visits_tol(lpc.cpu(), lp, mu, 100, n, 2),
+                               rtol=0)
 
 
 def test_a_discount_at_which_the_sentinel_would_look_reachable_is_refused():

@@ -80,6 +80,7 @@ def test_cost_label_keeps_the_order_and_the_value():
     c = np.array([1.0, 1.01, 1.5, 2.0, 4.0, 10.0, 101.0, 200.0, 1e5])
     q = encode_cost(c)
     assert q.dtype == np.uint8 and (q >= 1).all() and (np.diff(q.astype(int)) >= 0).all()
+    # half a step of 1/40 in ln c: exp(1/80) - 1 = 0.0126
     np.testing.assert_allclose(decode_cost(q)[:-1], c[:-1], rtol=0.013)
     assert q[-1] == 255 and np.isnan(decode_cost(np.array([0])))[0]
 

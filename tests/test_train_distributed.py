@@ -30,7 +30,31 @@ from offroad_irl.trainconfig import TrainConfig
 CFG = dict(batch_size=3, n_iter=48, n_steps=48, hidden=8, samples=3, lr=3e-3, eval_every=2,
            checkpoint_every=2)
 STEPS = 8
-ATOL = 3e-5  # weights after STEPS steps, distributed against one process: measured 4.2e-6
+# The tolerances of the distributed run against one process, from a rounding budget. Both take
+# the same float32 steps with sums in other orders (each rank its part of the batch, then the
+# all-reduce; the single process one thread or two). One step's gradient of a weight passes
+# through these float32 sums: the forward convolutions' (fan-in 9*25 + 8*25 + 8*9 + 8*9 + 4*9
+# = 605 terms), soft value iteration and visitation (n_iter + n_steps = 96 recurrences), the
+# backward convolutions' (fan-out 8*25 + 8*9 + 4*9 + 9 = 317) and the sum over the batch's
+# cells (B*H*W = 3*16*16 = 768): n = 1786 roundings, at most eps32 of the magnitudes summed
+# each (the worst case, linear in n; rounding that does not all go one way grows as sqrt(n)).
+# Every step adds its own and passes the earlier ones on through the weights, so after STEPS
+# steps the relative budget is C = STEPS * n * eps32 = 1.7e-3, relative to the magnitude of
+# the terms, i.e. to a tensor's largest element, not to each element: a near-zero element
+# (Adam's first moment, the failure seen on another CPU) carries the rounding of the larger
+# terms that cancelled in it. Measured on AVX-512 and AVX2 CPUs, 1 and 2 threads, at most:
+#   exp_avg m (linear in the gradients): atol C * max|m|; measured 4.0e-5 max|m| (42x)
+#   exp_avg_sq v (quadratic): atol 2C * max|v|; measured 8.4e-5 max|v| (40x)
+#   weights: an Adam step lr m/sqrt(v) carries m's relative error and half v's, 2C, and moves
+#     a weight by at most about lr: ATOL = STEPS * lr * 2C = 8.2e-5; measured 7.9e-6 (10x),
+#     from a net.0 weight whose gradient (6e-9) is as small as Adam's eps (1e-8), where the
+#     step is most sensitive to its gradient's rounding
+#   metrics (float64 sums of the float32 forward pass at these weights): rel C; measured 1.9e-6
+_H = CFG["hidden"]  # 9 feature channels, convolutions of 5, 5, 3, 3, 3 cells, 16 x 16 scenes
+ROUNDINGS = (9 * 25 + _H * 25 + _H * 9 + _H * 9 + _H // 2 * 9 + CFG["n_iter"] + CFG["n_steps"]
+             + _H * 25 + _H * 9 + _H // 2 * 9 + 9 + CFG["batch_size"] * 16 * 16)
+C = STEPS * ROUNDINGS * torch.finfo(torch.float32).eps
+ATOL = STEPS * CFG["lr"] * 2 * C
 
 
 @pytest.fixture(scope="module")
@@ -100,9 +124,9 @@ def test_two_ranks_take_the_single_process_steps(data, reference, tmp_path):
     # gradients are averaged to the whole batch's, not summed or weighted by rank
     for k, state in one["optimizer"]["state"].items():
         theirs = two["optimizer"]["state"][k]
-        torch.testing.assert_close(theirs["exp_avg"], state["exp_avg"], rtol=1e-3, atol=1e-7)
-        torch.testing.assert_close(theirs["exp_avg_sq"], state["exp_avg_sq"], rtol=1e-3,
-                                   atol=1e-12)
+        for name, budget in (("exp_avg", C), ("exp_avg_sq", 2 * C)):
+            torch.testing.assert_close(theirs[name], state[name], rtol=0,
+                                       atol=budget * float(state[name].abs().max()))
     # one metrics line per step, from rank 0 alone, with the figures of the whole batch;
     # policy_reward comes from other samples (each rank draws its own)
     single, dist = _lines(tmp_path / "one"), _lines(reference)
@@ -110,7 +134,7 @@ def test_two_ranks_take_the_single_process_steps(data, reference, tmp_path):
     for a, b in zip(single, dist, strict=True):
         assert a.keys() == b.keys()
         for key in ("loss", "expert_reward", "mu_mass_expert", "mu_mass_policy", "lr"):
-            assert b[key] == pytest.approx(a[key], rel=1e-5, abs=1e-6), (a["step"], key)
+            assert b[key] == pytest.approx(a[key], rel=C), (a["step"], key)
     assert [r["step"] for r in dist if "val_hd_cells" in r] == [2, 4, 6, 8]
     meta = json.loads((reference / "config.json").read_text())
     assert meta["distributed"] == {"ranks": 2, "backend": "gloo"}
