@@ -2,7 +2,10 @@
 build the same four 15 s drives with ``--jobs 1`` and with ``--executor ray`` (a local Ray of
 2 CPUs); report both times and their ratio.
 
-    python benchmarks/bench_build.py [--work DIR] [--executors]
+    python benchmarks/bench_build.py [--work DIR] [--executors] [--quick]
+
+``--quick`` (a smoke test, CI): the sample bag alone; with ``--executors``, two 12 s drives
+of 2 Hz sweeps.
 
 Each build runs in a fresh process, so its peak memory is its own. The real-time factor is
 bag seconds over wall seconds, registration included. The Ray build's time includes starting
@@ -67,26 +70,28 @@ def build_in_child(bag: Path) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def drive(work: Path, seconds: float, seed: int) -> Path:
-    """A full-rate simulated drive of its own seed (kept in ``work`` to reuse)."""
+def drive(work: Path, seconds: float, seed: int, scan_rate: float = 10.0) -> Path:
+    """A simulated drive of its own seed (kept in ``work`` to reuse), full-rate by default."""
     from offroad_data.sim.config import SimConfig
     from offroad_data.sim.simulate import simulate
 
-    bag = work / f"drive{seconds:g}s-seed{seed}.bag"
+    bag = work / f"drive{seconds:g}s-seed{seed}-{scan_rate:g}hz.bag"
     if not bag.exists():
-        cfg = SimConfig.from_dict({"duration": seconds, "scan_rate": 10.0,
+        cfg = SimConfig.from_dict({"duration": seconds, "scan_rate": scan_rate,
                                    "compression": "none", "seed": seed})
         simulate(cfg, bag, progress=False)
     return bag
 
 
-def executors(work: Path) -> str:
-    """Four 15 s drives built with --jobs 1, then as Ray tasks on a local Ray of 2 CPUs;
-    prints both and returns the figures' line."""
+def executors(work: Path, quick: bool = False) -> str:
+    """Four 15 s drives (quick: two of 12 s, 2 Hz sweeps) built with --jobs 1, then as Ray
+    tasks on a local Ray of 2 CPUs; prints both and returns the figures' line."""
     from concurrent.futures import ProcessPoolExecutor
 
+    n, seconds, rate = (2, 12.0, 2.0) if quick else (4, 15.0, 10.0)
     with ProcessPoolExecutor(2) as pool:
-        bags = list(pool.map(drive, [work] * 4, [15.0] * 4, (11, 12, 13, 14)))
+        bags = list(pool.map(drive, [work] * n, [seconds] * n, (11, 12, 13, 14)[:n],
+                             [rate] * n))
     run = {}
     # Ray gives each task's worker OMP_NUM_THREADS=1; --jobs 1 runs as the user's shell has it,
     # and once with one OpenMP thread too, so that the ratio of like to like is there as well.
@@ -98,7 +103,7 @@ def executors(work: Path) -> str:
         run[name] = json.loads(out.stdout.strip().splitlines()[-1])
     serial, ray, omp1 = run["serial"], run["ray"], run["serial_omp1"]
     same = serial["shards"] == ray["shards"] == omp1["shards"]
-    print(f"{len(bags)} drives of 15 s, {serial['scenes']} scenes: --jobs 1 in "
+    print(f"{len(bags)} drives of {seconds:g} s, {serial['scenes']} scenes: --jobs 1 in "
           f"{serial['wall']:.1f} s ({omp1['wall']:.1f} s with OMP_NUM_THREADS=1); "
           f"--executor ray (local, 2 CPUs) in {ray['wall']:.1f} s, of which "
           f"{ray['start']:.1f} s starting Ray; same shards: {same}")
@@ -121,16 +126,18 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=None, help="folder for the simulated bags")
     ap.add_argument("--executors", action="store_true",
                     help="only the --jobs 1 / --executor ray comparison")
+    ap.add_argument("--quick", action="store_true", help="a smoke test (see above)")
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="bench_build."))
     work.mkdir(parents=True, exist_ok=True)
-    figures = executors(work)
     if args.executors:
-        print(figures)
+        print(executors(work, args.quick))
         return
 
-    for name, bag in (("sample bag", REPO / "sample_data" / "sample.bag"),
-                      ("60 s drive (10 Hz, HDL-64E)", simulate(work, 60.0))):
+    bags = [("sample bag", REPO / "sample_data" / "sample.bag")]
+    if not args.quick:
+        bags.append(("60 s drive (10 Hz, HDL-64E)", simulate(work, 60.0)))
+    for name, bag in bags:
         r = build_in_child(bag)
         print(f"{name}: {r['scenes']} scenes from {r['bag']:.1f} s of bag in {r['wall']:.1f} s "
               f"-> rtf {r['bag'] / r['wall']:.2f}, peak {r['peak_mb']:.0f} MB, skipped "

@@ -1,28 +1,33 @@
-"""RL and Svf stages per sample at the paper's setting, against a literal conv2d and a floor.
+"""RL and Svf stages per sample at the paper's setting, against their floors and a literal
+conv2d, for both move rewards and both lattices, on 1 and 2 threads.
 
-    python benchmarks/bench_irl.py [--device auto|cpu|cuda] [--repeat 3]
+    python benchmarks/bench_irl.py [--device auto|cpu|cuda] [--repeat 5] [--threads 1 2]
+    python benchmarks/bench_irl.py --quick      # a small grid, one repeat: a smoke test (CI)
 
-Setting: 100 x 100 cells, the 8 x 6 kinematic lattice, K = 150 value iterations, T = 120
-visitation steps, batch 5, float32, denormals flushed. In one process it times:
+Setting: 100 x 100 cells, K = 150 value iterations, T = 120 visitation steps, batch 5,
+float32, denormals flushed; the kinematic lattice (8 orientations x 6 actions) and the grid
+(1 x 8, the Wulfmeier baseline); ``move_reward`` "length" (what the study trains with) and
+"state" (the paper's). In one process it times, each the median of ``--repeat`` runs:
 
-(a) literal: Algorithms 3 and 4 as the paper describes them, one conv2d with a 3 x 3
-    one-hot transition kernel per (orientation, action), a pixel-wise add, a softmax
-    (logsumexp) over the actions; for Svf a multiply by the policy, one conv2d per
-    (orientation, action) and a sum into the next orientation;
-(b) this toolkit's ``soft_value_iteration`` and ``state_visitation``;
-(c) a floor: an in-place ``exp_`` over a preallocated (B, M, N, H, W) tensor K times (RL),
-    an in-place ``addcmul_`` over the same shape T times (Svf), values kept in range.
+(a) this toolkit's ``soft_value_iteration`` (RL) and ``state_visitation`` (Svf);
+(b) the floors, measured in the same run on the same (B, M, N, H, W) shape: for RL a fused
+    ``logsumexp`` over the N actions, K times (value iteration is bound by exp and log, and
+    its working set stays in cache); for Svf ``addcmul_`` over the same shape, T times (the
+    same traffic of multiply-adds). Beside them, the machine's copy bandwidth;
+(c) the literal Algorithms 3 and 4 (one conv2d per (orientation, action)), kinematic
+    lattice, "state", first thread count only (they take seconds);
+(d) one training step of the cost network on the kinematic lattice with "length".
 
-Times are per sample (batch time / 5), the best of ``--repeat`` runs. Then one training
-step of the cost network (forward, both stages, backward, Adam) and the peak memory.
-Last line:
-``rl_ms=<> svf_ms=<> literal_rl_ms=<> literal_svf_ms=<> floor_rl_ms=<> floor_svf_ms=<> device=<>``
+Times are per sample (batch time / 5). The last line is
+``rl_ms=<> svf_ms=<> rl_x_floor=<> svf_x_floor=<> step_ms=<>``: the study's path (kinematic,
+"length") on the first thread count given.
 """
 
 from __future__ import annotations
 
 import argparse
 import resource
+import statistics
 import time
 
 import torch
@@ -32,7 +37,7 @@ from offroad_data.lattice import Lattice
 from offroad_irl.planning import NEG, soft_value_iteration
 from offroad_irl.visitation import state_visitation
 
-B, H, W, K, T = 5, 100, 100, 150, 120
+B = 5
 
 
 def kernels(lattice: Lattice, push: bool, device) -> torch.Tensor:
@@ -48,14 +53,14 @@ def kernels(lattice: Lattice, push: bool, device) -> torch.Tensor:
     return k
 
 
-def literal_rl(reward, goal, lattice, kern):
+def literal_rl(reward, goal, lattice, kern, n_iter):
     """Algorithm 3, one conv2d per transition kernel."""
     m, n = lattice.next_orientation.shape
-    b = reward.shape[0]
+    b, h, w = reward.shape
     bi = torch.arange(b, device=reward.device)
-    v = torch.full((b, m, H, W), NEG, device=reward.device)
+    v = torch.full((b, m, h, w), NEG, device=reward.device)
     r = reward.unsqueeze(1)
-    for _ in range(K):
+    for _ in range(n_iter):
         v[bi, :, goal[:, 0], goal[:, 1]] = 0.0
         vp = F.pad(v, (1, 1, 1, 1), value=NEG)
         new = []
@@ -67,15 +72,15 @@ def literal_rl(reward, goal, lattice, kern):
     return v
 
 
-def literal_svf(policy, start, goal, lattice, kern):
+def literal_svf(policy, start, goal, lattice, kern, n_steps):
     """Algorithm 4, one conv2d per transition kernel (the mirrored ones)."""
     m, n = lattice.next_orientation.shape
-    b = policy.shape[0]
+    b, _, _, h, w = policy.shape
     bi = torch.arange(b, device=policy.device)
-    d = torch.zeros(b, m, H, W, device=policy.device)
+    d = torch.zeros(b, m, h, w, device=policy.device)
     d[bi, start[:, 2], start[:, 0], start[:, 1]] = 1.0
     total = d.clone()
-    for _ in range(T):
+    for _ in range(n_steps):
         d[bi, :, goal[:, 0], goal[:, 1]] = 0.0
         new = torch.zeros_like(d)
         for j in range(m):
@@ -88,20 +93,21 @@ def literal_svf(policy, start, goal, lattice, kern):
     return total.sum(1)
 
 
-def floor_rl(x):
-    for k in range(K):
-        if k % 4 == 0:
-            x.fill_(-1.0)  # exp(exp(exp(-1))) stays finite; refill before it grows
-        x.exp_()
+def floor_rl(x: torch.Tensor, out: torch.Tensor, n_iter: int) -> None:
+    """A fused logsumexp over the actions of a (B, M, N, H, W) tensor, K times."""
+    for _ in range(n_iter):
+        torch.logsumexp(x, dim=2, out=out)
 
 
-def floor_svf(x, y, z):
+def floor_svf(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor, n_steps: int) -> None:
     x.zero_()
-    for _ in range(T):
+    for _ in range(n_steps):
         x.addcmul_(y, z)
 
 
-def best_ms(fn, repeat: int, sync) -> float:
+def median_ms(fn, repeat: int, sync) -> float:
+    """Median wall time of ``fn`` per sample (ms), after one warm-up run."""
+    fn()
     times = []
     for _ in range(repeat):
         sync()
@@ -109,64 +115,47 @@ def best_ms(fn, repeat: int, sync) -> float:
         fn()
         sync()
         times.append((time.perf_counter() - t) * 1e3 / B)
-    return min(times)
+    return statistics.median(times)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
-    ap.add_argument("--repeat", type=int, default=3)
-    args = ap.parse_args()
-    dev = torch.device("cuda" if args.device == "auto" and torch.cuda.is_available()
-                       else ("cpu" if args.device == "auto" else args.device))
-    torch.set_flush_denormal(True)
-    sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
-    lattice = Lattice.kinematic()
-    gen = torch.Generator().manual_seed(0)
-    reward = -(0.5 + 2.0 * torch.rand(B, H, W, generator=gen)).to(dev)
-    goal = torch.tensor([[4, 95], [10, 10], [50, 50], [95, 60], [3, 3]], device=dev)
-    start = torch.tensor([[95, 5, 2], [90, 90, 3], [5, 50, 6], [5, 40, 7], [96, 96, 1]],
-                         device=dev)
+def bandwidth_gb_s(dev, sync, mb: int) -> float:
+    src = torch.ones(mb * 2**20 // 4, device=dev)
+    dst = torch.empty_like(src)
+    ms = median_ms(lambda: dst.copy_(src), 5, sync) * B
+    return 2 * src.numel() * 4 / (ms * 1e-3) / 1e9  # read and write
+
+
+def scene(h: int, w: int, dev, gen):
+    reward = -(0.5 + 2.0 * torch.rand(B, h, w, generator=gen)).to(dev)
+    corners = [(0.04, 0.95), (0.1, 0.1), (0.5, 0.5), (0.95, 0.6), (0.03, 0.03)]
+    goal = torch.tensor([[int(a * h), int(b * w)] for a, b in corners], device=dev)
+    starts = [(0.95, 0.05, 2), (0.9, 0.9, 3), (0.05, 0.5, 6), (0.05, 0.4, 7), (0.96, 0.96, 1)]
+    start = [[int(a * h), int(b * w), o] for a, b, o in starts]
+    return reward, goal, start
+
+
+def stage_times(lattice: Lattice, move_reward: str, reward, goal, start, k: int, t: int,
+                repeat: int, sync) -> dict[str, float]:
     m, n = lattice.next_orientation.shape
-    print(f"device {dev}, threads {torch.get_num_threads()}, {B} x {H} x {W}, lattice "
-          f"{m} x {n}, K={K}, T={T}, float32, times per sample (batch / {B}), best of "
-          f"{args.repeat}")
-
+    dev = reward.device
+    st = torch.tensor([[r, c, o % m] for r, c, o in start], device=dev)
     with torch.no_grad():
-        v, _, log_policy = soft_value_iteration(reward, goal, lattice, n_iter=K)
-        policy = torch.exp(log_policy)
-        pull, push = kernels(lattice, False, dev), kernels(lattice, True, dev)
-        # the literal runs agree with ours: the benchmark compares like with like
-        v_lit = literal_rl(reward, goal, lattice, pull)
-        fin = torch.isfinite(v)
-        err_v = float((v_lit[fin] - v[fin]).abs().max())
-        mu = state_visitation(log_policy, start, goal, lattice, n_steps=T)
-        err_mu = float((literal_svf(policy, start, goal, lattice, push) - mu).abs().max())
-        print(f"literal vs ours: max |dV| {err_v:.2e}, max |d mu| {err_mu:.2e}")
+        _, _, lp = soft_value_iteration(reward, goal, lattice, n_iter=k, move_reward=move_reward)
+        rl = median_ms(lambda: soft_value_iteration(reward, goal, lattice, n_iter=k,
+                                                    move_reward=move_reward), repeat, sync)
+        svf = median_ms(lambda: state_visitation(lp, st, goal, lattice, n_steps=t), repeat, sync)
+        x = torch.rand(B, m, n, *reward.shape[1:], device=dev) - 1.0
+        out = torch.empty(B, m, *reward.shape[1:], device=dev)
+        y, z = torch.full_like(x, 1e-3), torch.full_like(x, 0.5)
+        fl_rl = median_ms(lambda: floor_rl(x, out, k), repeat, sync)
+        fl_svf = median_ms(lambda: floor_svf(x, y, z, t), repeat, sync)
+    return {"rl": rl, "svf": svf, "floor_rl": fl_rl, "floor_svf": fl_svf}
 
-        rl = best_ms(lambda: soft_value_iteration(reward, goal, lattice, n_iter=K),
-                     args.repeat, sync)
-        svf = best_ms(lambda: state_visitation(log_policy, start, goal, lattice, n_steps=T),
-                      args.repeat, sync)
-        lit_rl = best_ms(lambda: literal_rl(reward, goal, lattice, pull), max(1, args.repeat - 1),
-                         sync)
-        lit_svf = best_ms(lambda: literal_svf(policy, start, goal, lattice, push),
-                          max(1, args.repeat - 1), sync)
-        x = torch.empty(B, m, n, H, W, device=dev)
-        y = torch.full_like(x, 1e-3)
-        z = torch.full_like(x, 0.5)
-        fl_rl = best_ms(lambda: floor_rl(x), args.repeat, sync)
-        fl_svf = best_ms(lambda: floor_svf(x, y, z), args.repeat, sync)
-        fl_buffers = (x, y, z)  # kept to the end: freeing them is not part of the figure
 
-    del fl_buffers
-    print(f"RL : ours {rl:7.1f} ms  literal {lit_rl:7.1f} ms ({lit_rl / rl:4.1f}x faster)  "
-          f"floor {fl_rl:6.1f} ms (ours at {rl / fl_rl:4.2f}x the floor)")
-    print(f"Svf: ours {svf:7.1f} ms  literal {lit_svf:7.1f} ms ({lit_svf / svf:4.1f}x faster)  "
-          f"floor {fl_svf:6.1f} ms (ours at {svf / fl_svf:4.2f}x the floor)")
-    print("paper (Xeon E5 CPU): RL 750.1 ms, Svf 1067.1 ms; (TitanX GPU): 395.8 ms, 516.1 ms")
+def training_step_ms(lattice: Lattice, h: int, w: int, k: int, t: int, dev, gen, sync,
+                     repeat: int) -> float:
+    import numpy as np
 
-    # one training step of the cost network at the same setting
     from offroad_irl.model import CostNet
     from offroad_irl.steps import Batch, train_step
     from offroad_irl.trainconfig import TrainConfig
@@ -174,28 +163,86 @@ def main() -> None:
     torch.manual_seed(0)
     net = CostNet(7).to(dev)
     opt = torch.optim.Adam(net.parameters(), lr=1e-4)
-    feats = torch.randn(B, 7, H, W, generator=gen).to(dev)
-    paths = [torch.stack([torch.arange(95, 4, -1), torch.full((91,), 50),
-                          torch.full((91,), 2)], 1).numpy() for _ in range(B)]
-    mu_d = torch.zeros(B, H, W, device=dev)
-    mu_d[:, 5:96, 50] = 1.0
-    batch = Batch([f"s{k}" for k in range(B)], feats,
-                  torch.tensor([[95, 50, 2]] * B, device=dev), torch.tensor([[5, 50]] * B,
-                                                                            device=dev),
-                  mu_d, paths)
-    cfg = TrainConfig()
-    if dev.type == "cuda":
-        torch.cuda.reset_peak_memory_stats()
-    step_ms = best_ms(lambda: train_step(net, opt, batch, lattice, cfg,
-                                         torch.Generator().manual_seed(0)), 2, sync) * B
+    feats = torch.randn(B, 7, h, w, generator=gen).to(dev)
+    rows = np.arange(h - 5, 4, -1)
+    path = np.stack([rows, np.full(len(rows), w // 2), np.full(len(rows), 2)], 1)
+    mu_d = torch.zeros(B, h, w, device=dev)
+    mu_d[:, 5:h - 4, w // 2] = 1.0
+    mu_d[:, 5, w // 2] = 0.0  # the goal cell holds no visit
+    batch = Batch([f"s{j}" for j in range(B)], feats,
+                  torch.tensor([[h - 5, w // 2, 2]] * B, device=dev),
+                  torch.tensor([[5, w // 2]] * B, device=dev), mu_d, [path] * B, [path] * B)
+    cfg = TrainConfig(n_iter=k, n_steps=t, move_reward="length", samples=30)
+    return median_ms(lambda: train_step(net, opt, batch, lattice, cfg,
+                                        torch.Generator().manual_seed(0)), repeat, sync) * B
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--quick", action="store_true",
+                    help="32 x 32 cells, K = T = 60, one repeat, no literal runs: a smoke test")
+    args = ap.parse_args()
+    dev = torch.device("cuda" if args.device == "auto" and torch.cuda.is_available()
+                       else ("cpu" if args.device == "auto" else args.device))
+    torch.set_flush_denormal(True)
+    sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
+    h = w = 32 if args.quick else 100
+    k, t = (60, 60) if args.quick else (150, 120)  # quick: enough for every start to reach
+    repeat = 1 if args.quick else args.repeat
+    threads = args.threads if dev.type == "cpu" else [torch.get_num_threads()]
+    gen = torch.Generator().manual_seed(0)
+    reward, goal, start = scene(h, w, dev, gen)
+    lattices = {"kinematic": Lattice.kinematic(), "grid": Lattice.holonomic()}
+    print(f"device {dev}, {B} x {h} x {w}, K={k}, T={t}, float32, times per sample (batch / "
+          f"{B}), median of {repeat}; copy bandwidth "
+          f"{bandwidth_gb_s(dev, sync, 4 if args.quick else 256):.1f} GB/s")
+    results = {}
+    for nt in threads:
+        if dev.type == "cpu":
+            torch.set_num_threads(nt)
+        for lname, lattice in lattices.items():
+            for mr in ("length", "state"):
+                r = stage_times(lattice, mr, reward, goal, start, k, t, repeat, sync)
+                results[nt, lname, mr] = r
+                print(f"threads {nt} {lname:9s} {mr:6s}  RL {r['rl']:7.1f} ms "
+                      f"({r['rl'] / r['floor_rl']:4.2f}x its floor {r['floor_rl']:6.1f})  "
+                      f"Svf {r['svf']:7.1f} ms ({r['svf'] / r['floor_svf']:4.2f}x its floor "
+                      f"{r['floor_svf']:6.1f})", flush=True)
+    first = threads[0]
+    if dev.type == "cpu":
+        torch.set_num_threads(first)
+    if not args.quick:
+        lattice = lattices["kinematic"]
+        with torch.no_grad():
+            st = torch.tensor(start, device=dev)
+            v, _, lp = soft_value_iteration(reward, goal, lattice, n_iter=k)
+            pull, push = kernels(lattice, False, dev), kernels(lattice, True, dev)
+            v_lit = literal_rl(reward, goal, lattice, pull, k)  # the literal runs agree
+            fin = torch.isfinite(v)
+            mu = state_visitation(lp, st, goal, lattice, n_steps=t)
+            err_v = float((v_lit[fin] - v[fin]).abs().max())
+            err_mu = float((literal_svf(torch.exp(lp), st, goal, lattice, push, t) - mu)
+                           .abs().max())
+            lit_rl = median_ms(lambda: literal_rl(reward, goal, lattice, pull, k), 1, sync)
+            lit_svf = median_ms(lambda: literal_svf(torch.exp(lp), st, goal, lattice, push, t),
+                                1, sync)
+        r = results[first, "kinematic", "state"]
+        print(f"literal conv2d (kinematic, state, threads {first}): RL {lit_rl:.1f} ms "
+              f"({lit_rl / r['rl']:.1f}x ours), Svf {lit_svf:.1f} ms "
+              f"({lit_svf / r['svf']:.1f}x ours); max |dV| {err_v:.1e}, max |d mu| {err_mu:.1e}")
+        print("paper (Xeon E5 CPU): RL 750.1 ms, Svf 1067.1 ms; (TitanX GPU): 395.8 ms, 516.1 ms")
+    step = training_step_ms(lattices["kinematic"], h, w, k, t, dev, gen, sync, repeat)
     peak = (torch.cuda.max_memory_allocated() / 2**20 if dev.type == "cuda"
             else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
-    kind = "GPU memory allocated" if dev.type == "cuda" else "process peak RSS"
-    print(f"one training step (batch {B}, K={K}, T={T}, 30 sampled paths): {step_ms:.0f} ms; "
-          f"{kind} {peak:.0f} MB")
-    print(f"rl_ms={rl:.1f} svf_ms={svf:.1f} literal_rl_ms={lit_rl:.1f} "
-          f"literal_svf_ms={lit_svf:.1f} floor_rl_ms={fl_rl:.1f} floor_svf_ms={fl_svf:.1f} "
-          f"device={dev.type}")
+    print(f"one training step (kinematic, length, batch {B}, threads {first}): {step:.0f} ms; "
+          f"{'GPU memory allocated' if dev.type == 'cuda' else 'process peak RSS'} "
+          f"{peak:.0f} MB")
+    r = results[first, "kinematic", "length"]
+    print(f"rl_ms={r['rl']:.1f} svf_ms={r['svf']:.1f} rl_x_floor={r['rl'] / r['floor_rl']:.2f} "
+          f"svf_x_floor={r['svf'] / r['floor_svf']:.2f} step_ms={step:.0f}")
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 worker processes of one thread each, as ``[study] jobs = 2`` runs them; report the speed-up.
 
     python benchmarks/bench_jobs.py DATA [--iterations N] [--model kinematic|wulfmeier]
+    python benchmarks/bench_jobs.py --quick     # the sample bag's scenes, 2 steps (CI)
 
 DATA is an experiment dataset with a train split (e.g. a study's experiments/E2). The
 runs are alike but for their seed. Last line:
@@ -18,14 +19,31 @@ from pathlib import Path
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("data", type=Path, nargs="?")
+    ap.add_argument("--iterations", type=int, default=20)
+    ap.add_argument("--model", default="kinematic")
+    ap.add_argument("--quick", action="store_true",
+                    help="without DATA: the sample bag's dataset, 2 steps; a smoke test")
+    a = ap.parse_args()
+    if a.data is None and not a.quick:
+        ap.error("DATA is needed (or --quick)")
+    if a.quick:
+        a.iterations = 2
+    with tempfile.TemporaryDirectory() as d:
+        if a.data is None:
+            from offroad_data.dataset.build import build_dataset
+
+            a.data = Path(d) / "sample"
+            build_dataset([Path(__file__).resolve().parents[1] / "sample_data" / "sample.bag"],
+                          a.data)
+        compare(a)
+
+
+def compare(a: argparse.Namespace) -> None:
     from offroad_irl.study import _pool, _train_one
     from offroad_irl.trainconfig import TrainConfig
 
-    ap = argparse.ArgumentParser()
-    ap.add_argument("data", type=Path)
-    ap.add_argument("--iterations", type=int, default=20)
-    ap.add_argument("--model", default="kinematic")
-    a = ap.parse_args()
     cfg = TrainConfig(iterations=a.iterations, eval_every=a.iterations,
                       checkpoint_every=a.iterations, val_scenes=10, model=a.model)
     with tempfile.TemporaryDirectory() as d:

@@ -1,6 +1,7 @@
 """Map the sample bag and full-resolution simulated drives; report speed and memory.
 
     python benchmarks/bench_map.py [--work DIR]
+    python benchmarks/bench_map.py --quick      # 1-2 s drives: a smoke test (CI)
 
 Simulates 30 s and 60 s drives at 10 Hz (kept in --work to reuse), maps each in a fresh
 process (so peak memory is that of the mapping alone), and prints the time per stage
@@ -94,35 +95,40 @@ def line(name: str, r: dict) -> str:
             f"rtf {r['bag'] / r['wall']:.2f}, peak {r['peak_mb']:.0f} MB; ms/scan: {stages}")
 
 
-def work_folder(doc: str, prefix: str) -> Path:
-    """The ``--work DIR`` of a benchmark's command line (a new temporary folder by default)."""
+def work_folder(doc: str, prefix: str) -> tuple[Path, bool]:
+    """The ``--work DIR`` (a new temporary folder by default) and ``--quick`` of a benchmark's
+    command line."""
     ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     ap.add_argument("--work", type=Path, default=None, help="folder for the simulated bags")
+    ap.add_argument("--quick", action="store_true", help="short drives: a smoke test")
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix=prefix))
     work.mkdir(parents=True, exist_ok=True)
-    return work
+    return work, args.quick
 
 
 def main() -> None:
-    work = work_folder(__doc__, "bench_map.")
-    sample = map_in_child(REPO / "sample_data" / "sample.bag")
-    print(line("sample bag (0.68 Hz sweeps, bz2)", sample))
-    bags = {s: simulate(work, s) for s in (30.0, 60.0)}
+    work, quick = work_folder(__doc__, "bench_map.")
+    short, long, packets = (1.0, 2.0, 1.0) if quick else (30.0, 60.0, 10.0)
+    if not quick:
+        sample = map_in_child(REPO / "sample_data" / "sample.bag")
+        print(line("sample bag (0.68 Hz sweeps, bz2)", sample))
+    bags = {s: simulate(work, s) for s in (short, long)}
     results = {s: map_in_child(b) for s, b in bags.items()}
     for s, r in results.items():
         print(line(f"{s:g} s drive (10 Hz, HDL-64E)", r))
-    m30, m60 = results[30.0]["peak_mb"], results[60.0]["peak_mb"]
-    print(f"peak memory 30 s -> 60 s: {m30:.0f} -> {m60:.0f} MB (ratio {m60 / m30:.2f})")
-    pure, with_read = decode_rates(bags[60.0])
+    m30, m60 = results[short]["peak_mb"], results[long]["peak_mb"]
+    print(f"peak memory {short:g} s -> {long:g} s: {m30:.0f} -> {m60:.0f} MB "
+          f"(ratio {m60 / m30:.2f})")
+    pure, with_read = decode_rates(bags[long], n=10 if quick else 100)
     print(f"decode: {pure:.0f} clouds/s from memory, {with_read:.0f} clouds/s with the bag reading")
-    packet_bag = simulate(work, 10.0, "packets")
+    packet_bag = simulate(work, packets, "packets")
     rp = map_in_child(packet_bag)
-    print(line("10 s drive as raw packets (velodyne_msgs/VelodyneScan)", rp))
-    ppure, pwith_read = decode_rates(packet_bag)
+    print(line(f"{packets:g} s drive as raw packets (velodyne_msgs/VelodyneScan)", rp))
+    ppure, pwith_read = decode_rates(packet_bag, n=5 if quick else 100)
     print(f"packet decode: {ppure:.1f} sweeps/s from memory ({ppure / pure:.2f} x the PointCloud2 "
           f"rate), {pwith_read:.1f} sweeps/s with the bag reading; target 20")
-    r = results[60.0]
+    r = results[long]
     print(f"rtf={r['bag'] / r['wall']:.2f} peak_mb={r['peak_mb']:.1f} decode_clouds_per_s={pure:.1f} "
           f"packets_decode_sweeps_per_s={ppure:.1f}")
 

@@ -1,6 +1,7 @@
 """Read speed of each Parquet reader on the shards, format version 2 against version 1.
 
     python benchmarks/bench_readers.py [--scenes 256] [--repeat 5]
+    python benchmarks/bench_readers.py --quick      # 16 scenes, one repeat: a smoke test (CI)
 
 Writes a dataset of random scenes in the real schema (9 channels, 5 labels, 100 x 100 cells,
 64 scenes a shard) with the project's writer (version 2: tensors as HF datasets' Array3D
@@ -193,7 +194,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=256)
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--quick", action="store_true", help="16 scenes, one repeat")
     args = ap.parse_args()
+    if args.quick:
+        args.scenes, args.repeat = 16, 1
     logging.getLogger("datasets").setLevel(logging.ERROR)
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)

@@ -1,6 +1,7 @@
 """Memory of training against dataset size: ``train`` reads scenes a batch at a time.
 
     python benchmarks/bench_scale.py [--sizes 500 5000] [--steps 10] [--in-memory]
+    python benchmarks/bench_scale.py --quick        # 8 and 16 scenes, 1 step: a smoke test (CI)
 
 Builds the sample bag's dataset (3 scenes of 9 channels, 100 x 100) once, then datasets of
 each size (500 and 5,000 scenes by default) from copies of its rows under new ids, each
@@ -17,7 +18,7 @@ then
 (steps/s of the largest dataset, the loading excluded). ``--in-memory`` also trains on each
 size with every scene read into memory first (``data.in_memory``, what training held before
 it read by batch): the reference for the peak and the steps/s.
-Never run by the tests.
+The tests run its ``--quick`` mode only (tests/test_benchmarks.py).
 """
 
 from __future__ import annotations
@@ -126,7 +127,10 @@ def main() -> None:
     ap.add_argument("--in-memory", action="store_true",
                     help="also measure every scene read into memory")
     ap.add_argument("--child", nargs=3, metavar=("DATA", "RUN", "STEPS"), help=argparse.SUPPRESS)
+    ap.add_argument("--quick", action="store_true", help="8 and 16 scenes, one step")
     args = ap.parse_args()
+    if args.quick:
+        args.sizes, args.steps = [8, 16], 1
     if args.child:
         child(Path(args.child[0]), Path(args.child[1]), int(args.child[2]), args.in_memory)
         return

@@ -1,6 +1,7 @@
 """Simulate a full-resolution drive and report the speed and size of what it writes.
 
     python benchmarks/bench_simulate.py [--duration 10] [--scenario mixed] [--memory]
+    python benchmarks/bench_simulate.py --quick     # a 1 s drive: a smoke test (CI)
 
 Prints the wall time, the ratio of simulation speed to the sensor's 10 Hz (real time),
 and the ratio of the time per scan to a bare open3d cast of the same rays against the same
@@ -67,13 +68,16 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--scenario", default="mixed")
     ap.add_argument("--memory", action="store_true", help="peak memory of 10 s and 30 s drives")
+    ap.add_argument("--quick", action="store_true", help="a 1 s drive, no --memory")
     args = ap.parse_args()
+    if args.quick:
+        args.duration, args.memory = 1.0, False
     if args.memory:
         m10, m30 = peak_mb_of_drive(10.0), peak_mb_of_drive(30.0)
         print(f"peak memory: 10 s drive {m10:.0f} MB, 30 s drive {m30:.0f} MB "
               f"(ratio 30 s / 10 s = {m30 / m10:.2f})")
     config = SimConfig(duration=args.duration, scenario=args.scenario, scan_rate=10.0)
-    floor_ms = bare_cast_ms(config)
+    floor_ms = bare_cast_ms(config, repeats=2 if args.quick else 10)
     with tempfile.TemporaryDirectory() as tmp:
         summary = simulate(config, Path(tmp) / "bench.bag", progress=False)
     per_scan_ms = summary.wall_s / summary.scans * 1e3

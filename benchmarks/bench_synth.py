@@ -1,6 +1,7 @@
 """Speed of synthesized demonstrations on the scenes built from the sample bag.
 
     python benchmarks/bench_synth.py [--repeat 3]
+    python benchmarks/bench_synth.py --quick        # one repeat: a smoke test (CI)
 
 Builds the sample bag's dataset (ground truth beside it), then times ``cross-all`` (and the
 other behaviours) over its scenes, best of ``--repeat``. The reference, in the same
@@ -30,7 +31,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--labels", default="detected", choices=["detected", "truth"])
+    ap.add_argument("--quick", action="store_true", help="one repeat")
     args = ap.parse_args()
+    if args.quick:
+        args.repeat = 1
     with tempfile.TemporaryDirectory() as tmp:
         ds = Path(tmp) / "sample"
         build_dataset([REPO / "sample_data" / "sample.bag"], ds)
