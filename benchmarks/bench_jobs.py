@@ -47,15 +47,16 @@ def compare(a: argparse.Namespace) -> None:
     cfg = TrainConfig(iterations=a.iterations, eval_every=a.iterations,
                       checkpoint_every=a.iterations, val_scenes=10, model=a.model)
     with tempfile.TemporaryDirectory() as d:
-        tasks = [(f"seed {s}", a.data, Path(d) / f"serial-{s}", replace(cfg, seed=s), False)
+        tasks = [(f"seed {s}", a.data, Path(d) / f"serial-{s}", replace(cfg, seed=s), False,
+                  "cpu")
                  for s in (0, 1)]
         t = time.perf_counter()
         with _pool(1) as pool:  # a fresh process too, so both sides pay the same start-up
             for task in tasks:
                 pool.submit(_train_one, *task, 1).result()
         serial = time.perf_counter() - t
-        tasks = [(w, data, run.with_name(run.name.replace("serial", "jobs")), c, r)
-                 for w, data, run, c, r in tasks]
+        tasks = [(w, data, run.with_name(run.name.replace("serial", "jobs")), c, r, dev)
+                 for w, data, run, c, r, dev in tasks]
         t = time.perf_counter()
         with _pool(2) as pool:
             for f in [pool.submit(_train_one, *task, 2) for task in tasks]:

@@ -27,7 +27,7 @@ from offroad_data.choices import LABEL_SOURCES, MAP_MODES
 from offroad_data.config import check_sections, from_dict, read_toml, to_dict
 from offroad_data.errors import OffroadDataError
 from offroad_irl import __version__
-from offroad_irl.choices import MODELS, check_choice
+from offroad_irl.choices import DEVICES, MODELS, check_choice
 from offroad_irl.errors import OffroadIrlError
 
 EXPERIMENTS = {"E1": "F_onroad", "E2": "F_avoid-obs", "E3": "F_cross-obs1",
@@ -54,6 +54,9 @@ class StudyConfig:
     min_train_scenes: int = 320  # reported against; the paper's count
     figure_scenes: int = 3
     jobs: int = 1  # drives, trainings or evaluations at a time, each in a process of its own
+    # where training and evaluation run: "auto" (CUDA where torch finds a device), "cpu",
+    # "cuda"; the drives are built on the CPU whichever it is
+    device: str = "auto"
 
     def __post_init__(self) -> None:
         bad = [m for m in self.models if m not in MODELS]
@@ -68,6 +71,11 @@ class StudyConfig:
             raise OffroadIrlError(f"seeds must be distinct and at least one, got {self.seeds}")
         if self.jobs < 1:
             raise OffroadIrlError(f"jobs must be at least 1, got {self.jobs}")
+        check_choice("device", self.device, DEVICES)
+        if self.device == "cuda":  # say so now, not after the drives are built
+            from offroad_irl.trainconfig import resolve_device
+
+            resolve_device("cuda")
         if not (self.duration > 0 and self.scan_rate > 0 and self.figure_scenes >= 0):
             raise OffroadIrlError("duration and scan_rate must be > 0, figure_scenes >= 0")
 
@@ -234,8 +242,8 @@ def _threads(jobs: int) -> None:
     torch.set_num_threads(max(1, (os.cpu_count() or 1) // jobs))
 
 
-def _train_one(what: str, exp: Path, run: Path, cfg: Any, resume: bool, jobs: int
-               ) -> tuple[dict, float]:
+def _train_one(what: str, exp: Path, run: Path, cfg: Any, resume: bool, device: str,
+               jobs: int) -> tuple[dict, float]:
     """One training run (in a worker process where ``jobs`` > 1: no progress bar then)."""
     from offroad_irl.train import train
 
@@ -244,7 +252,7 @@ def _train_one(what: str, exp: Path, run: Path, cfg: Any, resume: bool, jobs: in
         _threads(jobs)
     t = time.perf_counter()
     last = train([exp], run, cfg, resume=resume, overwrite=not resume, progress=jobs == 1,
-                 device="cpu")
+                 device=device)
     return last, time.perf_counter() - t
 
 
@@ -270,7 +278,7 @@ def stage_train(doc: dict[str, Any], exp: Path, work: Path) -> dict[str, Path]:
                     continue
                 what = (f"train {EXPERIMENTS[name]} ({name}, {model}, seed {seed}): "
                         f"{cfg.iterations} steps" + (" (resumed)" if resume else ""))
-                todo.append((what, exp / name, run, cfg, resume))
+                todo.append((what, exp / name, run, cfg, resume, study.device))
 
     def done(what: str, last: dict, took: float) -> None:
         _log(f"  {what}: done in {took:.0f} s: loss {last.get('loss', 0):.2f}, val HD "
@@ -298,22 +306,22 @@ def _chosen(run: Path) -> Path:
     return run / BEST if (run / BEST).exists() else run
 
 
-def _measure(kind: str, ck: Path, data: Path, samples: int) -> dict[str, Any]:
+def _measure(kind: str, ck: Path, data: Path, samples: int, device: str) -> dict[str, Any]:
     """One measurement of a checkpoint on a dataset's test split."""
     from offroad_irl import evaluate as ev_mod
 
     if kind == "costs":
-        return ev_mod.obstacle_costs(ck, [data], split="test")
-    return ev_mod.evaluate(ck, [data], split="test", samples=samples, device="cpu")
+        return ev_mod.obstacle_costs(ck, [data], split="test", device=device)
+    return ev_mod.evaluate(ck, [data], split="test", samples=samples, device=device)
 
 
-def _measure_kept(kind: str, ck: Path, data: Path, samples: int, kept: Path, stamp: list,
-                  jobs: int) -> str | None:
+def _measure_kept(kind: str, ck: Path, data: Path, samples: int, device: str, kept: Path,
+                  stamp: list, jobs: int) -> str | None:
     """``_measure`` in a worker process, kept in the eval cache; an error that says what
     could not be measured is returned (and said again by the pass that collects)."""
     _threads(jobs)
     try:
-        got = _measure(kind, ck, data, samples)
+        got = _measure(kind, ck, data, samples, device)
     except OffroadIrlError as err:
         return str(err)
     atomic_write(kept, json.dumps({"measured": stamp, "result": got}) + "\n")
@@ -330,7 +338,7 @@ def stage_eval(doc: dict[str, Any], exp: Path, runs: dict[str, Path], work: Path
     path = work / "eval.json"
     if path.exists():
         return json.loads(path.read_text())
-    samples = doc["eval"].samples
+    samples, device = doc["eval"].samples, doc["study"].device
     cache = work / "eval"
     cache.mkdir(exist_ok=True)
 
@@ -351,11 +359,11 @@ def stage_eval(doc: dict[str, Any], exp: Path, runs: dict[str, Path], work: Path
                 if old.get("measured") == stamp:
                     return old["result"]
             if todo is not None:
-                todo.append((what, (kind, ck, data, samples, kept, stamp)))
+                todo.append((what, (kind, ck, data, samples, device, kept, stamp)))
                 return None
             _log(f"eval {what}")
             try:
-                got = _measure(kind, ck, data, samples)
+                got = _measure(kind, ck, data, samples, device)
             except OffroadIrlError as err:  # say what could not be measured, and go on
                 _log(f"  {what}: not measured: {err}")
                 res.setdefault("not_measured", {})[what] = str(err)
@@ -444,7 +452,9 @@ def same_section(name: str, was: dict[str, Any], part: dict[str, Any]) -> bool:
                    if (name, k) not in SPEED_KEYS)
 
 
-SPEED_KEYS = {("study", "jobs")}  # (section, key) that do not change a study's figures
+# (section, key) that change how fast a study runs, not its figures (a GPU's float32 sums
+# differ from the CPU's at rounding, far inside the spread over seeds)
+SPEED_KEYS = {("study", "jobs"), ("study", "device")}
 DATA_KEYS = ("flat_seeds", "negative_seeds", "duration", "scan_rate", "labels", "map_mode",
              "online_view")  # the [study] keys that make the drives' data
 

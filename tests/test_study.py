@@ -133,6 +133,28 @@ def test_a_study_resumes_across_keys_added_with_their_defaults():
     faster = copy.deepcopy(now)
     faster["study"]["jobs"] = 7  # how many at a time: not what is measured
     assert same_study(now, faster) and same_study(old, faster)
+    elsewhere = copy.deepcopy(now)
+    elsewhere["study"]["device"] = "cpu"  # where it runs: not what is measured either
+    assert same_study(now, elsewhere)
+    before_device = copy.deepcopy(now)
+    del before_device["study"]["device"]  # a study made before the key: "auto"
+    assert same_study(before_device, now)
+
+
+def test_the_study_device_is_checked_before_any_drive(tmp_path):
+    import torch
+
+    from offroad_irl.study import StudyConfig
+
+    assert StudyConfig().device == "auto"
+    cfg = tmp_path / "s.toml"
+    cfg.write_text('[study]\ndevice = "gpu"\n')
+    with pytest.raises(OffroadIrlError, match="device must be one of auto, cpu, cuda"):
+        load_study(cfg, quick=False)
+    if not torch.cuda.is_available():
+        cfg.write_text('[study]\ndevice = "cuda"\n')
+        with pytest.raises(OffroadIrlError, match="no CUDA device is available"):
+            load_study(cfg, quick=False)
 
 
 def test_a_study_killed_while_evaluating_goes_on_from_the_next_measurement(tmp_path,
@@ -202,7 +224,7 @@ def test_measurements_made_in_worker_processes_are_collected_not_made_again(tmp_
     doc = load_study(PAPER, quick=True)
     made = []
 
-    def fake_measure(kind, ck, data, samples):
+    def fake_measure(kind, ck, data, samples, device):
         made.append((kind, str(ck), str(data)))
         return {"summary": {"hd_cells": float(len(str(data)))}, "kind": kind}
 
