@@ -10,10 +10,14 @@ float32, denormals flushed; the kinematic lattice (8 orientations x 6 actions) a
 "state" (the paper's). In one process it times, each the median of ``--repeat`` runs:
 
 (a) this toolkit's ``soft_value_iteration`` (RL) and ``state_visitation`` (Svf);
-(b) the floors, measured in the same run on the same (B, M, N, H, W) shape: for RL a fused
-    ``logsumexp`` over the N actions, K times (value iteration is bound by exp and log, and
-    its working set stays in cache); for Svf ``addcmul_`` over the same shape, T times (the
-    same traffic of multiply-adds). Beside them, the machine's copy bandwidth;
+(b) the floors, measured in the same run on the same (B, M, N, H, W) shape: for RL the
+    transcendentals of a logsumexp over the N actions, K times: one ``exp`` per (state,
+    action) and one ``log`` per state (value iteration is bound by exp and log, and its
+    working set stays in cache); for Svf ``addcmul_`` over the same shape, T times (the same
+    traffic of multiply-adds). Beside them, the machine's copy bandwidth. On the kinematic
+    lattice the toolkit factors the soft maximum (16 shifted maps, pairwise, then over three
+    successors: ``planning``), so it needs fewer exponentials than that floor and can run
+    below it;
 (c) the literal Algorithms 3 and 4 (one conv2d per (orientation, action)), kinematic
     lattice, "state", first thread count only (they take seconds);
 (d) one training step of the cost network on the kinematic lattice with "length".
@@ -93,10 +97,14 @@ def literal_svf(policy, start, goal, lattice, kern, n_steps):
     return total.sum(1)
 
 
-def floor_rl(x: torch.Tensor, out: torch.Tensor, n_iter: int) -> None:
-    """A fused logsumexp over the actions of a (B, M, N, H, W) tensor, K times."""
+def floor_rl(x: torch.Tensor, y: torch.Tensor, s: torch.Tensor, out: torch.Tensor,
+             n_iter: int) -> None:
+    """The transcendentals of a logsumexp over the actions of a (B, M, N, H, W) tensor, K
+    times, and nothing else: one exp per (state, action), one log per state. (torch's own
+    ``logsumexp`` over that axis takes about 1.7 times as long here: it is no floor.)"""
     for _ in range(n_iter):
-        torch.logsumexp(x, dim=2, out=out)
+        torch.exp(x, out=y)
+        torch.log(s, out=out)
 
 
 def floor_svf(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor, n_steps: int) -> None:
@@ -145,9 +153,11 @@ def stage_times(lattice: Lattice, move_reward: str, reward, goal, start, k: int,
                                                     move_reward=move_reward), repeat, sync)
         svf = median_ms(lambda: state_visitation(lp, st, goal, lattice, n_steps=t), repeat, sync)
         x = torch.rand(B, m, n, *reward.shape[1:], device=dev) - 1.0
-        out = torch.empty(B, m, *reward.shape[1:], device=dev)
+        e = torch.empty_like(x)
+        s = torch.rand(B, m, *reward.shape[1:], device=dev) + 1.0
+        out = torch.empty_like(s)
+        fl_rl = median_ms(lambda: floor_rl(x, e, s, out, k), repeat, sync)
         y, z = torch.full_like(x, 1e-3), torch.full_like(x, 0.5)
-        fl_rl = median_ms(lambda: floor_rl(x, out, k), repeat, sync)
         fl_svf = median_ms(lambda: floor_svf(x, y, z, t), repeat, sync)
     return {"rl": rl, "svf": svf, "floor_rl": fl_rl, "floor_svf": fl_svf}
 
