@@ -235,11 +235,10 @@ class PoseStream:
         self.start_ns = max(int(positions.t_ns[0]), int(orientations.t_ns[0])) - extrapolate_ns
         self.end_ns = min(int(positions.t_ns[-1]), int(orientations.t_ns[-1])) + extrapolate_ns
         # turn rates (rad/s, in the body frame) over the first and last orientation steps
-        rot = base_rot
-        self._rate = [(rot[0].inv() * rot[1]).as_rotvec() / ((self._ot[1] - self._ot[0]) * 1e-9),
-                      (rot[-2].inv() * rot[-1]).as_rotvec() /
-                      ((self._ot[-1] - self._ot[-2]) * 1e-9)] if len(self._ot) > 1 else \
-            [np.zeros(3), np.zeros(3)]
+        self._rate = [np.zeros(3), np.zeros(3)]
+        if len(self._ot) > 1:
+            self._rate = [(base_rot[a].inv() * base_rot[b]).as_rotvec()
+                          / ((self._ot[b] - self._ot[a]) * 1e-9) for a, b in ((0, 1), (-2, -1))]
 
     def covers(self, t_ns: int) -> bool:
         return self.start_ns <= t_ns <= self.end_ns
