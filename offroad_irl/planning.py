@@ -82,7 +82,9 @@ def length_rewards(reward: torch.Tensor, lattice: Lattice) -> torch.Tensor:
                             f"cells; {lattice.name!r} sweeps them (each swept cell already "
                             "pays its reward)")
     ell = torch.as_tensor(move_lengths(lattice) - 1.0, dtype=reward.dtype, device=reward.device)
-    return ell[None, :, :, None, None] * reward[:, None, None]
+    ell = ell[None, :, :, None, None]
+    # a straight move adds nothing, also where R(s) = -inf (0 x -inf would be NaN)
+    return torch.where(ell == 0, 0.0, ell * reward[:, None, None])
 
 
 def expected_move_length(log_policy: torch.Tensor, lattice: Lattice) -> torch.Tensor:
@@ -130,7 +132,11 @@ def soft_value_iteration(reward: torch.Tensor, goal: torch.Tensor, lattice: Latt
     if move_reward == "length":  # per-move rewards: the swept code paths take any
         swr = length_rewards(reward, lattice)
         by_group = None if grad else _group_lengths(t)
-    if by_group is not None:  # each group of shifted maps has one move length: factored
+    if not grad and _is_grid8(lattice):
+        with torch.no_grad():
+            v, vp = _value_iteration_grid8(reward, goal, n_iter, discount,
+                                           length=move_reward == "length")
+    elif by_group is not None:  # each group of shifted maps has one move length: factored
         with torch.no_grad():
             v, vp = _value_iteration_inplace(reward, goal, t, lattice.n_orientations, n_iter,
                                              discount, group_lengths=by_group)
@@ -293,23 +299,52 @@ def _group_lengths(t: Tables) -> list[float] | None:
     return out
 
 
+def _circulant_successors(t: Tables, m: int) -> list[int] | None:
+    """The shifts c with orientation j's successor groups = {j + c (mod M)}, when the groups
+    are one per orientation (group k holds orientation k's maps) and every orientation has
+    the same shifts (the paper's lattice: -1, 0, +1); None otherwise."""
+    if len(t.pull_groups) != m or any(grp[0][0] != k for k, grp in enumerate(t.pull_groups)):
+        return None
+    succ = t.pull_succ.tolist()
+    shifts = sorted({(x - 0 + m // 2) % m - m // 2 for x in succ[0]})
+    for j, row in enumerate(succ):
+        if sorted(row) != sorted((j + c) % m for c in shifts) or len(set(row)) != len(row):
+            return None
+    return shifts
+
+
 def _value_iteration_inplace(reward, goal, t: Tables, m: int, n_iter: int, discount: float,
                              group_lengths: list[float] | None = None):
     """The same iterations in preallocated buffers (no autograd): a pairwise logaddexp per
     group of shifted maps, then over each orientation's successor groups. With
     ``group_lengths`` (move_reward "length") each group adds length x R(s) before the
-    successor groups are combined, instead of R(s) after."""
+    successor groups are combined, instead of R(s) after.
+
+    Where the successor groups are circulant (``_circulant_successors``) the groups live in
+    a buffer with q wrapped orientations on either side, so each successor shift is a view
+    of it and one logaddexp over all M orientations combines it: no gathers, no temporaries.
+    The sentinel needs no resetting at discount 1: NEG plus any finite reward of a cost map
+    rounds back to NEG (its float32 spacing is 7.6e22), and logaddexp of two NEG is NEG.
+    """
     b, h, w = reward.shape
     p = t.pad
     dev, dt = reward.device, reward.dtype
     bi = torch.arange(b, device=dev)
     gr, gc = goal[:, 0] + p, goal[:, 1] + p
-    succ = t.pull_succ.to(dev)
     vp = torch.full((b, m, h + 2 * p, w + 2 * p), NEG, dtype=dt, device=dev)
     vint = vp[:, :, p:p + h, p:p + w]
     src = vp if discount == 1.0 else torch.empty_like(vp)
-    parts = torch.empty((b, len(t.pull_groups), h, w), dtype=dt, device=dev)
-    acc = torch.empty((b, m, h, w), dtype=dt, device=dev)
+    shifts = _circulant_successors(t, m)
+    q = max(abs(c) for c in shifts) if shifts else 0
+    n_groups = len(t.pull_groups)
+    parts_w = torch.empty((b, n_groups + 2 * q, h, w), dtype=dt, device=dev)
+    parts = parts_w[:, q:q + n_groups]
+    if shifts:
+        views = [parts_w[:, q + c:q + c + m] for c in shifts]
+        succ = None
+    else:
+        succ = t.pull_succ.to(dev)
+        acc = torch.empty((b, m, h, w), dtype=dt, device=dev)
     r = reward.unsqueeze(1)
     r_group = None
     if group_lengths is not None:
@@ -330,18 +365,85 @@ def _value_iteration_inplace(reward, goal, t: Tables, m: int, n_iter: int, disco
                     torch.logaddexp(out, extra, out=out)
         if r_group is not None:
             parts += r_group
-        torch.index_select(parts, 1, succ[:, 0], out=acc)
-        for s in range(1, succ.shape[1]):
-            torch.logaddexp(acc, parts.index_select(1, succ[:, s]), out=acc)
         if it == n_iter - 1:
             src = src.clone()  # the maps Q reads, before V is overwritten
-        if r_group is None:
-            torch.add(acc, r, out=vint)
+        if shifts:
+            if q:
+                parts_w[:, :q] = parts_w[:, n_groups:n_groups + q]
+                parts_w[:, n_groups + q:] = parts_w[:, q:2 * q]
+            if len(views) == 1:
+                vint.copy_(views[0])
+            else:
+                torch.logaddexp(views[0], views[1], out=vint)
+                for extra in views[2:]:
+                    torch.logaddexp(vint, extra, out=vint)
         else:
+            torch.index_select(parts, 1, succ[:, 0], out=acc)
+            for s in range(1, succ.shape[1]):
+                torch.logaddexp(acc, parts.index_select(1, succ[:, s]), out=acc)
             vint.copy_(acc)
-        if discount != 1.0 or r_group is not None:  # the sentinel lifted; put it back
+        if r_group is None:
+            vint += r
+        if discount != 1.0:  # discounting lifts the sentinel; put it back
             vint.masked_fill_(vint < _UNREACHED, NEG)
     return vint.clone(), src
+
+
+def _is_grid8(lattice: Lattice) -> bool:
+    """One orientation and the eight neighbour moves (the holonomic baseline's grid)."""
+    m, n = lattice.next_orientation.shape
+    eight = {(dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1)} - {(0, 0)}
+    return (m == 1 and n == 8 and not lattice.sweeps
+            and {tuple(int(x) for x in o) for o in lattice.offsets[0]} == eight)
+
+
+def _value_iteration_grid8(reward, goal, n_iter: int, discount: float, length: bool):
+    """In-place iterations for the 8-neighbour grid, its soft maximum over the 3 x 3
+    neighbourhood taken separably: a logaddexp of the left and right neighbours of every
+    cell, a second of that above and below (the diagonals), one of the cells above and
+    below, and its logaddexp with the row's pair (the straight moves): five logaddexp a cell
+    instead of seven. With ``length`` the diagonals earn sqrt(2) R(s): V = R(s) +
+    logaddexp(straight, diagonal + (sqrt(2) - 1) R(s)).
+
+    Every operation runs over one contiguous 1-D range of the padded maps of the whole batch
+    (a neighbour is a fixed offset in it), border cells included: R is padded with the
+    sentinel, so a border cell's V stays at or below NEG whatever its neighbours hold, and
+    no border value is ever read as reachable. The sentinel needs no resetting at discount
+    1: NEG plus a finite reward rounds back to NEG (its float32 spacing is 7.6e22)."""
+    b, h, w = reward.shape
+    dev, dt = reward.device, reward.dtype
+    hp, wp = h + 2, w + 2
+    n_all = b * hp * wp
+    lo, hi = wp + 1, n_all - wp - 1  # every cell whose 8 neighbours lie in the buffer
+    rp = torch.full((b, 1, hp, wp), NEG, dtype=dt, device=dev)
+    rp[:, 0, 1:h + 1, 1:w + 1] = reward
+    r = rp.view(-1)[lo:hi]
+    vp = torch.full((b, 1, hp, wp), NEG, dtype=dt, device=dev)
+    src = vp if discount == 1.0 else torch.empty_like(vp)
+    vf, sf = vp.view(-1), src.view(-1)
+    goal_at = (torch.arange(b, device=dev) * hp * wp + (goal[:, 0] + 1) * wp + goal[:, 1] + 1)
+    pair = torch.empty(n_all, dtype=dt, device=dev)  # pair[k]: left and right of cell k
+    diag = torch.empty(hi - lo, dtype=dt, device=dev)
+    straight = torch.empty(hi - lo, dtype=dt, device=dev)
+    extra = (float(np.sqrt(2.0)) - 1.0) * r if length else None
+    out = vf[lo:hi]
+    for it in range(n_iter):
+        vf.index_fill_(0, goal_at, 0.0)
+        if discount != 1.0:
+            torch.mul(vf, discount, out=sf)
+        torch.logaddexp(sf[0:n_all - 2], sf[2:n_all], out=pair[1:n_all - 1])
+        torch.logaddexp(pair[lo - wp:hi - wp], pair[lo + wp:hi + wp], out=diag)
+        torch.logaddexp(sf[lo - wp:hi - wp], sf[lo + wp:hi + wp], out=straight)
+        torch.logaddexp(straight, pair[lo:hi], out=straight)
+        if extra is not None:
+            diag += extra
+        if it == n_iter - 1:
+            src = src.clone()  # the maps Q reads, before V is overwritten
+        torch.logaddexp(straight, diag, out=out)
+        out += r
+        if discount != 1.0:  # discounting lifts the sentinel; put it back
+            out.masked_fill_(out < _UNREACHED, NEG)
+    return vp[:, :, 1:h + 1, 1:w + 1].clone(), src
 
 
 def check_reachable(v: torch.Tensor, start: torch.Tensor, *,

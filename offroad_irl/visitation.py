@@ -55,6 +55,8 @@ def state_visitation(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.
         if lattice.sweeps:
             total, last = _visitation_general(log_policy, start, goal, t, n_steps)
             total = total + _swept_visits(log_policy, total - last, goal, lattice)
+        elif m == 1:
+            total = _visitation_one_orientation(log_policy, start, goal, lattice, n_steps)
         elif t.push_src is not None and circulant(t.push_src, m) is not None:
             total = _visitation_structured(log_policy, start, goal, t, n_steps)
         else:
@@ -97,6 +99,7 @@ def _visitation_structured(log_policy, start, goal, t: Tables, n_steps: int) -> 
     # pol[b, s, d, k] = pi[b, J[s, k], action(s, d, k)], 0 for an empty slot
     pol = torch.exp(log_policy)
     pol = torch.cat([pol, pol.new_zeros(b, m, 1, h, w)], 2)
+    pol[bi, :, :, goal[:, 0], goal[:, 1]] = 0.0  # absorbed: counted on arrival, not pushed on
     jj = src[:, None, :].expand(n_slots, n_off, m)
     ii = torch.where(act < 0, n, act)
     pol = pol[:, jj, ii]  # indexed as [b, slot, offset, orientation, row, col]
@@ -119,7 +122,6 @@ def _visitation_structured(log_policy, start, goal, t: Tables, n_steps: int) -> 
         if q:
             cur[:, :q] = cur[:, m:m + q]
             cur[:, m + q:] = cur[:, q:2 * q]
-        cur[bi, :, goal[:, 0], goal[:, 1]] = 0.0  # absorbed: counted on arrival, not pushed on
         sources = [cur[:, q + c:q + c + m].unsqueeze(1) for c in shift]
         torch.mul(pol[:, 0], sources[0], out=acc)
         for s in range(1, n_slots):
@@ -165,3 +167,45 @@ def _visitation_general(log_policy, start, goal, t: Tables, n_steps: int
         d = out[:, :, p:p + h, p:p + w].clone()
         total += d
     return total, d
+
+
+def _visitation_one_orientation(log_policy, start, goal, lattice: Lattice, n_steps: int
+                                ) -> torch.Tensor:
+    """One orientation (the grid): each move's probability is shifted once, before the
+    steps, onto the cell the move lands on, P_i(s) = pi(s - offset_i, i), with 0 for moves
+    out of the goal (absorbed: counted on arrival, not pushed on). Each step is then one
+    multiply-add a move over a contiguous 1-D range of the padded maps of the whole batch,
+    d'(s) = sum_i P_i(s) d(s - offset_i); P is 0 on the padding, so it stays 0."""
+    b, m, n, h, w = log_policy.shape
+    p = max(int(abs(lattice.offsets).max()), 1)
+    hp, wp = h + 2 * p, w + 2 * p
+    dev, dt = log_policy.device, log_policy.dtype
+    n_all = b * hp * wp
+    lo, hi = p * wp + p, n_all - p * wp - p  # every cell whose moves stay in the buffer
+    bi = torch.arange(b, device=dev)
+    pol = torch.exp(log_policy[:, 0])
+    pol[bi, :, goal[:, 0], goal[:, 1]] = 0.0
+    land = log_policy.new_zeros(n, b, hp, wp)
+    shifts = []
+    for i in range(n):
+        dr, dc = int(lattice.offsets[0, i, 0]), int(lattice.offsets[0, i, 1])
+        land[i, :, p + dr:p + dr + h, p + dc:p + dc + w] = pol[:, i]
+        shifts.append(dr * wp + dc)
+    inner = torch.zeros(hp, wp, dtype=torch.bool, device=dev)
+    inner[p:p + h, p:p + w] = True
+    land *= inner  # nothing lands on the padding (its moves left the grid)
+    land = land.view(n, n_all)[:, lo:hi]
+    bufs = [log_policy.new_zeros(n_all) for _ in range(2)]
+    at = bi * hp * wp + (start[:, 0] + p) * wp + start[:, 1] + p
+    bufs[0][at] = 1.0
+    total = bufs[0].clone()
+    reads = [[x[lo - sh:hi - sh] for sh in shifts] for x in bufs]
+    outs = [x[lo:hi] for x in bufs]
+    tot = total[lo:hi]
+    for it in range(n_steps):
+        rd, out = reads[it % 2], outs[(it + 1) % 2]
+        torch.mul(land[0], rd[0], out=out)
+        for i in range(1, n):
+            out.addcmul_(land[i], rd[i])
+        tot += out
+    return total.view(b, hp, wp)[:, p:p + h, p:p + w].unsqueeze(1)

@@ -546,3 +546,86 @@ def test_length_weighted_expert_visits_and_best_path():
     got = -sum(rew[a[0], a[1]] * np.hypot(*(b[:2] - a[:2]))
                for a, b in zip(plan[:-1], plan[1:], strict=True))
     assert got == pytest.approx(best, abs=1e-9)
+
+
+# ---- the kernels against those they replaced (tests/planning_reference.py) ----
+
+@pytest.mark.parametrize("name", ["kinematic", "holonomic", "odd"])
+@pytest.mark.parametrize("move_reward", ["state", "length"])
+@pytest.mark.parametrize("discount", [1.0, 0.97])
+def test_the_kernels_agree_with_the_previous_ones(name, move_reward, discount):
+    """float32 at the study's size (100 x 100, K = 150) with walls of -inf reward: the
+    in-place kernels give the V of the kernels of 02421cb to 1e-5 relative. Both sum the same
+    terms in another order: each of the 150 iterations rounds a logsumexp of at most 8 terms
+    (a few eps32 = 1.2e-7 each), so the two drift apart by well under 150 x 8 x eps32 = 1.4e-4
+    in the worst case and by a random walk of about sqrt(150) x 8 eps32 = 1.2e-5 in practice,
+    relative to |V|; 1e-5 is the issue's bar, checked here, and |V| >= 1 (V sums rewards of
+    magnitude >= 0.5 over at least two cells away from the goal)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from planning_reference import reference_value_iteration
+
+    lattice = LATTICES[name]
+    gen = torch.Generator().manual_seed(5)
+    reward = -(0.5 + 2.0 * torch.rand(3, 100, 100, generator=gen))
+    reward[1, 40:60, 30] = float("-inf")  # a wall with a gap
+    reward[2, :, 50] = -30.0  # a dear band
+    goal = torch.tensor([[4, 95], [50, 50], [95, 3]])
+    v, _, _ = soft_value_iteration(reward, goal, lattice, n_iter=150, discount=discount,
+                                   move_reward=move_reward)
+    v_ref, _ = reference_value_iteration(reward, goal, lattice, 150, discount, move_reward)
+    v_ref = torch.where(v_ref < -1e29, float("-inf"), v_ref)
+    assert torch.equal(torch.isfinite(v), torch.isfinite(v_ref))
+    fin = torch.isfinite(v)
+    assert fin.float().mean() > 0.5  # most states reach their goal: the check has content
+    rel = ((v[fin] - v_ref[fin]).abs() / v_ref[fin].abs().clamp(min=1.0)).max()
+    assert rel < 1e-5, float(rel)
+
+
+@pytest.mark.parametrize("name", ["kinematic", "holonomic", "odd"])
+def test_length_rewards_with_impassable_cells_give_no_nan(name):
+    """A wall of -inf reward: a straight move's extra length reward is 0, not 0 x -inf."""
+    reward = -torch.ones(2, 20, 20, dtype=torch.float64)
+    reward[:, 5:15, 10] = float("-inf")
+    goal = torch.tensor([[2, 2], [18, 17]])
+    for r in (reward, reward.clone().requires_grad_()):
+        v, q, lp = soft_value_iteration(r, goal, LATTICES[name], n_iter=60, move_reward="length")
+        assert not (torch.isnan(v).any() or torch.isnan(q).any() or torch.isnan(lp).any())
+        assert torch.isinf(v[:, :, 5:15, 10]).all()  # the wall's cells reach nothing
+        assert torch.isfinite(v[:, :, 0, 0]).all()
+
+
+@pytest.mark.parametrize("name", ["kinematic", "holonomic", "odd"])
+def test_visitation_agrees_with_the_previous_kernels(name):
+    """float32, 100 x 100, T = 120, from a policy of the study's size: the visits per
+    orientation of the new pushes equal those of the kernels of 02421cb to 1e-5 of the
+    largest visit count. Both add the same products in another order; a visit count is a
+    sum of at most T + 1 = 121 layers, each a sum of at most 8 products, so the rounding
+    differs by under 121 x 8 x eps32 = 1.2e-4 of it in the worst case, and about
+    sqrt(121 x 8) x eps32 = 4e-6 typically (relative to the largest count, which bounds
+    every term)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from planning_reference import reference_visitation
+
+    lattice = LATTICES[name]
+    m = lattice.n_orientations
+    gen = torch.Generator().manual_seed(6)
+    reward = -(0.5 + 2.0 * torch.rand(3, 100, 100, generator=gen))
+    reward[1, 40:60, 30] = float("-inf")
+    goal = torch.tensor([[4, 95], [50, 50], [95, 3]])
+    start = torch.tensor([[95, 5, 2 % m], [50, 10, 0], [97, 3, 1 % m]])  # the last at the goal's side
+    _, _, lp = soft_value_iteration(reward, goal, lattice, n_iter=150)
+    mu = state_visitation(lp, start, goal, lattice, n_steps=120, per_orientation=True)
+    ref = reference_visitation(lp, start, goal, lattice, 120)
+    assert mu.shape == ref.shape
+    scale = ref.abs().amax(dim=(1, 2, 3), keepdim=True)
+    assert float(((mu - ref).abs() / scale).max()) < 1e-5
+    # the goal's visits: what arrives there, the same in both
+    bi = torch.arange(3)
+    assert torch.allclose(mu.sum(1)[bi, goal[:, 0], goal[:, 1]],
+                          ref.sum(1)[bi, goal[:, 0], goal[:, 1]], rtol=1e-5)
