@@ -23,8 +23,32 @@ PAPER_TIMES = {"RL": (0.2647, 0.7501, 0.3958), "Svf": (0.1635, 1.0671, 0.5161)} 
 GAPS = ("Where the toolkit's full run misses a target, its ablations locate the gap: "
         "docs/experiments.md, \"Where the gaps are\", and docs/results/ablations/.")
 
-def stage_timing(work: Path, *, quick: bool = False) -> dict[str, float]:
-    """RL and Svf per sample at the paper's setting (100 x 100, 8 x 6, K 150, T 120, batch 5)."""
+TIMING_KEYS = ("kinematic_rl_s", "kinematic_svf_s", "wulfmeier_rl_s", "wulfmeier_svf_s",
+               "kinematic_rl_length_s", "wulfmeier_rl_length_s")
+
+
+def _read_timing(path: Path) -> dict[str, Any]:
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def record_stage(work: Path, stage: str, seconds: float) -> dict[str, Any]:
+    """Add this call's wall time of ``stage`` to ``timing.json``: ``stages_wall_s`` holds the
+    seconds spent on each stage over every call of the study (a resumed study adds what it
+    ran), ``total_wall_s`` their sum."""
+    path = work / "timing.json"
+    doc = _read_timing(path)
+    stages = doc.setdefault("stages_wall_s", {})
+    stages[stage] = round(stages.get(stage, 0.0) + seconds, 1)
+    doc["total_wall_s"] = round(sum(stages.values()), 1)
+    atomic_write(path, json.dumps(doc, indent=2) + "\n")
+    return doc
+
+
+def stage_timing(work: Path, *, quick: bool = False) -> dict[str, Any]:
+    """RL and Svf per sample at the paper's setting (100 x 100, 8 x 6, K 150, T 120, batch 5;
+    the median of 3 runs): with the paper's reward per step and (``*_rl_length_s``) with the
+    study's per cell of length (visitation does not depend on it). Kept in ``timing.json``
+    beside the stages' wall times; measured once per study folder."""
     import torch
 
     from offroad_data.lattice import Lattice
@@ -32,21 +56,22 @@ def stage_timing(work: Path, *, quick: bool = False) -> dict[str, float]:
     from offroad_irl.visitation import state_visitation
 
     path = work / "timing.json"
-    if path.exists():
-        return json.loads(path.read_text())
+    doc = _read_timing(path)
+    if all(k in doc for k in TIMING_KEYS):
+        return doc
     torch.set_flush_denormal(True)
     gen = torch.Generator().manual_seed(0)
     lattice = Lattice.kinematic()
     reward = -(0.5 + 2.0 * torch.rand(5, 100, 100, generator=gen))
     goal = torch.tensor([[4, 95], [10, 10], [50, 50], [95, 60], [3, 3]])
     start = torch.tensor([[95, 5, 2], [90, 90, 3], [5, 50, 6], [5, 40, 7], [96, 96, 1]])
-    out: dict[str, float] = {}
+    out: dict[str, Any] = {}
     for name, holo in (("kinematic", False), ("wulfmeier", True)):
         lat = Lattice.holonomic() if holo else lattice
         st = start.clone()
         if holo:
             st[:, 2] = 0
-        rl, svf = [], []
+        rl, rl_len, svf = [], [], []
         for _ in range(1 if quick else 3):
             t = time.perf_counter()
             _, _, lp = soft_value_iteration(reward, goal, lat, n_iter=150)
@@ -54,11 +79,16 @@ def stage_timing(work: Path, *, quick: bool = False) -> dict[str, float]:
             t = time.perf_counter()
             state_visitation(lp, st, goal, lat, n_steps=120)
             svf.append(time.perf_counter() - t)
-        out[f"{name}_rl_s"] = min(rl) / 5
-        out[f"{name}_svf_s"] = min(svf) / 5
+            t = time.perf_counter()
+            soft_value_iteration(reward, goal, lat, n_iter=150, move_reward="length")
+            rl_len.append(time.perf_counter() - t)
+        out[f"{name}_rl_s"] = float(np.median(rl)) / 5
+        out[f"{name}_svf_s"] = float(np.median(svf)) / 5
+        out[f"{name}_rl_length_s"] = float(np.median(rl_len)) / 5
     out["threads"] = torch.get_num_threads()
-    atomic_write(path, json.dumps(out, indent=2) + "\n")
-    return out
+    doc = {**_read_timing(path), **out}
+    atomic_write(path, json.dumps(doc, indent=2) + "\n")
+    return doc
 
 
 def _fmt(x: float | None, nd: int = 2) -> str:
@@ -274,14 +304,23 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
     L += ["## Table III: time per sample of the two stages", "",
           "| stage | Wulfmeier, this CPU | ours, this CPU | paper Wulfmeier | paper ours (CPU) "
           "| paper ours (GPU) |", "| --- | --- | --- | --- | --- | --- |"]
-    for stage, key in (("RL", "rl"), ("Svf", "svf")):
-        p = PAPER_TIMES[stage]
+    for stage, key, paper in (("RL", "rl", "RL"), ("RL, reward by length", "rl_length", "RL"),
+                              ("Svf", "svf", "Svf")):
+        p = PAPER_TIMES[paper]
         L.append(f"| {stage} | {timing[f'wulfmeier_{key}_s'] * 1e3:.1f} ms | "
                  f"{timing[f'kinematic_{key}_s'] * 1e3:.1f} ms | {p[0] * 1e3:.0f} ms | "
                  f"{p[1] * 1e3:.0f} ms | {p[2] * 1e3:.0f} ms |")
     L += ["", f"100 x 100 cells, 8 orientations x 6 actions (Wulfmeier: 1 x 8), K = 150, "
-          f"T = 120, batch 5, float32, {timing['threads']} threads; the paper's on a Xeon E5 "
-          "CPU and a TitanX GPU.", ""]
+          f"T = 120, batch 5, float32, {timing['threads']} threads, the median of 3 runs (one with "
+          "--quick); RL "
+          "with the paper's reward per step and with the reward per cell of length that "
+          "[train] move_reward = \"length\" trains with (the paper's figures are per step); "
+          "the paper's on a Xeon E5 CPU and a TitanX GPU.", ""]
+    stages = timing.get("stages_wall_s", {})
+    if stages:
+        L += ["Wall time of the study's stages on this machine (every call of it, "
+              "timing.json): " + ", ".join(f"{k} {v / 60:.1f} min" for k, v in stages.items())
+              + ".", ""]
     # figures
     curves = training_curves(runs, figs / "training.png")
     L += ["## Figures", "", f"![training curves](figures/{curves.name})", ""]

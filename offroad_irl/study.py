@@ -522,7 +522,7 @@ def run_study(config: str | Path, out: str | Path, *, quick: bool = False,
 
 def _run_study(doc: dict[str, Any], config: str | Path, out: Path, *, quick: bool,
                data_from: str | Path | None) -> Path:
-    from offroad_irl.report import results_table, stage_timing, write_report
+    from offroad_irl.report import record_stage, results_table, stage_timing, write_report
 
     out.mkdir(parents=True, exist_ok=True)
     stamp = out / "study.json"
@@ -537,19 +537,35 @@ def _run_study(doc: dict[str, Any], config: str | Path, out: Path, *, quick: boo
     if data_from is not None:
         datasets, exp = _data_of(doc, Path(data_from))
     atomic_write(stamp, json.dumps(meta, indent=2) + "\n")
+    clock = [time.perf_counter()]
+
+    def lap(stage: str) -> None:  # this call's wall time of a stage, added to timing.json
+        now = time.perf_counter()
+        record_stage(out, stage, now - clock[0])
+        clock[0] = now
+
     if data_from is None:
         datasets = stage_drives(doc, out)
+        lap("drives")
         exp = stage_split(doc, datasets, out)
+        lap("split")
     runs = stage_train(doc, exp, out)
+    lap("train")
     results = stage_eval(doc, exp, runs, out)
     atomic_write(out / "results.json", json.dumps(results_table(doc, results), indent=2) + "\n")
+    lap("eval")
     timing = stage_timing(out, quick=quick)
+    lap("kernel timing")
     _log("report")
     first = doc["study"].seeds[0]  # the figures draw the runs of the first seed
     shown = {f"{n}-{m}": runs[run_key(n, m, first)] for n in EXPERIMENTS
              for m in doc["study"].models if run_key(n, m, first) in runs}
     md = write_report(out, doc, exp, shown, results, timing)
     stage_models(doc, runs, out)
+    lap("report")
+    stages = json.loads((out / "timing.json").read_text())["stages_wall_s"]
+    _log("stages (wall time over every call, timing.json): "
+         + ", ".join(f"{k} {v:.0f} s" for k, v in stages.items()))
     _log(f"study done in {time.perf_counter() - t0:.0f} s (this call): {md}")
     return md
 

@@ -179,7 +179,7 @@ def _visitation_one_orientation(log_policy, start, goal, lattice: Lattice, n_ste
     b, m, n, h, w = log_policy.shape
     p = max(int(abs(lattice.offsets).max()), 1)
     hp, wp = h + 2 * p, w + 2 * p
-    dev, dt = log_policy.device, log_policy.dtype
+    dev = log_policy.device
     n_all = b * hp * wp
     lo, hi = p * wp + p, n_all - p * wp - p  # every cell whose moves stay in the buffer
     bi = torch.arange(b, device=dev)

@@ -1,5 +1,5 @@
-"""The planner's and visitation's kernels as they stood at commit 02421cb, before they were rewritten for speed
-(#27): the reference the new kernels must agree with to 1e-5 relative
+"""The planner's and visitation's kernels as they stood at commit 02421cb, before they were
+rewritten for speed (#27): the reference the new kernels must agree with to 1e-5 relative
 (tests/test_planning.py::test_the_kernels_agree_with_the_previous_ones). Kept verbatim; not
 used by the toolkit."""
 
@@ -8,7 +8,7 @@ from __future__ import annotations
 import torch
 
 from offroad_data.lattice import Lattice
-from offroad_irl.planning import NEG, _UNREACHED, _group_lengths, _shifted, length_rewards
+from offroad_irl.planning import _UNREACHED, NEG, _group_lengths, _shifted, length_rewards
 from offroad_irl.tables import Tables, circulant, lattice_tables
 
 

@@ -294,3 +294,19 @@ def test_data_from_a_study_made_before_newer_synth_keys(tmp_path):
     road = dict(oracle, synth=replace(oracle["synth"], block_rule="road"))
     with pytest.raises(OffroadIrlError, match=r"its \[synth\] differs"):
         _data_of(road, tmp_path / "main")
+
+
+def test_stage_wall_times_add_up_across_calls_and_keep_the_kernel_timing(tmp_path):
+    """timing.json: a resumed study adds each stage's time of this call to what was there,
+    total_wall_s is their sum, and the kernel figures beside them survive."""
+    import json
+
+    from offroad_irl.report import record_stage
+
+    (tmp_path / "timing.json").write_text(json.dumps({"kinematic_rl_s": 0.1}))
+    record_stage(tmp_path, "drives", 100.0)
+    record_stage(tmp_path, "train", 30.0)
+    doc = record_stage(tmp_path, "drives", 5.5)  # resumed: the stage ran on
+    assert doc == json.loads((tmp_path / "timing.json").read_text())
+    assert doc["stages_wall_s"] == {"drives": 105.5, "train": 30.0}
+    assert doc["total_wall_s"] == 135.5 and doc["kinematic_rl_s"] == 0.1
