@@ -88,54 +88,63 @@ def _swept_visits(log_policy, pushed, goal, lattice: Lattice) -> torch.Tensor:
 def _visitation_structured(log_policy, start, goal, t: Tables, n_steps: int) -> torch.Tensor:
     """Each target orientation k takes D shifted maps, slot s of each from orientation
     J[s, k] = k + c[s] (mod M; a lattice whose ``circulant`` is not None): per step one
-    multiply-add per (slot, offset, orientation, cell), then D x M shifted reads."""
+    multiply-add per (slot, offset, orientation, cell), then D x M shifted reads.
+
+    Every map lives padded by the lattice's reach, the batch's maps of one orientation end
+    to end in one 1-D run, so every operation is over contiguous memory and a shift is a
+    fixed offset in it. The policy is 0 on the padding and out of the goal (absorbed:
+    counted on arrival, not pushed on), so what lands on the padding is never pushed on."""
     b, m, n, h, w = log_policy.shape
-    p = t.pad
+    p = max(t.pad, 1)
+    hp, wp = h + 2 * p, w + 2 * p
+    n_all = b * hp * wp
+    lo, hi = p * wp + p, n_all - p * wp - p  # every cell whose moves stay in the buffer
     dev = log_policy.device
     bi = torch.arange(b, device=dev)
     src = t.push_src.to(dev)  # (S, M)
     act = t.push_action.to(dev)  # (S, D, M)
     n_slots, n_off = act.shape[:2]
-    # pol[b, s, d, k] = pi[b, J[s, k], action(s, d, k)], 0 for an empty slot
+    # pol[s, d, k] = pi[J[s, k], action(s, d, k)], 0 for an empty slot
     pol = torch.exp(log_policy)
     pol = torch.cat([pol, pol.new_zeros(b, m, 1, h, w)], 2)
-    pol[bi, :, :, goal[:, 0], goal[:, 1]] = 0.0  # absorbed: counted on arrival, not pushed on
+    pol[bi, :, :, goal[:, 0], goal[:, 1]] = 0.0
     jj = src[:, None, :].expand(n_slots, n_off, m)
     ii = torch.where(act < 0, n, act)
-    pol = pol[:, jj, ii]  # indexed as [b, slot, offset, orientation, row, col]
+    flat = log_policy.new_zeros(n_slots, n_off, m, b, hp, wp)
+    flat[..., p:p + h, p:p + w] = pol[:, jj, ii].permute(1, 2, 3, 0, 4, 5)
+    pol = flat.view(n_slots, n_off, m, n_all)
     shift = circulant(src, m)
     # Orientation wraps around: d lives in two ping-pong buffers padded by q orientations
     # on each side (copies of the far end), so slot s reads orientation k + shift[s] as a
-    # view. The pushed mass is gathered instead: D'[k](s) = sum_d A[d, k](s - offset(d, k)),
-    # read from A padded with p cells of zeros, so no scatter and no clearing per step.
+    # view. The pushed mass is gathered: D'[k](s) = sum_d A[d, k](s - offset(d, k)).
     q = max(abs(x) for x in shift)
-    bufs = [log_policy.new_zeros(b, m + 2 * q, h, w) for _ in range(2)]
-    bufs[0][bi, q + start[:, 2], start[:, 0], start[:, 1]] = 1.0
-    total = bufs[0][:, q:q + m].clone()
-    acc_pad = log_policy.new_zeros(b, n_off, m, h + 2 * p, w + 2 * p)
-    acc = acc_pad[..., p:p + h, p:p + w]
-    reads = [[acc_pad[:, dd, k, p - t.push_offset[dd][k][0]:p - t.push_offset[dd][k][0] + h,
-                      p - t.push_offset[dd][k][1]:p - t.push_offset[dd][k][1] + w]
-              for dd in range(n_off)] for k in range(m)]
+    bufs = [log_policy.new_zeros(m + 2 * q, n_all) for _ in range(2)]
+    bufs[0][q + start[:, 2], bi * hp * wp + (start[:, 0] + p) * wp + start[:, 1] + p] = 1.0
+    total = bufs[0][q:q + m].clone()
+    acc = log_policy.new_empty(n_off, m, n_all)
+    reads = [[acc[dd, k, lo - sh:hi - sh]
+              for dd in range(n_off)
+              for sh in [t.push_offset[dd][k][0] * wp + t.push_offset[dd][k][1]]]
+             for k in range(m)]
     for it in range(n_steps):
         cur, nxt = bufs[it % 2], bufs[(it + 1) % 2]
         if q:
-            cur[:, :q] = cur[:, m:m + q]
-            cur[:, m + q:] = cur[:, q:2 * q]
-        sources = [cur[:, q + c:q + c + m].unsqueeze(1) for c in shift]
-        torch.mul(pol[:, 0], sources[0], out=acc)
+            cur[:q] = cur[m:m + q]
+            cur[m + q:] = cur[q:2 * q]
+        sources = [cur[q + c:q + c + m] for c in shift]
+        torch.mul(pol[0], sources[0], out=acc)
         for s in range(1, n_slots):
-            acc.addcmul_(pol[:, s], sources[s])
+            acc.addcmul_(pol[s], sources[s])
         for k in range(m):
-            out = nxt[:, q + k]
+            out = nxt[q + k, lo:hi]
             if n_off == 1:
                 out.copy_(reads[k][0])
             else:
                 torch.add(reads[k][0], reads[k][1], out=out)
                 for extra in reads[k][2:]:
                     out += extra
-        total += nxt[:, q:q + m]
-    return total
+        total += nxt[q:q + m]
+    return total.view(m, b, hp, wp)[:, :, p:p + h, p:p + w].permute(1, 0, 2, 3)
 
 
 def _visitation_general(log_policy, start, goal, t: Tables, n_steps: int
