@@ -30,7 +30,7 @@ import torch.nn.functional as F
 
 from offroad_data.lattice import Lattice
 from offroad_irl.errors import PlanningError
-from offroad_irl.tables import Tables, lattice_tables
+from offroad_irl.tables import RowMajor, Tables, lattice_tables
 
 MOVE_REWARDS = ("state", "length")
 NEG = -1e30  # sentinel for "cannot reach the goal" inside the loops
@@ -322,9 +322,12 @@ def _value_iteration_inplace(reward, goal, t: Tables, m: int, n_iter: int, disco
 
     Where the successor groups are circulant (``_circulant_successors``) the groups live in
     a buffer with q wrapped orientations on either side, so each successor shift is a view
-    of it and one logaddexp over all M orientations combines it: no gathers, no temporaries.
-    The sentinel needs no resetting at discount 1: NEG plus any finite reward of a cost map
-    rounds back to NEG (its float32 spacing is 7.6e22), and logaddexp of two NEG is NEG.
+    of it and one logaddexp over all M orientations combines it: no gathers, no temporaries;
+    and iteration k computes only the rows within k moves of a goal's row (the rest cannot
+    reach a goal yet: on the study's windows, goals on the far edge, that skips about a
+    third of the work and changes no value). The sentinel needs no resetting at discount 1:
+    NEG plus any finite reward of a cost map rounds back to NEG (its float32 spacing is
+    7.6e22), and logaddexp of two NEG is NEG.
     """
     b, h, w = reward.shape
     p = t.pad
@@ -339,10 +342,7 @@ def _value_iteration_inplace(reward, goal, t: Tables, m: int, n_iter: int, disco
     n_groups = len(t.pull_groups)
     parts_w = torch.empty((b, n_groups + 2 * q, h, w), dtype=dt, device=dev)
     parts = parts_w[:, q:q + n_groups]
-    if shifts:
-        views = [parts_w[:, q + c:q + c + m] for c in shifts]
-        succ = None
-    else:
+    if not shifts:
         succ = t.pull_succ.to(dev)
         acc = torch.empty((b, m, h, w), dtype=dt, device=dev)
     r = reward.unsqueeze(1)
@@ -350,42 +350,62 @@ def _value_iteration_inplace(reward, goal, t: Tables, m: int, n_iter: int, disco
     if group_lengths is not None:
         ell = torch.as_tensor(group_lengths, dtype=dt, device=dev)
         r_group = reward.unsqueeze(1) * ell[None, :, None, None]  # (B, groups, H, W)
+    g_lo, g_hi = (int(x) for x in (goal[:, 0].min(), goal[:, 0].max())) if b else (0, 0)
+
+    def views(r0: int, r1: int):  # the operands of one iteration over rows [r0, r1)
+        groups = [(parts[:, k, r0:r1],
+                   [vp_read[:, g, p + dr + r0:p + dr + r1, p + dc:p + dc + w]
+                    for g, dr, dc in grp]) for k, grp in enumerate(t.pull_groups)]
+        wraps = ([(parts_w[:, :q, r0:r1], parts_w[:, n_groups:n_groups + q, r0:r1]),
+                  (parts_w[:, n_groups + q:, r0:r1], parts_w[:, q:2 * q, r0:r1])]
+                 if shifts and q else [])
+        succ_views = ([parts_w[:, q + c:q + c + m, r0:r1] for c in shifts] if shifts else [])
+        return (groups, wraps, succ_views, vint[:, :, r0:r1], r[:, :, r0:r1],
+                None if r_group is None else (parts[:, :, r0:r1], r_group[:, :, r0:r1]))
+
+    vp_read = src
+    cache: dict[tuple[int, int], tuple] = {}
     for it in range(n_iter):
+        # rows that can reach a goal within it + 1 moves (rounded up to blocks of 8, so
+        # that few row ranges differ); every other row holds NEG, what the iteration would
+        # write there too (NEG plus rewards and log 2 rounds to NEG)
+        k = min(-(-(it + 1) // 8) * 8, n_iter) * p
+        key = (max(0, g_lo - k), min(h, g_hi + k + 1)) if shifts else (0, h)
+        if key not in cache:
+            cache[key] = views(*key)
+        groups, wraps, succ_views, vi, ri, lengths = cache[key]
         vp[bi, :, gr, gc] = 0.0
         if discount != 1.0:
             torch.mul(vp, discount, out=src)
-        for k, grp in enumerate(t.pull_groups):
-            maps = [_shifted(src, g, dr, dc, p, h, w) for g, dr, dc in grp]
-            out = parts[:, k]
+        for out, maps in groups:
             if len(maps) == 1:
                 out.copy_(maps[0])
             else:
                 torch.logaddexp(maps[0], maps[1], out=out)
                 for extra in maps[2:]:
                     torch.logaddexp(out, extra, out=out)
-        if r_group is not None:
-            parts += r_group
+        if lengths is not None:
+            lengths[0].add_(lengths[1])
         if it == n_iter - 1:
             src = src.clone()  # the maps Q reads, before V is overwritten
         if shifts:
-            if q:
-                parts_w[:, :q] = parts_w[:, n_groups:n_groups + q]
-                parts_w[:, n_groups + q:] = parts_w[:, q:2 * q]
-            if len(views) == 1:
-                vint.copy_(views[0])
+            for dst, from_ in wraps:
+                dst.copy_(from_)
+            if len(succ_views) == 1:
+                vi.copy_(succ_views[0])
             else:
-                torch.logaddexp(views[0], views[1], out=vint)
-                for extra in views[2:]:
-                    torch.logaddexp(vint, extra, out=vint)
+                torch.logaddexp(succ_views[0], succ_views[1], out=vi)
+                for extra in succ_views[2:]:
+                    torch.logaddexp(vi, extra, out=vi)
         else:
             torch.index_select(parts, 1, succ[:, 0], out=acc)
             for s in range(1, succ.shape[1]):
                 torch.logaddexp(acc, parts.index_select(1, succ[:, s]), out=acc)
-            vint.copy_(acc)
+            vi.copy_(acc)
         if r_group is None:
-            vint += r
+            vi += ri
         if discount != 1.0:  # discounting lifts the sentinel; put it back
-            vint.masked_fill_(vint < _UNREACHED, NEG)
+            vi.masked_fill_(vi < _UNREACHED, NEG)
     return vint.clone(), src
 
 
@@ -405,45 +425,52 @@ def _value_iteration_grid8(reward, goal, n_iter: int, discount: float, length: b
     instead of seven. With ``length`` the diagonals earn sqrt(2) R(s): V = R(s) +
     logaddexp(straight, diagonal + (sqrt(2) - 1) R(s)).
 
-    Every operation runs over one contiguous 1-D range of the padded maps of the whole batch
-    (a neighbour is a fixed offset in it), border cells included: R is padded with the
-    sentinel, so a border cell's V stays at or below NEG whatever its neighbours hold, and
-    no border value is ever read as reachable. The sentinel needs no resetting at discount
-    1: NEG plus a finite reward rounds back to NEG (its float32 spacing is 7.6e22)."""
+    The maps are laid out row by row, the scenes side by side (``tables.RowMajor``), so a
+    neighbour is a fixed offset and every operation one contiguous run of whole padded rows,
+    border cells included: R is padded with the sentinel, so a border cell's V stays at or
+    below NEG whatever its neighbours hold. Iteration k computes only the rows within k + 1
+    rows of a goal (rounded up to blocks of 8 iterations; the others hold NEG, as the
+    iteration would leave them). The sentinel needs no resetting at discount 1: NEG plus a
+    finite reward rounds back to NEG (its float32 spacing is 7.6e22)."""
     b, h, w = reward.shape
-    dev, dt = reward.device, reward.dtype
-    hp, wp = h + 2, w + 2
-    n_all = b * hp * wp
-    lo, hi = wp + 1, n_all - wp - 1  # every cell whose 8 neighbours lie in the buffer
-    rp = torch.full((b, 1, hp, wp), NEG, dtype=dt, device=dev)
-    rp[:, 0, 1:h + 1, 1:w + 1] = reward
-    r = rp.view(-1)[lo:hi]
-    vp = torch.full((b, 1, hp, wp), NEG, dtype=dt, device=dev)
-    src = vp if discount == 1.0 else torch.empty_like(vp)
-    vf, sf = vp.view(-1), src.view(-1)
-    goal_at = (torch.arange(b, device=dev) * hp * wp + (goal[:, 0] + 1) * wp + goal[:, 1] + 1)
-    pair = torch.empty(n_all, dtype=dt, device=dev)  # pair[k]: left and right of cell k
-    diag = torch.empty(hi - lo, dtype=dt, device=dev)
-    straight = torch.empty(hi - lo, dtype=dt, device=dev)
+    lay = RowMajor(b, h, w, 1)
+    row = lay.row
+    r = lay.pad(reward, NEG)
+    vf = torch.full((lay.size,), NEG, dtype=reward.dtype, device=reward.device)
+    sf = vf if discount == 1.0 else torch.empty_like(vf)
+    pair = torch.full_like(vf, NEG)  # pair[x]: the soft maximum of x's left and right
+    diag, straight = torch.empty_like(vf), torch.empty_like(vf)
     extra = (float(np.sqrt(2.0)) - 1.0) * r if length else None
-    out = vf[lo:hi]
+    goal_at = lay.index(goal[:, 0], goal[:, 1])
+    g_lo, g_hi = (int(x) for x in (goal[:, 0].min(), goal[:, 0].max())) if b else (0, 0)
+    cache: dict[tuple[int, int], tuple] = {}
     for it in range(n_iter):
+        k = min(-(-(it + 1) // 8) * 8, n_iter)
+        a, e = (max(0, g_lo - k) + 1) * row, (min(h, g_hi + k + 1) + 1) * row  # rows [a, e)
+        if (a, e) not in cache:
+            n = e - a
+            cache[a, e] = ((sf[a - row:e + row - 2], sf[a - row + 2:e + row],
+                            pair[a - row + 1:e + row - 1]),
+                           (pair[a - row:e - row], pair[a + row:e + row], diag[:n]),
+                           (sf[a - row:e - row], sf[a + row:e + row], straight[:n]),
+                           pair[a:e], vf[a:e], r[a:e], None if extra is None else extra[a:e])
+        lr, ud, vert, mid, out, ri, ei = cache[a, e]
         vf.index_fill_(0, goal_at, 0.0)
         if discount != 1.0:
             torch.mul(vf, discount, out=sf)
-        torch.logaddexp(sf[0:n_all - 2], sf[2:n_all], out=pair[1:n_all - 1])
-        torch.logaddexp(pair[lo - wp:hi - wp], pair[lo + wp:hi + wp], out=diag)
-        torch.logaddexp(sf[lo - wp:hi - wp], sf[lo + wp:hi + wp], out=straight)
-        torch.logaddexp(straight, pair[lo:hi], out=straight)
-        if extra is not None:
-            diag += extra
+        torch.logaddexp(*lr[:2], out=lr[2])
+        torch.logaddexp(*ud[:2], out=ud[2])
+        torch.logaddexp(*vert[:2], out=vert[2])
+        torch.logaddexp(vert[2], mid, out=vert[2])
+        if ei is not None:
+            ud[2].add_(ei)
         if it == n_iter - 1:
-            src = src.clone()  # the maps Q reads, before V is overwritten
-        torch.logaddexp(straight, diag, out=out)
-        out += r
+            sf = sf.clone()  # the maps Q reads, before V is overwritten
+        torch.logaddexp(vert[2], ud[2], out=out)
+        out += ri
         if discount != 1.0:  # discounting lifts the sentinel; put it back
             out.masked_fill_(out < _UNREACHED, NEG)
-    return vp[:, :, 1:h + 1, 1:w + 1].clone(), src
+    return lay.unpad(vf).unsqueeze(1).clone(), lay.standard(sf).unsqueeze(1)
 
 
 def check_reachable(v: torch.Tensor, start: torch.Tensor, *,

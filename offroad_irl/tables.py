@@ -139,3 +139,59 @@ def circulant(src: torch.Tensor, m: int) -> list[int] | None:
             return None
         out.append(c)
     return out
+
+
+class RowMajor:
+    """A batch of (H, W) maps padded by p cells and laid out row by row, the scenes side by
+    side in each row: cell (b, r, c) at (r + p) * b_row + b * (W + 2p) + c + p, b_row = B x
+    (W + 2p). A move by (dr, dc) is the fixed offset dr * b_row + dc; the rows r0..r1 of
+    every scene are one contiguous run."""
+
+    def __init__(self, b: int, h: int, w: int, p: int) -> None:
+        self.b, self.h, self.w, self.p = b, h, w, p
+        self.wp = w + 2 * p
+        self.row = b * self.wp
+        self.size = (h + 2 * p) * self.row
+        self.edge = p * self.row + p  # the farthest a move reaches in the run
+
+    def pad(self, x: torch.Tensor, fill: float = 0.0) -> torch.Tensor:
+        """(..., B, H, W) -> (..., cells), ``fill`` on the padding."""
+        lead = x.shape[:-3]
+        out = x.new_full((*lead, self.h + 2 * self.p, self.b, self.wp), fill)
+        out[..., self.p:self.p + self.h, :, self.p:self.p + self.w] = x.transpose(-3, -2)
+        return out.reshape(*lead, self.size)
+
+    def unpad(self, x: torch.Tensor) -> torch.Tensor:
+        """(..., cells) -> (..., B, H, W)."""
+        v = x.reshape(*x.shape[:-1], self.h + 2 * self.p, self.b, self.wp)
+        return v[..., self.p:self.p + self.h, :, self.p:self.p + self.w].transpose(-3, -2)
+
+    def index(self, rows: torch.Tensor, cols: torch.Tensor) -> torch.Tensor:
+        bi = torch.arange(self.b, device=rows.device)
+        return (rows + self.p) * self.row + bi * self.wp + cols + self.p
+
+    def offset(self, dr: int, dc: int) -> int:
+        return int(dr) * self.row + int(dc)
+
+    def inner(self, device) -> torch.Tensor:
+        m = torch.zeros(self.h + 2 * self.p, self.b, self.wp, dtype=torch.bool, device=device)
+        m[self.p:self.p + self.h, :, self.p:self.p + self.w] = True
+        return m.reshape(-1)
+
+    def standard(self, x: torch.Tensor) -> torch.Tensor:
+        """(..., cells) -> a view (..., B, H + 2p, W + 2p), padding included."""
+        v = x.view(*x.shape[:-1], self.h + 2 * self.p, self.b, self.wp)
+        return v.transpose(-3, -2)
+
+    def reach(self, start_rows: torch.Tensor, n_steps: int) -> list[tuple[int, int]]:
+        """For each step k = 1..n_steps, [a, e): the run of the rows within k moves of a
+        start row (k rounded up to a multiple of 8, so that few runs differ), kept ``edge``
+        inside the buffer so that every shifted read stays in it."""
+        lo, hi = int(start_rows.min()), int(start_rows.max())
+        out = []
+        for k in range(1, n_steps + 1):
+            k = min(-(-k // 8) * 8, n_steps)  # in blocks of 8 steps: fewer distinct runs
+            r0, r1 = max(0, lo - k * self.p), min(self.h, hi + k * self.p + 1)
+            out.append((max((r0 + self.p) * self.row, self.edge),
+                        min((r1 + self.p) * self.row, self.size - self.edge)))
+        return out

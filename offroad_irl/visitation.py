@@ -17,7 +17,7 @@ import torch
 from offroad_data.lattice import Lattice
 from offroad_irl.errors import PlanningError
 from offroad_irl.planning import check_cells, scene_name, swept_reach
-from offroad_irl.tables import Tables, circulant, lattice_tables
+from offroad_irl.tables import RowMajor, Tables, circulant, lattice_tables
 
 
 def state_visitation(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
@@ -90,15 +90,14 @@ def _visitation_structured(log_policy, start, goal, t: Tables, n_steps: int) -> 
     J[s, k] = k + c[s] (mod M; a lattice whose ``circulant`` is not None): per step one
     multiply-add per (slot, offset, orientation, cell), then D x M shifted reads.
 
-    Every map lives padded by the lattice's reach, the batch's maps of one orientation end
-    to end in one 1-D run, so every operation is over contiguous memory and a shift is a
-    fixed offset in it. The policy is 0 on the padding and out of the goal (absorbed:
-    counted on arrival, not pushed on), so what lands on the padding is never pushed on."""
+    Maps are padded by the lattice's reach and laid out row by row, the batch's scenes side
+    by side in each row (``tables.RowMajor``): a shift is then a fixed offset and every
+    operation one contiguous 1-D run, and step k covers only the rows k + 1 moves can
+    reach from a start (elsewhere the mass is 0, as the step would leave it). The policy is
+    0 on the padding and out of the goal (absorbed: counted on arrival, not pushed on), so
+    what lands on the padding is never pushed on."""
     b, m, n, h, w = log_policy.shape
-    p = max(t.pad, 1)
-    hp, wp = h + 2 * p, w + 2 * p
-    n_all = b * hp * wp
-    lo, hi = p * wp + p, n_all - p * wp - p  # every cell whose moves stay in the buffer
+    lay = RowMajor(b, h, w, max(t.pad, 1))
     dev = log_policy.device
     bi = torch.arange(b, device=dev)
     src = t.push_src.to(dev)  # (S, M)
@@ -110,41 +109,48 @@ def _visitation_structured(log_policy, start, goal, t: Tables, n_steps: int) -> 
     pol[bi, :, :, goal[:, 0], goal[:, 1]] = 0.0
     jj = src[:, None, :].expand(n_slots, n_off, m)
     ii = torch.where(act < 0, n, act)
-    flat = log_policy.new_zeros(n_slots, n_off, m, b, hp, wp)
-    flat[..., p:p + h, p:p + w] = pol[:, jj, ii].permute(1, 2, 3, 0, 4, 5)
-    pol = flat.view(n_slots, n_off, m, n_all)
+    pol = lay.pad(pol[:, jj, ii].permute(1, 2, 3, 0, 4, 5))  # (S, D, M, cells)
     shift = circulant(src, m)
     # Orientation wraps around: d lives in two ping-pong buffers padded by q orientations
     # on each side (copies of the far end), so slot s reads orientation k + shift[s] as a
     # view. The pushed mass is gathered: D'[k](s) = sum_d A[d, k](s - offset(d, k)).
     q = max(abs(x) for x in shift)
-    bufs = [log_policy.new_zeros(m + 2 * q, n_all) for _ in range(2)]
-    bufs[0][q + start[:, 2], bi * hp * wp + (start[:, 0] + p) * wp + start[:, 1] + p] = 1.0
+    bufs = [log_policy.new_zeros(m + 2 * q, lay.size) for _ in range(2)]
+    bufs[0][q + start[:, 2], lay.index(start[:, 0], start[:, 1])] = 1.0
     total = bufs[0][q:q + m].clone()
-    acc = log_policy.new_empty(n_off, m, n_all)
-    reads = [[acc[dd, k, lo - sh:hi - sh]
-              for dd in range(n_off)
-              for sh in [t.push_offset[dd][k][0] * wp + t.push_offset[dd][k][1]]]
-             for k in range(m)]
-    for it in range(n_steps):
-        cur, nxt = bufs[it % 2], bufs[(it + 1) % 2]
-        if q:
-            cur[:q] = cur[m:m + q]
-            cur[m + q:] = cur[q:2 * q]
-        sources = [cur[q + c:q + c + m] for c in shift]
-        torch.mul(pol[0], sources[0], out=acc)
-        for s in range(1, n_slots):
-            acc.addcmul_(pol[s], sources[s])
-        for k in range(m):
-            out = nxt[q + k, lo:hi]
-            if n_off == 1:
-                out.copy_(reads[k][0])
+    acc = log_policy.new_zeros(n_off, m, lay.size)
+    offs = [[lay.offset(*t.push_offset[dd][k]) for dd in range(n_off)] for k in range(m)]
+    def views(a: int, e: int, par: int):  # the operands of one step over cells [a, e)
+        cur, nxt = bufs[par], bufs[1 - par]
+        ra, re = max(a - lay.edge, 0), min(e + lay.edge, lay.size)  # the products read
+        wraps = ([(cur[:q, ra:re], cur[m:m + q, ra:re]),
+                  (cur[m + q:, ra:re], cur[q:2 * q, ra:re])] if q else [])
+        prods = [(pol[s, ..., ra:re], cur[q + shift[s]:q + shift[s] + m, ra:re])
+                 for s in range(n_slots)]
+        gathers = [(nxt[q + k, a:e], [acc[dd, k, a - sh:e - sh] for dd, sh in enumerate(offs[k])])
+                   for k in range(m)]
+        return wraps, acc[..., ra:re], prods, gathers, total[:, a:e], nxt[q:q + m, a:e]
+
+    cache: dict[tuple[int, int, int], tuple] = {}
+    for it, (a, e) in enumerate(lay.reach(start[:, 0], n_steps)):  # nxt's cells
+        key = (a, e, it % 2)
+        if key not in cache:
+            cache[key] = views(*key)
+        wraps, prod, prods, gathers, tot, new = cache[key]
+        for dst, src_ in wraps:
+            dst.copy_(src_)
+        torch.mul(*prods[0], out=prod)
+        for x, y in prods[1:]:
+            prod.addcmul_(x, y)
+        for out, reads in gathers:
+            if len(reads) == 1:
+                out.copy_(reads[0])
             else:
-                torch.add(reads[k][0], reads[k][1], out=out)
-                for extra in reads[k][2:]:
+                torch.add(reads[0], reads[1], out=out)
+                for extra in reads[2:]:
                     out += extra
-        total += nxt[q:q + m]
-    return total.view(m, b, hp, wp)[:, :, p:p + h, p:p + w].permute(1, 0, 2, 3)
+        tot += new
+    return lay.unpad(total).permute(1, 0, 2, 3)
 
 
 def _visitation_general(log_policy, start, goal, t: Tables, n_steps: int
@@ -183,38 +189,32 @@ def _visitation_one_orientation(log_policy, start, goal, lattice: Lattice, n_ste
     """One orientation (the grid): each move's probability is shifted once, before the
     steps, onto the cell the move lands on, P_i(s) = pi(s - offset_i, i), with 0 for moves
     out of the goal (absorbed: counted on arrival, not pushed on). Each step is then one
-    multiply-add a move over a contiguous 1-D range of the padded maps of the whole batch,
-    d'(s) = sum_i P_i(s) d(s - offset_i); P is 0 on the padding, so it stays 0."""
+    multiply-add a move over one contiguous 1-D run (``tables.RowMajor``), d'(s) = sum_i P_i(s)
+    d(s - offset_i), over the rows k + 1 moves reach from a start; P is 0 on the padding,
+    so what lands there is never pushed on."""
     b, m, n, h, w = log_policy.shape
-    p = max(int(abs(lattice.offsets).max()), 1)
-    hp, wp = h + 2 * p, w + 2 * p
-    dev = log_policy.device
-    n_all = b * hp * wp
-    lo, hi = p * wp + p, n_all - p * wp - p  # every cell whose moves stay in the buffer
-    bi = torch.arange(b, device=dev)
+    lay = RowMajor(b, h, w, max(int(abs(lattice.offsets).max()), 1))
+    bi = torch.arange(b, device=log_policy.device)
     pol = torch.exp(log_policy[:, 0])
     pol[bi, :, goal[:, 0], goal[:, 1]] = 0.0
-    land = log_policy.new_zeros(n, b, hp, wp)
-    shifts = []
-    for i in range(n):
-        dr, dc = int(lattice.offsets[0, i, 0]), int(lattice.offsets[0, i, 1])
-        land[i, :, p + dr:p + dr + h, p + dc:p + dc + w] = pol[:, i]
-        shifts.append(dr * wp + dc)
-    inner = torch.zeros(hp, wp, dtype=torch.bool, device=dev)
-    inner[p:p + h, p:p + w] = True
-    land *= inner  # nothing lands on the padding (its moves left the grid)
-    land = land.view(n, n_all)[:, lo:hi]
-    bufs = [log_policy.new_zeros(n_all) for _ in range(2)]
-    at = bi * hp * wp + (start[:, 0] + p) * wp + start[:, 1] + p
-    bufs[0][at] = 1.0
+    land = lay.pad(pol.transpose(0, 1))  # (N, cells): pi of move i from each cell
+    shifts = [lay.offset(int(dr), int(dc)) for dr, dc in lattice.offsets[0]]
+    for i, sh in enumerate(shifts):  # ... moved onto the cell it lands on
+        land[i] = torch.roll(land[i], sh)
+    land *= lay.inner(log_policy.device)  # nothing lands on the padding (it left the grid)
+    bufs = [log_policy.new_zeros(lay.size) for _ in range(2)]
+    bufs[0][lay.index(start[:, 0], start[:, 1])] = 1.0
     total = bufs[0].clone()
-    reads = [[x[lo - sh:hi - sh] for sh in shifts] for x in bufs]
-    outs = [x[lo:hi] for x in bufs]
-    tot = total[lo:hi]
-    for it in range(n_steps):
-        rd, out = reads[it % 2], outs[(it + 1) % 2]
-        torch.mul(land[0], rd[0], out=out)
-        for i in range(1, n):
-            out.addcmul_(land[i], rd[i])
+    cache: dict[tuple[int, int, int], tuple] = {}
+    for it, (a, e) in enumerate(lay.reach(start[:, 0], n_steps)):
+        key = (a, e, it % 2)
+        if key not in cache:
+            cur, nxt = bufs[it % 2], bufs[1 - it % 2]
+            cache[key] = (nxt[a:e], [(land[i, a:e], cur[a - sh:e - sh])
+                                     for i, sh in enumerate(shifts)], total[a:e])
+        out, terms, tot = cache[key]
+        torch.mul(*terms[0], out=out)
+        for x, y in terms[1:]:
+            out.addcmul_(x, y)
         tot += out
-    return total.view(b, hp, wp)[:, p:p + h, p:p + w].unsqueeze(1)
+    return lay.unpad(total.unsqueeze(0)).permute(1, 0, 2, 3)
