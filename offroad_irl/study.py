@@ -147,7 +147,7 @@ def _drives(study: StudyConfig) -> list[tuple[str, str, int]]:
 def _one_drive(sim: dict[str, Any], study: StudyConfig, work: Path, name: str,
                scenario: str, seed: int) -> None:
     """Simulate one drive and build its views; the bag and its truth are deleted after."""
-    from offroad_data.dataset.build import BuildConfig, build_dataset
+    from offroad_data.dataset.build import BuildConfig, build_views
     from offroad_data.dataset.scenes import SceneConfig
     from offroad_data.sim.config import SimConfig
     from offroad_data.sim.simulate import simulate
@@ -160,11 +160,12 @@ def _one_drive(sim: dict[str, Any], study: StudyConfig, work: Path, name: str,
     bag = work / "bags" / f"{name}.bag"
     bag.parent.mkdir(parents=True, exist_ok=True)
     simulate(cfg, bag, overwrite=True, progress=False)
-    for folder, mode in _views(study, work, name):
-        _log(f"drive {name}: build ({mode} map)")
-        summary = build_dataset([bag], folder, BuildConfig(scenes=SceneConfig(map_mode=mode)),
-                                overwrite=True)
-        _log(f"drive {name}: {summary.scenes} scenes {summary.by_tag}")
+    views = _views(study, work, name)
+    _log(f"drive {name}: build ({', '.join(mode for _, mode in views)} map; mapped once)")
+    summaries = build_views(bag, [(folder, BuildConfig(scenes=SceneConfig(map_mode=mode)))
+                                  for folder, mode in views], overwrite=True)
+    for (_, mode), summary in zip(views, summaries, strict=True):
+        _log(f"drive {name}: {mode} map: {summary.scenes} scenes {summary.by_tag}")
     bag.unlink()
     shutil.rmtree(truth_dir_for(bag), ignore_errors=True)
 

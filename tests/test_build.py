@@ -326,3 +326,34 @@ def test_build_reports_what_mapping_skipped(second_drive, tmp_path):
     assert f"moved.bag: skipped or fixed: {line}" in r.output, r.output
     info = json.loads((tmp_path / "d" / "info.json").read_text())
     assert info["provenance"]["ingest"][str(bag)][line.removesuffix(": 1")] == 1
+
+
+def test_views_mapped_once_are_the_datasets_built_one_by_one(tmp_path, map_drive):
+    """build_views (the study's full and online views of a drive) maps the bag once and
+    writes exactly the datasets that build_dataset writes for each view on its own: the same
+    info.json (sources, config) and the same scenes, cell for cell (one mapping, so the same
+    float operations: compared exactly)."""
+    from dataclasses import replace
+
+    from offroad_data.dataset.build import BuildConfig, build_dataset, build_views
+    from offroad_data.dataset.scenes import SceneConfig
+    from offroad_data.errors import OffroadDataError
+
+    cfgs = {m: BuildConfig(scenes=SceneConfig(map_mode=m)) for m in ("full", "online")}
+    summaries = build_views(map_drive.bag, [(tmp_path / "v" / m, c) for m, c in cfgs.items()])
+    assert [s.scenes for s in summaries] == [len(read_scenes(tmp_path / "v" / m)) for m in cfgs]
+    for mode, cfg in cfgs.items():
+        build_dataset([map_drive.bag], tmp_path / "one" / mode, cfg)
+        a, b = read_scenes(tmp_path / "v" / mode), read_scenes(tmp_path / "one" / mode)
+        assert len(a) > 0 and a.column_names == b.column_names
+        assert a.column("scene_id").to_pylist() == b.column("scene_id").to_pylist()
+        for name in ("features", "labels", "lattice_path", "trajectory"):
+            assert a.column(name).equals(b.column(name)), (mode, name)
+        info_a = json.loads((tmp_path / "v" / mode / "info.json").read_text())
+        info_b = json.loads((tmp_path / "one" / mode / "info.json").read_text())
+        for key in ("provenance", "counts", "labels", "channels"):
+            assert info_a.get(key) == info_b.get(key), key
+        assert not (tmp_path / "v" / mode / ".build-cache").exists()  # finished, cache gone
+    with pytest.raises(OffroadDataError, match="share its"):
+        build_views(map_drive.bag, [(tmp_path / "x", cfgs["full"]), (tmp_path / "y", BuildConfig(
+            map=replace(cfgs["full"].map, deskew=False), scenes=cfgs["online"].scenes))])

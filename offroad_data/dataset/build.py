@@ -336,14 +336,24 @@ def build_bag(bag: Path | KittiDrive, digest: str, cfg: BuildConfig, labels: lis
             build_bag(bag, digest, cfg, labels, Path(tmp), progress, key)
             remote.upload_entry(RemoteStore.open(cache), key, Path(tmp))
         return
-    lattice = Lattice.kinematic()
-    map_cfg = cfg.map
+    cutter = WindowCutter(cfg.scenes)
+    result = _map_bag(bag, cfg.map, progress, cutter)
+    _write_bag(bag, digest, cfg, labels, cache, key, result, cutter)
+
+
+def _map_bag(bag: Path | KittiDrive, map_cfg: MapConfig, progress: bool, on_scan: Any) -> Any:
+    """Map one bag (or KITTI drive), the simulator's datum applied where it has one."""
     kitti = isinstance(bag, KittiDrive)
     datum = None if kitti else truth_datum(bag)
     if datum is not None and map_cfg.datum is None:
         map_cfg = replace(map_cfg, datum=datum)
-    cutter = WindowCutter(cfg.scenes)
-    result = build_map(bag if kitti else [bag], map_cfg, progress=progress, on_scan=cutter)
+    return build_map(bag if kitti else [bag], map_cfg, progress=progress, on_scan=on_scan)
+
+
+def _write_bag(bag: Path | KittiDrive, digest: str, cfg: BuildConfig, labels: list[str],
+               cache: Path, key: str, result: Any, cutter: WindowCutter) -> None:
+    """Cut and assemble one mapped bag's scenes and write them into the build cache."""
+    lattice = Lattice.kinematic()
     skipped: dict[str, int] = {}
 
     def skip(why: str) -> None:
@@ -362,6 +372,55 @@ def build_bag(bag: Path | KittiDrive, digest: str, cfg: BuildConfig, labels: lis
                 size=cfg.scenes.windows.size, shard_size=cfg.shard_size, skipped=skipped,
                 ingest=result.report.counts, about={"bag": input_name(bag), "sha256": digest})
 
+
+def build_views(bag: str | Path, views: Sequence[tuple[str | Path, BuildConfig]], *,
+                overwrite: bool = False) -> list[BuildSummary]:
+    """Build one bag into several datasets whose configs map alike (the same ``[map]``) and
+    differ in what they cut (``map_mode`` full and online, say): the bag is mapped once, each
+    view's scenes written into its folder's build cache, then every dataset finished by
+    ``build_dataset``, which finds them there. The datasets are those ``build_dataset``
+    would make one by one (the same cache keys, shards and info.json); only the mapping,
+    registration included, runs once instead of once a view."""
+    bag = Path(bag)
+    if len({repr(c.map) for _, c in views}) > 1:
+        raise OffroadDataError(f"{bag}: the views of one mapping must share its [map] config")
+    outs = [Path(o) for o, _ in views]
+    if len(set(outs)) != len(outs):
+        raise OffroadDataError(f"{bag}: one output folder given for two views")
+    bag_paths([bag])
+    files = map_file_digests(views[0][1].map)
+    digest = sha256_of(bag)
+    labels = [DETECTED_LABEL] + (list(TRUTH_LABELS) if has_truth(bag) else [])
+    todo = []
+    for out, cfg in zip(outs, (c for _, c in views), strict=True):
+        check_output(out, overwrite)
+        key = cache_key(digest, cfg, labels, files)
+        shape = {"channels": len(CHANNELS), "labels": len(labels),
+                 "size": cfg.scenes.windows.size}
+        if read_entry(out / CACHE, key, **shape) is None:
+            todo.append((out, cfg, key, WindowCutter(cfg.scenes)))
+    if todo:
+        cutters = [c for *_, c in todo]
+
+        def every(rec: Any, hm: Any) -> None:
+            for c in cutters:
+                c(rec, hm)
+
+        result = _named(bag, lambda: _map_bag(bag, views[0][1].map, False, every))
+        for out, cfg, key, cutter in todo:
+            with locked(out):
+                made = [p for p in (out, out / CACHE) if not p.exists()]
+                (out / CACHE).mkdir(parents=True, exist_ok=True)
+                try:
+                    _named(bag, lambda o=out, c=cfg, k=key, cu=cutter: _write_bag(
+                        bag, digest, c, labels, o / CACHE, k, result, cu))
+                except BaseException:
+                    for folder in reversed(made):  # a failure leaves no empty folder
+                        if folder.is_dir() and not any(folder.iterdir()):
+                            folder.rmdir()
+                    raise
+    return [build_dataset([bag], out, cfg, overwrite=overwrite) for out, (_, cfg)
+            in zip(outs, views, strict=True)]
 
 def _row(sc: Scene, bag: Path | KittiDrive, stem: str, digest: str, rmse: np.ndarray, detected: Any,
          truth: Any) -> SceneRow:
