@@ -20,7 +20,9 @@ float32, denormals flushed; the kinematic lattice (8 orientations x 6 actions) a
     below it;
 (c) the literal Algorithms 3 and 4 (one conv2d per (orientation, action)), kinematic
     lattice, "state", first thread count only (they take seconds);
-(d) one training step of the cost network on the kinematic lattice with "length".
+(d) the study's path ("length") on scenes laid out as the study's windows (start on the
+    near edge, goal on the far one), where the planner skips the rows not reached yet;
+(e) one training step of the cost network on the kinematic lattice with "length".
 
 Times are per sample (batch time / 5). The last line is
 ``rl_ms=<> svf_ms=<> rl_x_floor=<> svf_x_floor=<> step_ms=<>``: the study's path (kinematic,
@@ -142,6 +144,14 @@ def scene(h: int, w: int, dev, gen):
     return reward, goal, start
 
 
+def study_scene(h: int, w: int, dev):
+    """Goals and starts as on the study's windows: the start on the near edge (its row the
+    last), heading up; the goal on the far edge (row 0), at various columns."""
+    goal = torch.tensor([[0, int(f * w)] for f in (0.57, 0.36, 0.75, 0.45, 0.6)], device=dev)
+    start = [[h - 1, w // 2 + d, 2] for d in (0, -1, 0, 1, 0)]
+    return goal, start
+
+
 def stage_times(lattice: Lattice, move_reward: str, reward, goal, start, k: int, t: int,
                 repeat: int, sync) -> dict[str, float]:
     m, n = lattice.next_orientation.shape
@@ -224,6 +234,13 @@ def main() -> None:
     first = threads[0]
     if dev.type == "cpu":
         torch.set_num_threads(first)
+    s_goal, s_start = study_scene(h, w, dev)  # where skipping the unreached rows pays
+    for lname, lattice in lattices.items():
+        r = stage_times(lattice, "length", reward, s_goal, s_start, k, t, repeat, sync)
+        print(f"threads {first} {lname:9s} length, the study's windows (start on the near "
+              f"edge, goal on the far one)  RL {r['rl']:7.1f} ms ({r['rl'] / r['floor_rl']:4.2f}x "
+              f"its floor)  Svf {r['svf']:7.1f} ms ({r['svf'] / r['floor_svf']:4.2f}x)",
+              flush=True)
     if not args.quick:
         lattice = lattices["kinematic"]
         with torch.no_grad():

@@ -306,7 +306,7 @@ def _circulant_successors(t: Tables, m: int) -> list[int] | None:
     if len(t.pull_groups) != m or any(grp[0][0] != k for k, grp in enumerate(t.pull_groups)):
         return None
     succ = t.pull_succ.tolist()
-    shifts = sorted({(x - 0 + m // 2) % m - m // 2 for x in succ[0]})
+    shifts = sorted({(x + m // 2) % m - m // 2 for x in succ[0]})  # signed, from j = 0
     for j, row in enumerate(succ):
         if sorted(row) != sorted((j + c) % m for c in shifts) or len(set(row)) != len(row):
             return None

@@ -311,11 +311,10 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
                  f"{timing[f'kinematic_{key}_s'] * 1e3:.1f} ms | {p[0] * 1e3:.0f} ms | "
                  f"{p[1] * 1e3:.0f} ms | {p[2] * 1e3:.0f} ms |")
     L += ["", f"100 x 100 cells, 8 orientations x 6 actions (Wulfmeier: 1 x 8), K = 150, "
-          f"T = 120, batch 5, float32, {timing['threads']} threads, the median of 3 runs (one with "
-          "--quick); RL "
-          "with the paper's reward per step and with the reward per cell of length that "
-          "[train] move_reward = \"length\" trains with (the paper's figures are per step); "
-          "the paper's on a Xeon E5 CPU and a TitanX GPU.", ""]
+          f"T = 120, batch 5, float32, {timing['threads']} threads, the median of 3 runs "
+          "(one with --quick); RL with the paper's reward per step and with the reward per "
+          "cell of length that [train] move_reward = \"length\" trains with (the paper's "
+          "figures are per step); the paper's on a Xeon E5 CPU and a TitanX GPU.", ""]
     stages = timing.get("stages_wall_s", {})
     if stages:
         L += ["Wall time of the study's stages on this machine (every call of it, "
