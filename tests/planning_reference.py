@@ -1,15 +1,24 @@
 """The planner's and visitation's kernels as they stood at commit 02421cb, before they were
 rewritten for speed (#27): the reference the new kernels must agree with to 1e-5 relative
 (tests/test_planning.py::test_the_kernels_agree_with_the_previous_ones). Kept verbatim; not
-used by the toolkit."""
+used by the toolkit. The two kernels 02421cb shares with today's (the swept value iteration
+and the general push) are imported rather than copied."""
 
 from __future__ import annotations
 
 import torch
 
 from offroad_data.lattice import Lattice
-from offroad_irl.planning import _UNREACHED, NEG, _group_lengths, _shifted, length_rewards
+from offroad_irl.planning import (
+    _UNREACHED,
+    NEG,
+    _group_lengths,
+    _shifted,
+    _value_iteration_swept_inplace,
+    length_rewards,
+)
 from offroad_irl.tables import Tables, circulant, lattice_tables
+from offroad_irl.visitation import _visitation_general
 
 
 def reference_value_iteration(reward, goal, lattice: Lattice, n_iter: int, discount: float,
@@ -27,45 +36,6 @@ def reference_value_iteration(reward, goal, lattice: Lattice, n_iter: int, disco
                                                   lattice, t.pad, n_iter, discount)
         return _value_iteration_inplace(reward, goal, t, lattice.n_orientations, n_iter,
                                         discount)
-
-
-def _value_iteration_swept_inplace(reward, swr, goal, lattice: Lattice, pad: int, n_iter: int,
-                                   discount: float):
-    """``_value_iteration_swept`` in preallocated buffers (no autograd): per iteration the
-    M x N successor maps are copied side by side, the swept rewards added in one go, and one
-    logsumexp over the actions gives V."""
-    b, h, w = reward.shape
-    m, n = lattice.next_orientation.shape
-    nxt, off = lattice.next_orientation, lattice.offsets
-    dev, dt = reward.device, reward.dtype
-    bi = torch.arange(b, device=dev)
-    gr, gc = goal[:, 0] + pad, goal[:, 1] + pad
-    vp = torch.full((b, m, h + 2 * pad, w + 2 * pad), NEG, dtype=dt, device=dev)
-    vint = vp[:, :, pad:pad + h, pad:pad + w]
-    src = vp if discount == 1.0 else torch.empty_like(vp)
-    q = torch.empty((b, n, m, h, w), dtype=dt, device=dev)  # action-major: q[:, i] is whole
-    swr_t = swr.transpose(1, 2).contiguous()
-    reads = [(j, i, int(nxt[j, i]), int(off[j, i, 0]), int(off[j, i, 1]))
-             for j in range(m) for i in range(n)]
-    r = reward.unsqueeze(1)
-    for it in range(n_iter):
-        vp[bi, :, gr, gc] = 0.0
-        if discount != 1.0:
-            torch.mul(vp, discount, out=src)
-        for j, i, g, dr, dc in reads:
-            q[:, i, j].copy_(_shifted(src, g, dr, dc, pad, h, w))
-        q += swr_t
-        if it == n_iter - 1:
-            src = src.clone()  # the maps Q reads, before V is overwritten
-        if n == 1:
-            vint.copy_(q[:, 0])
-        else:
-            torch.logaddexp(q[:, 0], q[:, 1], out=vint)
-            for i in range(2, n):
-                torch.logaddexp(vint, q[:, i], out=vint)
-        vint += r
-        vint.masked_fill_(vint < _UNREACHED, NEG)
-    return vint.clone(), src
 
 
 def _value_iteration_inplace(reward, goal, t: Tables, m: int, n_iter: int, discount: float,
@@ -179,34 +149,3 @@ def _visitation_structured(log_policy, start, goal, t: Tables, n_steps: int) -> 
                     out += extra
         total += nxt[:, q:q + m]
     return total
-
-
-def _visitation_general(log_policy, start, goal, t: Tables, n_steps: int
-                        ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Any lattice: the policy regrouped by landing (orientation, offset). Returns the sum
-    of the layers and the last layer."""
-    b, m, n, h, w = log_policy.shape
-    p = t.pad
-    dev = log_policy.device
-    bi = torch.arange(b, device=dev)
-    flat = torch.exp(log_policy).reshape(b, m * n, h, w)
-    flat = torch.cat([flat, flat.new_zeros(b, 1, h, w)], 1)
-    idx = t.push_flat.to(dev)
-    idx = torch.where(idx < 0, m * n, idx)
-    pol = flat[:, idx.T]  # indexed as [b, slot, group, row, col]
-    push_j = t.push_j.to(dev)
-    d = log_policy.new_zeros(b, m, h, w)
-    d[bi, start[:, 2], start[:, 0], start[:, 1]] = 1.0
-    total = d.clone()
-    out = log_policy.new_zeros(b, m, h + 2 * p, w + 2 * p)
-    for _ in range(n_steps):
-        d[bi, :, goal[:, 0], goal[:, 1]] = 0.0
-        acc = torch.mul(d[:, push_j[0]], pol[:, 0])  # indexed as [b, group, row, col]
-        for s in range(1, push_j.shape[0]):
-            acc.addcmul_(d[:, push_j[s]], pol[:, s])
-        out.zero_()
-        for g, (k, dr, dc) in enumerate(t.push_target):
-            out[:, k, p + dr:p + dr + h, p + dc:p + dc + w] += acc[:, g]
-        d = out[:, :, p:p + h, p:p + w].clone()
-        total += d
-    return total, d
