@@ -378,12 +378,7 @@ def _value_iteration_inplace(reward, goal, t: Tables, m: int, n_iter: int, disco
         if discount != 1.0:
             torch.mul(vp, discount, out=src)
         for out, maps in groups:
-            if len(maps) == 1:
-                out.copy_(maps[0])
-            else:
-                torch.logaddexp(maps[0], maps[1], out=out)
-                for extra in maps[2:]:
-                    torch.logaddexp(out, extra, out=out)
+            _soft_max_into(out, maps)
         if lengths is not None:
             lengths[0].add_(lengths[1])
         if it == n_iter - 1:
@@ -391,12 +386,7 @@ def _value_iteration_inplace(reward, goal, t: Tables, m: int, n_iter: int, disco
         if shifts:
             for dst, from_ in wraps:
                 dst.copy_(from_)
-            if len(succ_views) == 1:
-                vi.copy_(succ_views[0])
-            else:
-                torch.logaddexp(succ_views[0], succ_views[1], out=vi)
-                for extra in succ_views[2:]:
-                    torch.logaddexp(vi, extra, out=vi)
+            _soft_max_into(vi, succ_views)
         else:
             torch.index_select(parts, 1, succ[:, 0], out=acc)
             for s in range(1, succ.shape[1]):
@@ -407,6 +397,16 @@ def _value_iteration_inplace(reward, goal, t: Tables, m: int, n_iter: int, disco
         if discount != 1.0:  # discounting lifts the sentinel; put it back
             vi.masked_fill_(vi < _UNREACHED, NEG)
     return vint.clone(), src
+
+
+def _soft_max_into(out: torch.Tensor, maps: list[torch.Tensor]) -> None:
+    """out = logsumexp of ``maps``, pairwise, in place."""
+    if len(maps) == 1:
+        out.copy_(maps[0])
+        return
+    torch.logaddexp(maps[0], maps[1], out=out)
+    for extra in maps[2:]:
+        torch.logaddexp(out, extra, out=out)
 
 
 def _is_grid8(lattice: Lattice) -> bool:
