@@ -78,11 +78,14 @@ def road_cost(world: World, d: np.ndarray, half_width: np.ndarray,
 
 
 def true_cost(world: World, x: np.ndarray, y: np.ndarray,
-              positive: np.ndarray | None = None) -> np.ndarray:
+              positive: np.ndarray | None = None, *,
+              located: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """The true cost at world points (x, y), float32; ``positive`` the positive-obstacle
-    mask at the same points where known."""
+    mask at the same points where known; ``located`` the road's ``locate`` of the points
+    where the caller has it."""
     dr = world.config.driver
-    _, d, hw = world.road.locate(np.asarray(x), np.asarray(y))
+    _, d, hw = (located if located is not None
+                else world.road.locate(np.asarray(x), np.asarray(y)))
     cost = road_cost(world, np.where(np.isfinite(d), d, 1e9), hw)
     cost = cost + dr.pit_cost * near_pit(world, x, y)
     if positive is not None:

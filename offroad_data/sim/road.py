@@ -13,6 +13,7 @@ from offroad_data.sim.noise import noise_1d
 ROAD_DS = 0.5  # spacing of the road centreline samples, metres
 ROAD_BEHIND = 80.0  # road length kept behind the start, metres
 FAR = 40.0  # beyond this distance from the centreline the road has no influence, metres
+BLOCK = 64  # grids are located in blocks of BLOCK x BLOCK points (blocks out of reach skipped)
 
 
 @dataclass(frozen=True)
@@ -26,6 +27,33 @@ class Road:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_tree", cKDTree(self.xy))
+        object.__setattr__(self, "_heading_unwrapped", np.unwrap(self.heading))
+
+    def nearest(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Index of the centreline sample nearest each point (x, y), flattened; len(s) where
+        none lies within FAR metres. Points of a 2-D grid are taken in blocks of BLOCK x BLOCK:
+        a block whose centre is farther from every sample than FAR plus its half diagonal has
+        no point within FAR of one, and is not queried point by point (the far points are
+        the dearest to query, and most of a drive's grids lie far from its road)."""
+        x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+        if x.ndim != 2 or x.size <= BLOCK * BLOCK:
+            _, idx = self._tree.query(np.stack([x.ravel(), y.ravel()], axis=1),
+                                      distance_upper_bound=FAR)
+            return idx
+        idx = np.full(x.shape, len(self.s), dtype=np.intp)
+        for r0 in range(0, x.shape[0], BLOCK):
+            for c0 in range(0, x.shape[1], BLOCK):
+                bx, by = x[r0:r0 + BLOCK, c0:c0 + BLOCK], y[r0:r0 + BLOCK, c0:c0 + BLOCK]
+                lo_x, hi_x, lo_y, hi_y = bx.min(), bx.max(), by.min(), by.max()
+                centre = (0.5 * (lo_x + hi_x), 0.5 * (lo_y + hi_y))
+                half_diag = 0.5 * float(np.hypot(hi_x - lo_x, hi_y - lo_y))
+                dist, _ = self._tree.query(centre)
+                if dist - half_diag > FAR:  # every point of the block is beyond FAR
+                    continue
+                _, near = self._tree.query(np.stack([bx.ravel(), by.ravel()], axis=1),
+                                           distance_upper_bound=FAR)
+                idx[r0:r0 + BLOCK, c0:c0 + BLOCK] = near.reshape(bx.shape)
+        return idx.ravel()
 
     def locate(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Arc length s, signed lateral offset d (left positive) and half width at (x, y).
@@ -34,7 +62,7 @@ class Road:
         arbitrary sample): nothing of the road reaches them.
         """
         pts = np.stack([np.ravel(x), np.ravel(y)], axis=1)
-        _, idx = self._tree.query(pts, distance_upper_bound=FAR)
+        idx = self.nearest(x, y)
         far = idx >= len(self.s)
         idx = np.where(far, 0, idx)
         rel = pts - self.xy[idx]
@@ -52,7 +80,7 @@ class Road:
         """Centreline point (x, y) and heading at arc length s, linearly interpolated."""
         x = np.interp(s, self.s, self.xy[:, 0])
         y = np.interp(s, self.s, self.xy[:, 1])
-        h = np.interp(s, self.s, np.unwrap(self.heading))
+        h = np.interp(s, self.s, self._heading_unwrapped)
         return x, y, h
 
     def half_width_at(self, s: np.ndarray) -> np.ndarray:

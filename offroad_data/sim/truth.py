@@ -54,11 +54,12 @@ def write_grid(world: World, geom: dict[str, Any], path: Path) -> None:
     for r0 in range(0, h, band):
         rows = slice(r0, min(h, r0 + band))
         x, y = cell_centers(geom, rows)
-        terrain[rows] = world.height(x, y)
+        located = world.road.locate(x, y)  # one road lookup for the four layers
+        terrain[rows] = world.height(x, y, located=located)
         neg[rows] = world.negative_mask(x, y)
         pos[rows] = world.positive_mask(x, y, TILE)
-        road[rows] = world.road_mask(x, y)
-        cost[rows] = true_cost(world, x, y, pos[rows])
+        road[rows] = world.road_mask(x, y, located=located)
+        cost[rows] = true_cost(world, x, y, pos[rows], located=located)
     with open(path, "wb") as f:
         np.savez_compressed(f, terrain=terrain, negative_obstacles=neg, positive_obstacles=pos,
                             road=road, true_cost=cost)

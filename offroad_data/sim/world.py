@@ -14,6 +14,8 @@ from offroad_data.sim.hazards import Obstacle, Pit, make_obstacles, make_pits, p
 from offroad_data.sim.noise import fbm
 from offroad_data.sim.road import Road, make_road
 
+Located = tuple[np.ndarray, np.ndarray, np.ndarray]  # Road.locate's (s, d, half width)
+
 __all__ = ["World", "Road", "Pit", "Obstacle", "pass_offsets", "MATERIAL_NAMES", "REFLECTIVITY"]
 
 MATERIAL_GROUND, MATERIAL_ROAD, MATERIAL_TRUNK, MATERIAL_CROWN, MATERIAL_BUSH, MATERIAL_ROCK = (
@@ -58,17 +60,19 @@ class World:
         crown = self.config.road.crown * np.clip(1.0 - (d / hw) ** 2, 0.0, 1.0)
         return self.base_height(x, y) + w * crown + (1.0 - w) * self.config.terrain.offroad_rise
 
-    def height(self, x: np.ndarray, y: np.ndarray, *, pits: bool = True) -> np.ndarray:
+    def height(self, x: np.ndarray, y: np.ndarray, *, pits: bool = True,
+               located: Located | None = None) -> np.ndarray:
         """Ground height at (x, y): terrain, road crown, roughness and (optionally) pits."""
-        return self.surface(x, y, pits=pits)[0]
+        return self.surface(x, y, pits=pits, located=located)[0]
 
-    def surface(self, x: np.ndarray, y: np.ndarray, *, pits: bool = True
-                ) -> tuple[np.ndarray, np.ndarray]:
-        """Ground height and on-road flag at (x, y), with one road lookup."""
+    def surface(self, x: np.ndarray, y: np.ndarray, *, pits: bool = True,
+                located: Located | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Ground height and on-road flag at (x, y), with one road lookup (``located``: the
+        road's ``locate`` of these points where the caller has it already)."""
         t = self.config.terrain
         x = np.asarray(x, dtype=np.float64)
         y = np.asarray(y, dtype=np.float64)
-        _, d, hw = self.road.locate(x, y)
+        _, d, hw = located if located is not None else self.road.locate(x, y)
         w = self.road_weight(d, hw)
         crown = self.config.road.crown * np.clip(1.0 - (d / hw) ** 2, 0.0, 1.0)
         rough_off = t.roughness * fbm(
@@ -104,8 +108,9 @@ class World:
             mask |= pit.rho(x, y) < 1.0
         return mask
 
-    def road_mask(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        _, d, hw = self.road.locate(x, y)
+    def road_mask(self, x: np.ndarray, y: np.ndarray, *,
+                  located: Located | None = None) -> np.ndarray:
+        _, d, hw = located if located is not None else self.road.locate(x, y)
         return np.abs(d) <= hw
 
     # --- obstacles -----------------------------------------------------------------------
