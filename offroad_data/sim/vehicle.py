@@ -11,6 +11,7 @@ pursuit with steering angle and rate limits, on a kinematic bicycle whose refere
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -20,7 +21,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from offroad_data.sim.config import SimConfig
 from offroad_data.sim.cost import driver_line
 from offroad_data.sim.noise import noise_1d
-from offroad_data.sim.world import World
+from offroad_data.sim.world import Road, World
 
 
 @dataclass(frozen=True)
@@ -79,16 +80,81 @@ def drive(world: World, duration: float, dt: float) -> Trajectory:
     for k in range(len(grid_s) - 2, -1, -1):
         cap = np.sqrt(v_target[k + 1] ** 2 + 2 * v.max_accel * 0.25)
         v_target[k] = min(v_target[k], cap)
-
     n = int(round(duration / dt)) + 1
+    walk = _RoadWalk(road)
+    states = _integrate(world, grid_s, offsets, v_target, n, dt, walk.nearest)
+    # The walk finds the nearest centreline sample by descent from the last one, exact while
+    # the road never comes back near itself; where it does, the tree query decides.
+    seen = np.array(walk.seen)
+    tree = road.nearest(seen[:, 0], seen[:, 1])
+    if not np.array_equal(tree, seen[:, 2].astype(np.intp)):
+        states = _integrate(world, grid_s, offsets, v_target, n, dt, walk.tree_nearest)
+    out_xy, out_yaw, out_v, out_steer, out_s = states
+    t = np.arange(n) * dt
+    position, quat = _attitude(world, out_xy, out_yaw)
+    return Trajectory(t=t, position=position, quat=quat, speed=out_v, steer=out_steer, s=out_s)
+
+
+class _RoadWalk:
+    """The centreline sample nearest a moving point, found by descent from the last one
+    (the squared distance along the samples is convex within a curve radius of the road);
+    every answer is kept in ``seen`` so that the caller can check them against the tree."""
+
+    def __init__(self, road: Road) -> None:
+        self.road = road
+        self.x = road.xy[:, 0].tolist()
+        self.y = road.xy[:, 1].tolist()
+        self.last = int(np.argmin(np.abs(road.s)))
+        self.seen: list[tuple[float, float, int]] = []
+
+    def nearest(self, px: float, py: float) -> int:
+        xs, ys, i = self.x, self.y, self.last
+        best = (xs[i] - px) ** 2 + (ys[i] - py) ** 2
+        for step in (1, -1):
+            while 0 <= i + step < len(xs):
+                d = (xs[i + step] - px) ** 2 + (ys[i + step] - py) ** 2
+                if d >= best:
+                    break
+                i, best = i + step, d
+        self.last = i
+        self.seen.append((px, py, i))
+        return i
+
+    def tree_nearest(self, px: float, py: float) -> int:
+        i = int(self.road.nearest(np.array([px]), np.array([py]))[0])
+        return 0 if i >= len(self.x) else i  # (beyond the road's reach: as Road.locate)
+
+
+def _interp(x: float, xp: list[float], fp: list[float]) -> float:
+    """np.interp of one float (same formula), without numpy's per-call overhead."""
+    j = bisect_right(xp, x) - 1
+    if j < 0:
+        return fp[0]
+    if j >= len(xp) - 1:
+        return fp[-1]
+    if xp[j] == x:
+        return fp[j]
+    return (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j]) * (x - xp[j]) + fp[j]
+
+
+def _integrate(world: World, grid_s: np.ndarray, offsets: np.ndarray, v_target: np.ndarray,
+               n: int, dt: float, nearest):
+    """Pure pursuit on the kinematic bicycle, ``n`` samples ``dt`` apart (4 steps each)."""
+    v = world.config.vehicle
+    road = world.road
+    rs, rx, ry = road.s.tolist(), road.xy[:, 0].tolist(), road.xy[:, 1].tolist()
+    rh = road._heading_unwrapped.tolist()
+    cos_h, sin_h = np.cos(road.heading).tolist(), np.sin(road.heading).tolist()
+    gs, go, gv = grid_s.tolist(), offsets.tolist(), v_target.tolist()
     sub = 4
     h = dt / sub
-    max_steer = np.radians(v.max_steer_deg)
-    max_rate = np.radians(v.max_steer_rate_deg)
+    max_steer = float(np.radians(v.max_steer_deg))
+    max_rate = float(np.radians(v.max_steer_rate_deg)) * h
+    max_dv = v.max_accel * h
     x0, y0, yaw0 = (float(a) for a in road.at(np.array(0.0)))
-    o0 = float(np.interp(0.0, grid_s, offsets))
-    x, y, yaw = x0 - np.sin(yaw0) * o0, y0 + np.cos(yaw0) * o0, yaw0
-    speed = float(np.interp(0.0, grid_s, v_target))
+    o0 = _interp(0.0, gs, go)
+    x, y, yaw = x0 - float(np.sin(yaw0)) * o0, y0 + float(np.cos(yaw0)) * o0, yaw0
+    speed = _interp(0.0, gs, gv)
     steer = 0.0
     s_now = 0.0
     out_xy = np.empty((n, 2))
@@ -103,28 +169,29 @@ def drive(world: World, duration: float, dt: float) -> Trajectory:
         out_steer[k] = steer
         out_s[k] = s_now
         for _ in range(sub):
-            s_now = float(road.locate(np.array(x), np.array(y))[0])
+            i = nearest(x, y)
+            s_now = rs[i] + ((x - rx[i]) * cos_h[i] + (y - ry[i]) * sin_h[i])
             lookahead = max(4.0, 1.6 * speed)
             s_t = s_now + lookahead
-            cx, cy, ch = road.at(np.array(s_t))
-            o = np.interp(s_t, grid_s, offsets)
-            tx, ty = cx - np.sin(ch) * o, cy + np.cos(ch) * o
-            alpha = np.arctan2(ty - y, tx - x) - yaw
-            dist = max(np.hypot(tx - x, ty - y), 1e-3)
-            want = np.arctan2(2.0 * v.wheelbase * np.sin(alpha), dist)
-            want = float(np.clip(want, -max_steer, max_steer))
-            steer += float(np.clip(want - steer, -max_rate * h, max_rate * h))
-            vt = float(np.interp(s_now, grid_s, v_target))
-            speed += float(np.clip(vt - speed, -v.max_accel * h, v.max_accel * h))
+            cx, cy, ch = _interp(s_t, rs, rx), _interp(s_t, rs, ry), _interp(s_t, rs, rh)
+            o = _interp(s_t, gs, go)
+            # (numpy's functions of one float, not math's: they may round otherwise, and a
+            # seed's drive is the same to the bit from one release to the next)
+            tx, ty = cx - float(np.sin(ch)) * o, cy + float(np.cos(ch)) * o
+            alpha = float(np.arctan2(ty - y, tx - x)) - yaw
+            dist = max(float(np.hypot(tx - x, ty - y)), 1e-3)
+            want = float(np.arctan2(2.0 * v.wheelbase * float(np.sin(alpha)), dist))
+            want = min(max(want, -max_steer), max_steer)
+            steer += min(max(want - steer, -max_rate), max_rate)
+            vt = _interp(s_now, gs, gv)
+            speed += min(max(vt - speed, -max_dv), max_dv)
             # Midpoint step of the kinematic bicycle.
-            yaw_rate = speed * np.tan(steer) / v.wheelbase
+            yaw_rate = speed * float(np.tan(steer)) / v.wheelbase
             ym = yaw + 0.5 * h * yaw_rate
-            x += h * speed * np.cos(ym)
-            y += h * speed * np.sin(ym)
+            x += h * speed * float(np.cos(ym))
+            y += h * speed * float(np.sin(ym))
             yaw += h * yaw_rate
-    t = np.arange(n) * dt
-    position, quat = _attitude(world, out_xy, out_yaw)
-    return Trajectory(t=t, position=position, quat=quat, speed=out_v, steer=out_steer, s=out_s)
+    return out_xy, out_yaw, out_v, out_steer, out_s
 
 
 def _attitude(world: World, xy: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
