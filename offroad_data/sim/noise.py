@@ -42,11 +42,26 @@ def value_noise(x: np.ndarray, y: np.ndarray, *, wavelength: float, seed: int) -
     fv = _fade(v - iv)
     iu = iu.astype(np.int64)
     iv = iv.astype(np.int64)
-    a = lattice_hash(iu, iv, seed)
-    b = lattice_hash(iu + 1, iv, seed)
-    c = lattice_hash(iu, iv + 1, seed)
-    d = lattice_hash(iu + 1, iv + 1, seed)
+    a, b, c, d = _corners(iu, iv, seed)
     return (a + (b - a) * fu) * (1.0 - fv) + (c + (d - c) * fu) * fv
+
+
+def _corners(iu: np.ndarray, iv: np.ndarray, seed: int
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The lattice values at the four corners (iu, iv), (iu + 1, iv), (iu, iv + 1) and
+    (iu + 1, iv + 1) of every point's cell. Where the points' cells span a lattice block no
+    larger than the points (a grid finer than the noise: tiles, truth grids), the block is
+    hashed once and the corners are looked up in it; the values are the same."""
+    if iu.size:
+        u0, v0 = int(iu.min()), int(iv.min())
+        nu, nv = int(iu.max()) - u0 + 2, int(iv.max()) - v0 + 2
+        if nu * nv <= iu.size:
+            table = lattice_hash(np.arange(u0, u0 + nu)[None, :],
+                                 np.arange(v0, v0 + nv)[:, None], seed).ravel()
+            at = (iv - v0) * nu + (iu - u0)
+            return table[at], table[at + 1], table[at + nu], table[at + nu + 1]
+    return (lattice_hash(iu, iv, seed), lattice_hash(iu + 1, iv, seed),
+            lattice_hash(iu, iv + 1, seed), lattice_hash(iu + 1, iv + 1, seed))
 
 
 def fbm(x: np.ndarray, y: np.ndarray, *, wavelength: float, octaves: int, seed: int,
