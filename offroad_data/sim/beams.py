@@ -21,7 +21,7 @@ ends), against the sensor's 2 cm range noise.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, cached_property
 
 import numpy as np
 
@@ -56,14 +56,34 @@ class BeamModel:
     def counts(self, distance: np.ndarray, col: np.ndarray, laser: np.ndarray) -> np.ndarray:
         """Continuous distance counts whose decoded points lie at ``distance`` along the
         beams (col, laser); NaN beyond the counts a packet can hold."""
-        along = self.along[:, col, laser]  # (probes, n)
-        k = np.count_nonzero(along <= distance[None, :], axis=0) - 1
-        inside = (k >= 0) & (k < len(PROBES) - 1)
-        k = np.clip(k, 0, len(PROBES) - 2)
-        n = np.arange(len(distance))
-        a0, a1 = along[k, n], along[k + 1, n]
+        n_probes = len(PROBES)
+        rows, first, second, last, step = self._along_rows
+        beam = col * self.along.shape[2] + laser
+        inside = (distance >= first[beam]) & (distance < last[beam])
+        # The probe segment k with along[k] <= distance < along[k + 1]: a first guess from
+        # the probes' even spacing (from the second probe on), stepped to the right one.
+        k = np.floor((distance - second[beam]) / step).astype(np.int64) + 1
+        k = np.where(inside, np.clip(k, 0, n_probes - 2), 0)
+        start = beam * n_probes
+        for _ in range(n_probes):
+            a0, a1 = rows[start + k], rows[start + k + 1]
+            up = inside & (a1 <= distance)
+            down = inside & (a0 > distance)
+            if not (up.any() or down.any()):
+                break
+            k = k + up - down
         out = PROBES[k] + (distance - a0) / (a1 - a0) * (PROBES[k + 1] - PROBES[k])
         return np.where(inside, out, np.nan)
+
+    @cached_property
+    def _along_rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+        """``along`` laid out beam by beam, flat (beam b's probes at [b * probes, ...)); each
+        beam's first, second and last probe apart (small arrays: cheap to gather from), and
+        the mean spacing of the probes from the second to the last but one."""
+        by_beam = np.ascontiguousarray(np.moveaxis(self.along, 0, -1)).reshape(-1, len(PROBES))
+        step = float(np.mean(np.diff(by_beam[:, 1:-1], axis=1)))
+        return (by_beam.ravel(), by_beam[:, 0].copy(), by_beam[:, 1].copy(),
+                by_beam[:, -1].copy(), step)
 
 
 def column_rotations(n_columns: int) -> np.ndarray:
