@@ -97,6 +97,12 @@ class Hdl64e:
     def rays_per_sweep(self) -> int:
         return self.n_columns * self.calib.n_lasers
 
+    def scene_centre(self, start: float, pose_at) -> np.ndarray:
+        """(2,) where the scene of the sweep starting at ``start`` is centred: the sensor's
+        position at the sweep's middle firing."""
+        base_p, base_r = pose_at(np.array([start + self.column_time[self.n_columns // 2]]))
+        return (base_p + base_r.apply(self.mount_translation))[0, :2]
+
     def measure(self, scenes: SceneCache, start: float, pose_at) -> Readings:
         """The raw readings of the sweep starting at ``start`` seconds, and the points the
         decoder makes of them; ``pose_at(t) -> (p, Rotation)``."""
@@ -105,15 +111,21 @@ class Hdl64e:
         base_p, base_r = pose_at(t)
         sensor_r = base_r * self.mount_rotation
         sensor_p = base_p + base_r.apply(self.mount_translation)
-        scenes.update(sensor_p[self.n_columns // 2, :2])
+        scenes.update(self.scene_centre(start, pose_at))
         n_l = self.calib.n_lasers
         rot = sensor_r.as_matrix()
-        d_world = np.einsum("cij,clj->cli", rot, self.directions).reshape(-1, 3)
-        origins = (sensor_p[:, None, :] + np.einsum("cij,clj->cli", rot, self.beams.origin))
+        rot_t = rot.transpose(0, 2, 1)  # (a batched matmul: about 9 times einsum's speed)
+        d_world = np.matmul(self.directions, rot_t).reshape(-1, 3)
+        origins = sensor_p[:, None, :] + np.matmul(self.beams.origin, rot_t)
         hit = scenes.cast(origins.reshape(-1, 3), d_world)
         t_hit = hit["t_hit"].astype(np.float64)
         ray = np.flatnonzero(np.isfinite(t_hit))
-        rng_m = t_hit[ray] + self.rng.normal(0.0, cfg.range_noise, len(ray))
+        # Every ray draws its noise, hit or not, so that a ray that flips between hit and
+        # miss (grazing a crest: float rounding differs across CPUs and scene layouts)
+        # changes no other ray's noise.
+        range_noise = self.rng.normal(0.0, cfg.range_noise, len(t_hit))
+        intensity_noise = self.rng.normal(0.0, cfg.intensity_noise, len(t_hit))
+        rng_m = t_hit[ray] + range_noise[ray]
         counts = np.round(self.beams.counts(rng_m, ray // n_l, ray % n_l))
         ok = np.isfinite(counts) & (counts >= 1) & (counts <= 65535)
         ray, counts = ray[ok], counts[ok].astype(np.uint16)
@@ -129,7 +141,7 @@ class Hdl64e:
         cos_inc = np.abs(np.sum(hit["normal"][ray] * d_world[ray], axis=1))
         refl = REFLECTIVITY[hit["material"][ray]]
         intensity = 255.0 * refl * (0.35 + 0.65 * cos_inc)
-        intensity += self.rng.normal(0.0, cfg.intensity_noise, len(intensity))
+        intensity += intensity_noise[ray]
         inten = np.zeros(self.n_columns * n_l, np.uint8)
         inten[ray] = np.clip(np.round(intensity), 0, 255)
         return Readings(start=start, counts=grid.reshape(self.n_columns, n_l),

@@ -32,6 +32,8 @@ FINE_RADIUS = 40.0  # metres from the sensor within which road tiles are at 0.12
 MID_RADIUS = 64.0
 FINE_ROAD_DISTANCE = 12.0
 SKIRT = 0.6
+# triangles of a terrain tile at each level (its grid and its four skirts; obstacles aside)
+_TILE_TRIANGLES = tuple(2 * round(TILE / r) ** 2 + 8 * round(TILE / r) for r in LEVEL_RESOLUTION)
 
 
 @dataclass(frozen=True)
@@ -151,7 +153,15 @@ def obstacle_mesh(ob: Obstacle) -> MeshPart:
 
 
 class SceneCache:
-    """Keeps a ray-casting scene of the tiles in range of the sensor, rebuilt on tile change."""
+    """Keeps a ray-casting scene of the tiles in range of the sensor, rebuilt on tile change.
+
+    Building a scene (Embree's BVH, in open3d's first cast) is the simulator's dearest step,
+    about 0.5 us a triangle and a million and a half triangles a scene. Where the sensor's
+    coming positions are known (``expect``), the tiles that every scene of a few tile
+    changes in a row holds, at the same level of detail, go into one scene built once for
+    them, and only the rest into a small scene at each change; a ray's hit is the nearer of
+    the two, so the rays meet the same mesh as in one scene of all the tiles.
+    """
 
     def __init__(self, world: World, max_range: float, cache_tiles: int = 400) -> None:
         self.world = world
@@ -159,11 +169,23 @@ class SceneCache:
         self._parts: OrderedDict[tuple[int, int, int], MeshPart] = OrderedDict()
         self._cache_tiles = cache_tiles
         self._key: tuple | None = None
+        self._plan: dict[tuple[float, float], frozenset] = {}
+        self._held: frozenset | None = None  # the (i, j, level) tiles of ``scene``
         self.scene: o3d.t.geometry.RaycastingScene | None = None
-        self.origin = np.zeros(3)
         self.materials = np.zeros(0, np.uint8)
+        self._fresh: o3d.t.geometry.RaycastingScene | None = None
+        self._fresh_materials = np.zeros(0, np.uint8)
+        self.origin = np.zeros(3)
         self.rebuilds = 0
         self.triangles = 0
+        self.built_triangles = 0  # triangles put into scenes so far (what building costs)
+        self.wanted_triangles = 0  # those of one scene of every tile at each change
+
+    @staticmethod
+    def key_of(sensor_xy: np.ndarray) -> tuple[float, float]:
+        """The centre of the tile under the sensor: the scene changes when it does."""
+        return (float((np.floor(sensor_xy[0] / TILE) + 0.5) * TILE),
+                float((np.floor(sensor_xy[1] / TILE) + 0.5) * TILE))
 
     def _levels(self, sx: float, sy: float) -> dict[tuple[int, int], int]:
         reach = self.max_range + TILE
@@ -182,6 +204,40 @@ class SceneCache:
         return {(int(i), int(j)): int(lv) for i, j, lv, k in zip(ii, jj, level, keep, strict=True)
                 if k}
 
+    def _tiles(self, key: tuple[float, float]) -> frozenset:
+        return frozenset((i, j, lv) for (i, j), lv in self._levels(*key).items())
+
+    def expect(self, sensor_xys: np.ndarray, longest: int = 8) -> None:
+        """The sensor's positions at the coming sweeps, in order (N, 2): plans which tiles
+        the scenes of the tile changes to come share. The tile changes are taken in runs of
+        up to ``longest``, each run the one that builds the fewest triangles a change (its
+        shared scene once, plus what each change adds); on this project's drives that builds
+        about half the triangles of a scene at every change."""
+        keys: list[tuple[float, float]] = []
+        for xy in np.asarray(sensor_xys, np.float64).reshape(-1, 2):
+            key = self.key_of(xy)
+            if not keys or keys[-1] != key:
+                keys.append(key)
+        tiles = [self._tiles(k) for k in keys]
+
+        def cost(group) -> int:
+            return sum(_TILE_TRIANGLES[lv] for _, _, lv in group)
+
+        plan: dict[tuple[float, float], frozenset] = {}
+        i = 0
+        while i < len(keys):
+            best: tuple[float, int, frozenset] | None = None
+            for n in range(1, min(longest, len(keys) - i) + 1):
+                shared = frozenset.intersection(*tiles[i:i + n])
+                per_change = (cost(shared) + sum(cost(t - shared) for t in tiles[i:i + n])) / n
+                if best is None or per_change < best[0]:
+                    best = (per_change, n, shared)
+            _, n, shared = best
+            for k in keys[i:i + n]:
+                plan.setdefault(k, shared)  # (a tile visited twice keeps its first plan)
+            i += n
+        self._plan = plan
+
     def _part(self, key: tuple[int, int, int]) -> MeshPart:
         if key in self._parts:
             self._parts.move_to_end(key)
@@ -195,38 +251,68 @@ class SceneCache:
             self._parts.popitem(last=False)
         return part
 
-    def update(self, sensor_xy: np.ndarray) -> bool:
-        """Make the scene cover the sensor at ``sensor_xy``; True when it was rebuilt."""
-        cx = (np.floor(sensor_xy[0] / TILE) + 0.5) * TILE
-        cy = (np.floor(sensor_xy[1] / TILE) + 0.5) * TILE
-        key = (cx, cy)
-        if key == self._key:
-            return False
-        levels = self._levels(cx, cy)
-        merged = _merge([self._part((i, j, lv)) for (i, j), lv in sorted(levels.items())])
-        self.origin = np.array([cx, cy, float(np.median(merged.vertices[:, 2]))])
+    def _merged(self, tiles) -> MeshPart:
+        if not tiles:
+            return MeshPart(np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros(0, np.uint8))
+        return _merge([self._part(t) for t in sorted(tiles)])
+
+    def _build(self, merged: MeshPart) -> o3d.t.geometry.RaycastingScene | None:
+        if len(merged.triangles) == 0:
+            return None
         scene = o3d.t.geometry.RaycastingScene()
         scene.add_triangles(
             o3d.core.Tensor((merged.vertices - self.origin).astype(np.float32)),
             o3d.core.Tensor(merged.triangles.astype(np.uint32)),
         )
-        self.scene = scene
-        self.materials = merged.materials
-        self.triangles = len(merged.triangles)
+        self.built_triangles += len(merged.triangles)
+        return scene
+
+    def update(self, sensor_xy: np.ndarray) -> bool:
+        """Make the scene cover the sensor at ``sensor_xy``; True when it was rebuilt."""
+        key = self.key_of(sensor_xy)
+        if key == self._key:
+            return False
+        want = self._tiles(key)
+        self.wanted_triangles += sum(len(self._part(t).triangles) for t in want)
+        shared = self._plan.get(key)
+        if not shared or not shared <= want:
+            shared = want  # no plan for this tile: one scene of every tile
+        if shared != self._held:
+            merged = self._merged(shared)
+            self.origin = np.array([key[0], key[1], float(np.median(merged.vertices[:, 2]))])
+            self.scene = self._build(merged)
+            self.materials = merged.materials
+            self._held = shared
+        fresh = self._merged(want - shared)
+        self._fresh = self._build(fresh)
+        self._fresh_materials = fresh.materials
+        self.triangles = len(self.materials) + len(fresh.materials)
         self._key = key
         self.rebuilds += 1
         return True
 
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> dict[str, np.ndarray]:
         """Cast rays given in world coordinates; returns t_hit (inf: no hit), material, normal."""
-        rays = np.concatenate([origins - self.origin, directions], axis=1).astype(np.float32)
-        ans = self.scene.cast_rays(o3d.core.Tensor(rays))
+        rays = o3d.core.Tensor(np.concatenate([origins - self.origin, directions],
+                                              axis=1).astype(np.float32))
+        t_hit, material, normal = self._cast_one(self.scene, self.materials, rays)
+        if self._fresh is not None:  # the nearer of the two scenes' hits
+            t2, m2, n2 = self._cast_one(self._fresh, self._fresh_materials, rays)
+            nearer = t2 < t_hit
+            t_hit = np.where(nearer, t2, t_hit)
+            material = np.where(nearer, m2, material)
+            normal[nearer] = n2[nearer]
+        return {"t_hit": t_hit, "material": material, "normal": normal}
+
+    @staticmethod
+    def _cast_one(scene, materials: np.ndarray, rays) -> tuple[np.ndarray, ...]:
+        ans = scene.cast_rays(rays)
         t_hit = ans["t_hit"].numpy()
         prim = ans["primitive_ids"].numpy()
         hit = np.isfinite(t_hit)
         material = np.zeros(len(t_hit), np.uint8)
-        material[hit] = self.materials[prim[hit]]
-        return {"t_hit": t_hit, "material": material, "normal": ans["primitive_normals"].numpy()}
+        material[hit] = materials[prim[hit]]
+        return t_hit, material, ans["primitive_normals"].numpy()
 
 
 def _merge(parts: list[MeshPart]) -> MeshPart:

@@ -93,6 +93,8 @@ def _simulate_into(config: SimConfig, bag_path: Path, truth_path: Path,
     lidar = Hdl64e(config.lidar, config.seed)
     scenes = SceneCache(world, config.lidar.max_range)
     starts = sweep_starts(config)
+    # the whole drive is known: the scenes of the tiles to come can share their building
+    scenes.expect(np.array([lidar.scene_centre(float(t), traj.pose_at) for t in starts]))
     t0 = config.start_time_ns
 
     def ns(t: float) -> int:
