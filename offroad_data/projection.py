@@ -35,17 +35,22 @@ def decimate(line: np.ndarray, step: float = 0.25) -> np.ndarray:
 
 def distance_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
     """Euclidean distance from each of (P, 2) points to the polyline (K, 2)."""
+    points = np.asarray(points, dtype=np.float64)
+    line = np.asarray(line, dtype=np.float64)
     if len(line) == 1:
         return np.linalg.norm(points - line[0], axis=1)
-    a, b = line[:-1], line[1:]
-    ab = b - a
-    den = np.maximum((ab * ab).sum(1), 1e-12)
+    ax, ay = line[:-1, 0], line[:-1, 1]
+    abx, aby = line[1:, 0] - ax, line[1:, 1] - ay
+    inv_den = 1.0 / np.maximum(abx * abx + aby * aby, 1e-12)
     out = np.full(len(points), np.inf)
-    for k0 in range(0, len(points), 4096):
-        p = points[k0:k0 + 4096]
-        t = np.clip(((p[:, None, :] - a[None]) * ab[None]).sum(-1) / den[None], 0.0, 1.0)
-        proj = a[None] + t[..., None] * ab[None]
-        out[k0:k0 + 4096] = np.sqrt(((p[:, None, :] - proj) ** 2).sum(-1)).min(1)
+    # x and y apart, over (points, segments) planes: no (P, K, 2) temporaries to sum over
+    for k0 in range(0, len(points), 2048):
+        dx = points[k0:k0 + 2048, 0:1] - ax
+        dy = points[k0:k0 + 2048, 1:2] - ay
+        t = np.clip((dx * abx + dy * aby) * inv_den, 0.0, 1.0)
+        dx -= t * abx
+        dy -= t * aby
+        out[k0:k0 + 2048] = np.sqrt((dx * dx + dy * dy).min(1))
     return out
 
 

@@ -25,6 +25,7 @@ import json
 import tempfile
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -133,9 +134,16 @@ class BuildSummary:
 
 def sha256_of(path: Path) -> str:
     """sha256 of a file, or of a bag folder's files in name order."""
-    h = hashlib.sha256()
     files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
-    for f in files:
+    # (a bag built into several views is hashed once: the same files, sizes and times)
+    return _sha256_of_files(tuple((str(f), f.stat().st_size, f.stat().st_mtime_ns)
+                                  for f in files))
+
+
+@lru_cache(maxsize=64)
+def _sha256_of_files(files: tuple[tuple[str, int, int], ...]) -> str:
+    h = hashlib.sha256()
+    for f, _, _ in files:
         hash_file(h, f)
     return h.hexdigest()
 
