@@ -27,23 +27,27 @@ def sample_paths(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.Tens
 
     A path ends on reaching the goal cell, after ``max_steps`` actions, or in a state with no
     allowed action. Sampling runs on the CPU with ``generator`` (a CPU generator), so the
-    same seed gives the same paths on every device.
+    same seed gives the same paths on every device; the policy stays where it is, and only
+    the action probabilities of the paths' states come to the CPU at each step (in float64).
     """
-    pol = torch.exp(log_policy.detach().to("cpu", torch.float64))
-    b, m, na, h, w = pol.shape
+    log_pol = log_policy.detach()
+    dev = log_pol.device
+    b, m, na, h, w = log_pol.shape
     start = torch.as_tensor(start, dtype=torch.long).cpu()
     goal = torch.as_tensor(goal, dtype=torch.long).cpu()
     off = torch.as_tensor(lattice.offsets)
     nxt = torch.as_tensor(lattice.next_orientation)
     state = start[:, None, :].expand(b, n, 3).clone()  # indexed as [b, path, (row, col, o)]
-    bi = torch.arange(b)[:, None].expand(b, n)
+    bi_dev = torch.arange(b, device=dev)[:, None].expand(b, n)
     alive = ~((state[..., 0] == goal[:, None, 0]) & (state[..., 1] == goal[:, None, 1]))
     steps = [state.clone()]
     lengths = torch.ones(b, n, dtype=torch.long)
     for _ in range(max_steps):
         if not alive.any():
             break
-        probs = pol[bi, state[..., 2], :, state[..., 0], state[..., 1]]  # (b, n, N)
+        at = state.to(dev)
+        probs = torch.exp(log_pol[bi_dev, at[..., 2], :, at[..., 0], at[..., 1]]
+                          .to("cpu", torch.float64))  # (b, n, N)
         cdf = probs.cumsum(-1)
         total = cdf[..., -1]
         alive &= total > 0.5  # a state with no allowed action: the path ends there
