@@ -273,7 +273,6 @@ class SceneCache:
         if key == self._key:
             return False
         want = self._tiles(key)
-        self.wanted_triangles += sum(len(self._part(t).triangles) for t in want)
         shared = self._plan.get(key)
         if not shared or not shared <= want:
             shared = want  # no plan for this tile: one scene of every tile
@@ -286,7 +285,8 @@ class SceneCache:
         fresh = self._merged(want - shared)
         self._fresh = self._build(fresh)
         self._fresh_materials = fresh.materials
-        self.triangles = len(self.materials) + len(fresh.materials)
+        self.triangles = len(self.materials) + len(fresh.materials)  # every wanted tile's
+        self.wanted_triangles += self.triangles
         self._key = key
         self.rebuilds += 1
         return True
