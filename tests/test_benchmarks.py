@@ -25,7 +25,7 @@ QUICK = {
     ("bench_build.py", "--quick"): ["rtf", "peak_mb", "scenes"],
     ("bench_build.py", "--quick", "--executors"): ["serial_s", "ray_s", "speedup",
                                                    "serial_omp1_s", "speedup_omp1"],
-    ("bench_simulate.py", "--quick"): ["scans_per_s", "mb_per_scan"],
+    ("bench_simulate.py", "--quick"): ["scans_per_s", "mb_per_scan", "drive_s_per_wall_s"],
     ("bench_synth.py", "--quick"): ["scenes_per_s"],
     ("bench_readers.py", "--quick"): ["readers_v2", "readers_v1", "median_ratio_v2_over_v1"],
     ("bench_scale.py", "--quick"): ["peak_mb_8", "peak_mb_16", "train_steps_per_s"],
