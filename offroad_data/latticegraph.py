@@ -91,6 +91,67 @@ def shortest_path(n_states: int, src: np.ndarray, dst: np.ndarray, weight: np.nd
     return out[::-1], float(dist[sink])
 
 
+class SceneGraph:
+    """The moves of ``moves(lattice, h, w)`` laid out once as a sparse matrix sorted by
+    (source, next state), for searches that differ only in their move costs and goals (the
+    planned path of every scene). ``search`` gives what ``shortest_path`` gives over the same
+    moves, from the same matrix (the same rows, in the same order), so the same path: it only
+    skips sorting the moves again on each search. For lattices without parallel moves
+    (``has_parallel_moves`` False); ``graph`` caches one per lattice and grid size.
+    """
+
+    def __init__(self, lattice: Lattice, h: int, w: int) -> None:
+        if has_parallel_moves(lattice):
+            raise ValueError(f"the {lattice.name} lattice has parallel moves: use shortest_path")
+        _, src, dst = moves(lattice, h, w)
+        self.n_states = lattice.n_orientations * h * w
+        self.order = np.lexsort((dst, src))
+        self.src = src[self.order]
+        self.dst = dst[self.order].astype(np.int32)
+        # where each state's moves begin in that order
+        self.row_start = np.searchsorted(self.src, np.arange(self.n_states + 1))
+
+    def search(self, weight: np.ndarray, start: int, goals: np.ndarray
+               ) -> tuple[list[int], float] | None:
+        """``shortest_path`` over the moves with costs ``weight`` (in the order of ``moves``;
+        > 0, +inf where there is no move) from ``start`` to the nearest of ``goals``."""
+        sink = self.n_states
+        goals = np.unique(np.asarray(goals, np.int64))
+        w_sorted = weight[self.order]
+        keep = np.isfinite(w_sorted)
+        for g in goals:  # the goals absorb
+            keep[self.row_start[g]:self.row_start[g + 1]] = False
+        src = self.src[keep]
+        counts = np.bincount(src, minlength=sink + 1)
+        at = np.searchsorted(src, goals)  # each goal's row is empty: its edge to the sink
+        counts[goals] += 1
+        indptr = np.concatenate([[0], np.cumsum(counts)])
+        data = np.insert(w_sorted[keep], at, 1e-9)
+        indices = np.insert(self.dst[keep], at, sink).astype(np.int32)
+        graph = csr_matrix((data, indices, indptr), shape=(sink + 1, sink + 1))
+        dist, pred = dijkstra(graph, indices=start, return_predecessors=True)
+        if not np.isfinite(dist[sink]):
+            return None
+        node, out = int(pred[sink]), []
+        while node >= 0:
+            out.append(node)
+            if node == start:
+                break
+            node = int(pred[node])
+        return out[::-1], float(dist[sink])
+
+
+_GRAPHS: dict[tuple, SceneGraph] = {}
+
+
+def graph(lattice: Lattice, h: int, w: int) -> SceneGraph:
+    """``SceneGraph`` of the lattice on an h x w grid, cached."""
+    key = (lattice.offsets.tobytes(), lattice.next_orientation.tobytes(), lattice.swept, h, w)
+    if key not in _GRAPHS:
+        _GRAPHS[key] = SceneGraph(lattice, h, w)
+    return _GRAPHS[key]
+
+
 def decode(states: list[int] | np.ndarray, h: int, w: int) -> np.ndarray:
     """(L, 3) [row, col, orientation] of state numbers (any stage: taken modulo M * H * W
     by the caller)."""

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from offroad_data.lattice import Lattice
-from offroad_data.latticegraph import decode, has_parallel_moves, moves, shortest_path
+from offroad_data.latticegraph import decode, graph, has_parallel_moves, moves, shortest_path
 from offroad_irl.errors import PlanningError
 from offroad_irl.planning import move_lengths
 
@@ -85,13 +85,14 @@ def best_path(reward: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
     if np.nanmax(np.where(np.isfinite(rew), rew, -1.0)) >= 0:
         raise PlanningError("best_path needs a negative reward (a positive cost) in every cell")
     act, src, dst = moves(lattice, h, w)
+    src_cell, dst_cell, length = _move_cells(lattice, h, w)
     cells = rew.reshape(b, -1)
     # a step costs -R of the cell it leaves (and of the cells it sweeps); no step enters
     # an impassable cell
-    cost = np.where(np.isfinite(cells[:, dst % (h * w)]), -cells[:, src % (h * w)], np.inf)
+    cost = np.negative(cells[:, src_cell])
     if move_reward == "length":
-        n = lattice.n_actions
-        cost = cost * move_lengths(lattice)[act // n, act % n]
+        cost *= length
+    cost[~np.isfinite(cells)[:, dst_cell]] = np.inf
     if lattice.sweeps:
         n = lattice.n_actions
         cell = src % (h * w)
@@ -100,24 +101,44 @@ def best_path(reward: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
             for dr, dc in lattice.swept[a // n][a % n]:
                 cost[:, sel] -= cells[:, cell[sel] + dr * w + dc]
         cost = np.where(np.isfinite(cost), cost, np.inf)
-    plans = _plans(cost, src, dst, start, goal, lattice.n_orientations, h, w,
-                   parallel=has_parallel_moves(lattice))
+    parallel = has_parallel_moves(lattice)
+    plans = _plans(cost, src, dst, start, goal, lattice.n_orientations, h, w, parallel=parallel,
+                   scene_graph=None if parallel else graph(lattice, h, w))
     return [lattice.expand(p) for p in plans]
 
 
+_MOVE_CELLS: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _move_cells(lattice: Lattice, h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per move of ``moves(lattice, h, w)``: the cell it leaves, the cell it enters and its
+    length in cells; cached per lattice and grid size."""
+    key = (lattice.offsets.tobytes(), lattice.next_orientation.tobytes(), lattice.swept, h, w)
+    if key not in _MOVE_CELLS:
+        act, src, dst = moves(lattice, h, w)
+        n = lattice.n_actions
+        _MOVE_CELLS[key] = (src % (h * w), dst % (h * w), move_lengths(lattice)[act // n, act % n])
+    return _MOVE_CELLS[key]
+
+
 def _plans(cost: np.ndarray, src: np.ndarray, dst: np.ndarray, start, goal, m: int, h: int,
-           w: int, *, parallel: bool = True) -> list[np.ndarray]:
-    """Per scene the cheapest lattice path with step costs ``cost[b]`` (+inf: no move)."""
+           w: int, *, parallel: bool = True, scene_graph=None) -> list[np.ndarray]:
+    """Per scene the cheapest lattice path with step costs ``cost[b]`` (+inf: no move), over
+    ``scene_graph`` (the moves' matrix built once, ``latticegraph.graph``) where given."""
     start = torch.as_tensor(start, dtype=torch.long).cpu().numpy()
     goal = torch.as_tensor(goal, dtype=torch.long).cpu().numpy()
     paths = []
     for k in range(len(cost)):
-        ok = np.isfinite(cost[k])
         goals = (np.arange(m) * h + goal[k, 0]) * w + goal[k, 1]
         s0 = int((start[k, 2] * h + start[k, 0]) * w + start[k, 1])
-        got = (None if tuple(start[k, :2]) == tuple(goal[k]) else
-               shortest_path(m * h * w, src[ok], dst[ok], np.maximum(cost[k][ok], 0.0) + 1e-12,
-                             s0, goals, parallel=parallel))
+        if tuple(start[k, :2]) == tuple(goal[k]):
+            got = None
+        elif scene_graph is not None:
+            got = scene_graph.search(np.maximum(cost[k], 0.0) + 1e-12, s0, goals)
+        else:
+            ok = np.isfinite(cost[k])
+            got = shortest_path(m * h * w, src[ok], dst[ok], np.maximum(cost[k][ok], 0.0) + 1e-12,
+                                s0, goals, parallel=parallel)
         if got is None:  # at the goal already, or it cannot reach it
             paths.append(start[k:k + 1].astype(np.int64))
             continue

@@ -9,7 +9,7 @@ import pytest
 
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
-from offroad_data.latticegraph import has_parallel_moves, shortest_path
+from offroad_data.latticegraph import graph, has_parallel_moves, moves, shortest_path
 from offroad_data.projection import distance_to_polyline, project_to_lattice
 
 
@@ -114,6 +114,34 @@ def test_parallel_edges_count_at_their_cheapest():
     src, dst, w = np.array([0, 0, 1]), np.array([1, 1, 2]), np.array([5.0, 1.0, 2.0])
     states, cost = shortest_path(3, src, dst, w, 0, np.array([2]))
     assert states == [0, 1, 2] and cost == pytest.approx(3.0)
+
+
+@pytest.mark.parametrize("kind", ["kinematic", "holonomic"])
+def test_the_scene_graph_finds_what_shortest_path_finds(kind):
+    """SceneGraph lays the moves out once; each search must give shortest_path's states and
+    cost exactly, ties included (integer costs make many), with blocked moves and goals."""
+    lat = getattr(Lattice, kind)()
+    h, w, m = 24, 20, lat.n_orientations
+    _, src, dst = moves(lat, h, w)
+    rng = np.random.default_rng(7)
+    found = 0
+    for trial in range(12):
+        cells = (rng.integers(1, 4, h * w) if trial % 2 else rng.uniform(0.5, 5, h * w))
+        cells = cells.astype(float)
+        cells[rng.random(h * w) < 0.08] = np.inf
+        start = int((rng.integers(m) * h + h - 2) * w + rng.integers(w))
+        cells[start % (h * w)] = 1.0
+        goals = (np.arange(m) * h + 1) * w + int(rng.integers(w))
+        cost = np.where(np.isfinite(cells[dst % (h * w)]), cells[src % (h * w)], np.inf) + 1e-12
+        ok = np.isfinite(cost)
+        want = shortest_path(m * h * w, src[ok], dst[ok], cost[ok], start, goals,
+                             parallel=False)
+        got = graph(lat, h, w).search(cost, start, goals)
+        assert got == want
+        found += want is not None
+    assert found >= 6  # most searches reach their goal (the comparison is not all None)
+    with pytest.raises(ValueError, match="parallel"):
+        graph(_parallel_lattice(), h, w)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
