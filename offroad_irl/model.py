@@ -39,4 +39,9 @@ class CostNet(nn.Module):
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         x = (features - self.mean[:, None, None]) / self.std.clamp(min=1e-6)[:, None, None]
+        if x.device.type == "cpu":
+            # channels last: oneDNN's convolutions on the CPU run about 1.3 times as fast
+            # forward and backward in this layout (benchmarks/bench_irl.py, "one training
+            # step"); the values agree to float32 rounding
+            x = x.contiguous(memory_format=torch.channels_last)
         return nn.functional.softplus(self.net(x)).squeeze(1)

@@ -271,3 +271,33 @@ def replace_iterations(cfg: TrainConfig, n: int) -> TrainConfig:
     from dataclasses import replace
 
     return replace(cfg, iterations=n)
+
+
+def test_the_cost_network_is_the_papers_convolution_stack():
+    """CostNet (which runs channels-last on the CPU) against the five convolutions written
+    out in the default layout: same costs and same weight gradients. Tolerance: float32 sums
+    of at most 32 x 25 products a layer, summed in another order (about 1e-6 relative)."""
+    from offroad_irl.model import CostNet
+    torch.manual_seed(3)
+    net = CostNet(4, hidden=8, mean=torch.randn(4), std=torch.rand(4) + 0.5)
+    x = torch.randn(2, 4, 23, 17)
+
+    def reference(x):
+        y = (x - net.mean[:, None, None]) / net.std[:, None, None]
+        convs = [m for m in net.net if isinstance(m, torch.nn.Conv2d)]
+        for i, c in enumerate(convs):
+            p = c.kernel_size[0] // 2
+            y = torch.nn.functional.conv2d(
+                torch.nn.functional.pad(y.contiguous(), (p, p, p, p), mode="replicate"),
+                c.weight, c.bias)
+            y = torch.relu(y) if i < len(convs) - 1 else y
+        return torch.nn.functional.softplus(y).squeeze(1)
+
+    got, want = net(x), reference(x)
+    assert got.shape == (2, 23, 17)
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
+    g = torch.randn_like(got)
+    grads = torch.autograd.grad((got * g).sum(), list(net.parameters()))
+    grads_ref = torch.autograd.grad((want * g).sum(), list(net.parameters()))
+    for a, b in zip(grads, grads_ref, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
