@@ -35,7 +35,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from offroad_data.dataset.labels import DETECTED_LABEL, TRUTH_LABELS
+from offroad_data.dataset.labels import DETECTED_LABELS, TRUTH_LABELS
 from offroad_data.dataset.scenes import CHANNELS
 from offroad_data.dataset.shards import (
     SceneRow,
@@ -48,7 +48,7 @@ from offroad_data.dataset.upgrade import v1_schema
 from offroad_data.lattice import Lattice
 
 SIZE = 100
-LABELS = [DETECTED_LABEL, *TRUTH_LABELS]
+LABELS = [*DETECTED_LABELS, *TRUTH_LABELS]
 
 
 def random_rows(n: int, seed: int = 0) -> list[SceneRow]:

@@ -36,7 +36,7 @@ from offroad_data.atomic import locked
 from offroad_data.config import load_section
 from offroad_data.dataset import remote
 from offroad_data.dataset.labels import (
-    DETECTED_LABEL,
+    DETECTED_LABELS,
     TRUTH_LABELS,
     load_truth_grid,
     scene_labels,
@@ -62,6 +62,7 @@ from offroad_data.ingest.kitti import KittiDrive, drive_digest, open_drive
 from offroad_data.lattice import Lattice
 from offroad_data.mapping.chain import MAP_FILES, MapConfig, build_map, check_map_files
 from offroad_data.mapping.negobs import DetectorConfig, detect_negative_obstacles
+from offroad_data.mapping.road import RoadDetectorConfig, detect_road, pits_on_road
 from offroad_data.mapping.sources import BAG_ONLY
 from offroad_data.sim.truthfile import has_truth
 
@@ -70,11 +71,14 @@ from offroad_data.sim.truthfile import has_truth
 class BuildConfig:
     """The ``[build]`` section: ``[build.map]`` (with ``[build.map.register]`` and
     ``[build.map.heightmap]``), ``[build.scenes]`` (with ``[build.scenes.windows]``) and
-    ``[build.detector]`` (the negative-obstacle detector of the ``negative_obstacle`` label)."""
+    ``[build.detector]`` (the negative-obstacle detector of the ``negative_obstacle`` label)
+    and ``[build.road]`` (the road detector of the ``road`` label, which also decides which
+    negative obstacles are on the road)."""
 
     map: MapConfig = field(default_factory=MapConfig)
     scenes: SceneConfig = field(default_factory=SceneConfig)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
+    road: RoadDetectorConfig = field(default_factory=RoadDetectorConfig)
     shard_size: int = 64  # scenes per Parquet shard
 
     def __post_init__(self) -> None:
@@ -205,7 +209,7 @@ def _build(bags: Sequence[str | Path], out: Path | RemoteStore, cfg: BuildConfig
     if any(truth) and not all(truth):
         raise OffroadDataError("some bags have simulator ground truth and some do not (KITTI "
                                "drives never have it); build them into separate datasets")
-    labels = [DETECTED_LABEL] + (list(TRUTH_LABELS) if truth and all(truth) else [])
+    labels = list(DETECTED_LABELS) + (list(TRUTH_LABELS) if truth and all(truth) else [])
     if isinstance(out, RemoteStore):
         remote.check_output(out, overwrite)
         cache: Path | RemoteStore = out.child(CACHE)
@@ -279,7 +283,7 @@ def _build(bags: Sequence[str | Path], out: Path | RemoteStore, cfg: BuildConfig
                             "map_files": {k: {"path": getattr(cfg.map, k), "sha256": d}
                                           for k, d in files.items()},
                             "skipped": summary.skipped, "ingest": summary.ingest,
-                            "label_source": {name: "detected" if name == DETECTED_LABEL
+                            "label_source": {name: "detected" if name in DETECTED_LABELS
                                              else "truth" for name in labels}})
     return summary
 
@@ -371,14 +375,23 @@ def _write_bag(bag: Path | KittiDrive, digest: str, cfg: BuildConfig, labels: li
     rmse = np.array([r.rmse for r in result.records], dtype=float)
     stem = bag.name.removesuffix(".bag")
     grids, t_map = result.heightmap.to_grid()
-    detected = (detect_negative_obstacles(grids, t_map, result.dense_trajectory(0.2)[1][:, :2],
-                                          cfg.detector), t_map)
+    detected = (detected_masks(grids, t_map, result.dense_trajectory(0.2)[1][:, :2], cfg), t_map)
     truth = ((load_truth_grid(bag), truth_offset(bag, result))
              if TRUTH_LABELS[0] in labels else None)
     rows = [_row(sc, bag, stem, digest, rmse, detected, truth) for sc in scenes]
     write_entry(cache, key, rows, channels=len(CHANNELS), labels=len(labels),
                 size=cfg.scenes.windows.size, shard_size=cfg.shard_size, skipped=skipped,
                 ingest=result.report.counts, about={"bag": input_name(bag), "sha256": digest})
+
+
+def detected_masks(grids: dict[str, np.ndarray], t_map: np.ndarray, path_xy: np.ndarray,
+                   cfg: BuildConfig) -> list[np.ndarray]:
+    """The DETECTED_LABELS' grids of a drive's height map: the pits (the negative obstacles
+    on the road) and the road with them (``offroad_data.mapping.road``)."""
+    negative = detect_negative_obstacles(grids, t_map, path_xy, cfg.detector)
+    road = detect_road(grids, t_map, path_xy, cfg.road)
+    pits, road = pits_on_road(negative, road, abs(float(t_map[0, 0])), cfg.road)
+    return [pits.astype(np.uint8), road.astype(np.uint8)]
 
 
 def build_views(bag: str | Path, views: Sequence[tuple[str | Path, BuildConfig]], *,
@@ -398,7 +411,7 @@ def build_views(bag: str | Path, views: Sequence[tuple[str | Path, BuildConfig]]
     bag_paths([bag])
     files = map_file_digests(views[0][1].map)
     digest = sha256_of(bag)
-    labels = [DETECTED_LABEL] + (list(TRUTH_LABELS) if has_truth(bag) else [])
+    labels = list(DETECTED_LABELS) + (list(TRUTH_LABELS) if has_truth(bag) else [])
     todo = []
     for out, cfg in zip(outs, (c for _, c in views), strict=True):
         check_output(out, overwrite)

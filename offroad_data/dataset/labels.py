@@ -1,10 +1,12 @@
 """Scene labels: obstacle masks detected in the LiDAR map, and the simulator's true masks.
 
-``negative_obstacle`` comes from the negative-obstacle detector on the drive's height map;
-where a bag has simulator ground truth beside it, ``negative_obstacle_truth``,
-``positive_obstacle_truth``, ``road_truth`` and ``cost_truth`` are the truth's world grids
-read at each scene's cell centres, moved by the offset between the true and the estimated
-pose (the map sits where GNSS put it, a slowly drifting bias away from the truth).
+``negative_obstacle`` and ``road`` come from the LiDAR alone: the road detector and the
+negative-obstacle detector on the drive's height map (``offroad_data.mapping.road``: a pit is
+a negative obstacle on the detected road, and part of it). Where a bag has simulator ground
+truth beside it, ``negative_obstacle_truth``, ``positive_obstacle_truth``, ``road_truth`` and
+``cost_truth`` are the truth's world grids read at each scene's cell centres, moved by the
+offset between the true and the estimated pose (the map sits where GNSS put it, a slowly
+drifting bias away from the truth).
 
 ``cost_truth`` holds the simulator's hidden true cost c (``offroad_data.sim.cost``) in one
 byte, order kept: 0 where the truth grid does not reach, else 1 + round(40 ln c) (c >= 1),
@@ -27,7 +29,9 @@ from offroad_data.sim.truthfile import (
     truth_dir_for,
 )
 
-DETECTED_LABEL = "negative_obstacle"  # from the LiDAR (offroad_data.mapping.negobs)
+DETECTED_LABEL = "negative_obstacle"  # from the LiDAR (offroad_data.mapping.negobs, .road)
+ROAD_LABEL = "road"  # the road the LiDAR shows (offroad_data.mapping.road)
+DETECTED_LABELS = (DETECTED_LABEL, ROAD_LABEL)
 TRUTH_LABELS = ("negative_obstacle_truth", "positive_obstacle_truth", "road_truth",
                 "cost_truth")
 COST_LABEL = "cost_truth"
@@ -107,11 +111,13 @@ def sample_mask(mask: np.ndarray, T_mask: np.ndarray, T: np.ndarray, size: int,
     return out.reshape(size, size)
 
 
-def scene_labels(T: np.ndarray, size: int, t_enter_ns: int, detected: tuple[np.ndarray, np.ndarray],
-                 truth: Any) -> np.ndarray:
-    """The label masks (L, size, size) uint8 of a scene: the detected mask, then the truth's
-    (``truth`` is ``(load_truth_grid(bag), truth_offset(bag, result))`` or None)."""
-    layers = [sample_mask(detected[0], detected[1], T, size)]
+def scene_labels(T: np.ndarray, size: int, t_enter_ns: int,
+                 detected: tuple[list[np.ndarray], np.ndarray], truth: Any) -> np.ndarray:
+    """The label masks (L, size, size) uint8 of a scene: the detected masks (``detected``:
+    the DETECTED_LABELS' grids and their T_world_grid), then the truth's (``truth`` is
+    ``(load_truth_grid(bag), truth_offset(bag, result))`` or None)."""
+    masks, t_mask = detected
+    layers = [sample_mask(m, t_mask, T, size) for m in masks]
     if truth is not None:
         grid, offset = truth
         layers += list(truth_labels(grid, T, size, offset(t_enter_ns)))

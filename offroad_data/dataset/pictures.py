@@ -20,8 +20,8 @@ def scene_image(features: np.ndarray, channels: list[str], *, trajectory=None, l
     """A scene's max height (viridis, unobserved black) with its demonstration drawn on it.
 
     Orange: the continuous trajectory; white dots: the lattice path; green: start; red
-    circle: goal; magenta outline: detected negative obstacles, thin red: the truth's; with a
-    5 m scale bar.
+    circle: goal; magenta outline: detected negative obstacles, thin red: the truth's; yellow
+    outline: the detected road, thin grey: the truth's; with a 5 m scale bar.
     """
     hmax = features[channels.index("max_height")]
     obs = features[channels.index("observed")] > 0
@@ -29,13 +29,15 @@ def scene_image(features: np.ndarray, channels: list[str], *, trajectory=None, l
     size = hmax.shape[0]
     img = cv2.resize(img, (size * scale, size * scale), interpolation=cv2.INTER_NEAREST)
     if labels is not None:
-        for k, name in enumerate(label_names):
-            if name.startswith("negative_obstacle"):
-                mask = cv2.resize(labels[k].astype(np.uint8), (size * scale, size * scale),
-                                  interpolation=cv2.INTER_NEAREST)
+        outlines = {"road_truth": ((170, 170, 170), 1), "road": ((60, 230, 250), 1),
+                    "negative_obstacle_truth": ((40, 40, 230), 1),
+                    "negative_obstacle": ((230, 60, 230), 2)}  # drawn in this order
+        for name, (colour, width) in outlines.items():
+            if name in label_names:
+                mask = cv2.resize(labels[list(label_names).index(name)].astype(np.uint8),
+                                  (size * scale, size * scale), interpolation=cv2.INTER_NEAREST)
                 contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-                colour = (40, 40, 230) if name.endswith("_truth") else (230, 60, 230)
-                cv2.drawContours(img, contours, -1, colour, 1 if name.endswith("_truth") else 2)
+                cv2.drawContours(img, contours, -1, colour, width)
     if trajectory is not None and len(trajectory) > 1:
         pts = (np.asarray(trajectory)[:, :2] * scale).round().astype(np.int32)
         cv2.polylines(img, [pts.reshape(-1, 1, 2)], False, (0, 140, 255), 1, cv2.LINE_AA)

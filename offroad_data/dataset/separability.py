@@ -7,6 +7,8 @@ AUC is the probability that a random obstacle cell has a larger value than a ran
 cell (ties count a half): 0.5 means the channel does not separate them at all, 1 that it
 always ranks obstacles above road, 0 that it always ranks them below (as heights do for
 pits). It is the Mann-Whitney U statistic over the cells, computed from average ranks.
+Where the dataset has the detected ``road`` label, its IoU with ``road_truth`` over every
+cell is reported too.
 """
 
 from __future__ import annotations
@@ -65,6 +67,11 @@ def separability(folder: str | Path, *, max_cells: int = 200_000, seed: int = 0
         v = by_channel[i]
         out["channels"][name] = {"pit_vs_road": auc(v[picks["pit"]], v[picks["road"]]),
                                  "positive_vs_road": auc(v[picks["positive"]], v[picks["road"]])}
+    if "road" in info["labels"]:
+        # the road detector (offroad_data.mapping.road) against the truth, over every cell
+        det = labels[:, info["labels"].index("road")]
+        out["road_iou"] = float((det & road).sum() / max(int((det | road).sum()), 1))
+        out["road_cells"] = {"detected": int(det.sum()), "truth": int(road.sum())}
     if "observed" in info["channels"]:
         obs = by_channel[info["channels"].index("observed")] > 0
         out["observed_fraction"] = {k: float(obs[p].mean()) if len(p) else float("nan")
@@ -84,6 +91,10 @@ def format_separability(s: dict[str, Any]) -> str:
         o = s["observed_fraction"]
         lines.append(f"observed: {o['pit']:.0%} of pit cells, {o['positive']:.0%} of positive "
                      f"obstacle cells, {o['road']:.0%} of road cells")
+    if "road_iou" in s:
+        rc = s["road_cells"]
+        lines.append(f"road label: IoU {s['road_iou']:.3f} with road_truth ({rc['detected']} "
+                     f"cells detected, {rc['truth']} true)")
     lines.append("AUC: P(obstacle cell > road cell) for the channel alone; 0.5 = no "
                  "separation, 0 or 1 = complete (0: lower in obstacles)")
     return "\n".join(lines)

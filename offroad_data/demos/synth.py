@@ -12,8 +12,10 @@ paths. The areas (``behaviour_masks``):
   of the expert's trajectory;
 - positive obstacles: the truth mask, or observed cells whose max height stands more than
   ``max_step_m`` above the local ground (a median of mean heights over ``ground_window_m``);
-- negative obstacles: the detected ``negative_obstacle`` mask, or the truth's; connected
-  groups of at least ``min_obstacle_cells`` cells;
+- negative obstacles: the detected ``negative_obstacle`` mask, every group of it (the build
+  has already kept only pits on the road: ``offroad_data.mapping.road``, so the scene's tag
+  and synth agree on what is a pit), or the truth's, its connected groups of at least
+  ``min_obstacle_cells`` cells;
 - drivable: road minus both kinds of obstacle.
 
 Behaviours:
@@ -180,7 +182,8 @@ def behaviour_masks(row: SceneRow, names: list[str], resolution: float, labels: 
     groups, n = ndimage.label(negative, structure=np.ones((3, 3)))
     keep = np.zeros(n + 1, bool)
     sizes = np.bincount(groups.ravel(), minlength=n + 1)
-    keep[1:] = sizes[1:] >= cfg.min_obstacle_cells
+    # the detected label holds pits only, each kept by the build's detector (one definition)
+    keep[1:] = sizes[1:] >= (cfg.min_obstacle_cells if labels == "truth" else 1)
     negative = keep[groups]
     # the expert's own cells are never obstacles of the road it drove
     for cell in (row.start[:2], row.goal):

@@ -1,0 +1,139 @@
+"""The road detected in the height map, and the negative obstacles on it.
+
+A graded dirt road is smoother than the ground beside it: over a window of about a metre its
+cells' mean heights lie on a plane to within a few millimetres (the road's crown curves too
+gently to show), while the verge's rough ground and the kink where the road surface meets
+its shoulder depart from any plane by two to four times as much. The detector fits a plane
+to the mean heights of every ``window_m`` square (least squares, observed cells only) and
+takes the RMS residual as the cell's roughness. The driven line sets the scale: a cell is
+smooth where its roughness (median over 3 x 3 cells) is below ``max_roughness_ratio`` times
+the median roughness along the driven line, which is road. The road is the smooth area
+connected to the driven line, opened by ``opening_cells`` (no thin tongues along the edge),
+its holes filled, and grown by ``grow_m`` (the plane window straddles the edge, so the smooth
+area stops short of it by about half a window).
+
+A pit is a negative obstacle on that road: a group of the negative-obstacle detector's mask
+(``offroad_data.mapping.negobs``) within ``pit_gap_m`` of the road. Those groups are the
+``negative_obstacle`` label and part of the road (they lie in its surface); groups farther
+off (dips beside trees and rocks, half-seen hollows of the verge) are not pits of the road.
+This one definition serves the scene tags, ``offroad-data split`` and ``offroad-data synth``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from offroad_data.errors import OffroadDataError
+
+
+@dataclass(frozen=True)
+class RoadDetectorConfig:
+    """The ``[build.road]`` section."""
+
+    window_m: float = 1.25  # the plane-fit window (5 cells at 0.25 m)
+    max_roughness_ratio: float = 1.5  # smooth: below this times the driven line's median
+    min_points: int = 2  # cells with fewer returns are not used in the fit
+    opening_cells: int = 2
+    grow_m: float = 0.5
+    pit_gap_m: float = 0.5  # a negative obstacle this near the road is on it
+
+    def __post_init__(self) -> None:
+        for name in ("window_m", "max_roughness_ratio"):
+            if getattr(self, name) <= 0:
+                raise OffroadDataError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("grow_m", "pit_gap_m"):
+            if getattr(self, name) < 0:
+                raise OffroadDataError(f"{name} must not be negative, got {getattr(self, name)}")
+        for name in ("min_points", "opening_cells"):
+            if getattr(self, name) < 0 or (name == "min_points" and self.min_points < 1):
+                raise OffroadDataError(f"{name} must be at least "
+                                       f"{1 if name == 'min_points' else 0}, got "
+                                       f"{getattr(self, name)}")
+
+
+def plane_roughness(z: np.ndarray, weight: np.ndarray, k: int) -> np.ndarray:
+    """RMS residual of the least-squares plane through the cells of each k x k window
+    (weights 0 or 1), per cell; +inf where the window holds too few cells to fit a plane."""
+    def box(a: np.ndarray) -> np.ndarray:
+        return ndimage.uniform_filter(a, k, mode="constant")
+
+    w = weight.astype(np.float64)
+    z = np.where(w > 0, z - (z[w > 0].mean() if (w > 0).any() else 0.0), 0.0)
+    h, wd = z.shape
+    rr, cc = np.mgrid[0:h, 0:wd].astype(np.float64)
+    n = box(w)
+    ok = n * k * k >= 4  # at least four cells: a plane and one residual
+    n = np.where(ok, n, 1.0)
+    mx, my, mz = box(w * cc) / n, box(w * rr) / n, box(w * z) / n
+    sxx = box(w * cc * cc) / n - mx * mx
+    syy = box(w * rr * rr) / n - my * my
+    sxy = box(w * cc * rr) / n - mx * my
+    sxz = box(w * cc * z) / n - mx * mz
+    syz = box(w * rr * z) / n - my * mz
+    szz = box(w * z * z) / n - mz * mz
+    det = sxx * syy - sxy * sxy
+    ok &= det > 1e-6  # cells on one line: no plane
+    det = np.where(ok, det, 1.0)
+    b = (syy * sxz - sxy * syz) / det
+    c = (sxx * syz - sxy * sxz) / det
+    return np.where(ok, np.sqrt(np.maximum(szz - b * sxz - c * syz, 0.0)), np.inf)
+
+
+def path_cells(path_xy: np.ndarray, T: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Boolean mask of the grid cells the path's points fall in."""
+    col = np.floor((path_xy[:, 0] - T[0, 2]) / T[0, 0]).astype(int)
+    row = np.floor((path_xy[:, 1] - T[1, 2]) / T[1, 1]).astype(int)
+    ok = (col >= 0) & (col < shape[1]) & (row >= 0) & (row < shape[0])
+    out = np.zeros(shape, bool)
+    out[row[ok], col[ok]] = True
+    return out
+
+
+def detect_road(grids: dict[str, np.ndarray], T: np.ndarray, path_xy: np.ndarray,
+                config: RoadDetectorConfig | None = None) -> np.ndarray:
+    """Boolean mask of the road surface on the height map's grid (module docstring), from
+    its ``mean``, ``count`` and ``observed`` channels and the driven path (world x, y)."""
+    cfg = config or RoadDetectorConfig()
+    res = abs(float(T[0, 0]))
+    obs = grids["observed"].astype(bool) & (grids["count"] >= cfg.min_points)
+    on_path = path_cells(path_xy, T, obs.shape)
+    if not obs.any() or not on_path.any():
+        return np.zeros(obs.shape, bool)
+    k = max(3, int(round(cfg.window_m / res)) | 1)
+    rough = ndimage.median_filter(plane_roughness(np.nan_to_num(grids["mean"]), obs, k), 3)
+    seen = on_path & np.isfinite(rough)
+    if not seen.any():
+        return np.zeros(obs.shape, bool)
+    smooth = rough < cfg.max_roughness_ratio * float(np.median(rough[seen]))
+    road = _touching(smooth, on_path)
+    if cfg.opening_cells:
+        road = _touching(ndimage.binary_opening(road, iterations=cfg.opening_cells), on_path)
+    road = ndimage.binary_fill_holes(road)
+    grow = int(round(cfg.grow_m / res))
+    return ndimage.binary_dilation(road, iterations=grow) if grow and road.any() else road
+
+
+def pits_on_road(negative: np.ndarray, road: np.ndarray, resolution: float,
+                 config: RoadDetectorConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(the groups of ``negative`` within ``pit_gap_m`` of ``road``, the road with them)."""
+    cfg = config or RoadDetectorConfig()
+    negative = negative.astype(bool)
+    if not negative.any() or not road.any():
+        return np.zeros(negative.shape, bool), road.astype(bool)
+    near = ndimage.distance_transform_edt(~road) * resolution <= cfg.pit_gap_m + 1e-9
+    pits = _touching(negative, near)
+    return pits, road | pits
+
+
+def _touching(mask: np.ndarray, seed: np.ndarray) -> np.ndarray:
+    """The 8-connected groups of ``mask`` that hold a cell of ``seed``."""
+    groups, n = ndimage.label(mask, structure=np.ones((3, 3)))
+    if n == 0:
+        return np.zeros(mask.shape, bool)
+    keep = np.zeros(n + 1, bool)
+    keep[np.unique(groups[seed & mask])] = True
+    keep[0] = False
+    return keep[groups]
