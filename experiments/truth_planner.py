@@ -11,14 +11,14 @@ a perfect cost function would reach on each lattice:
 - ``masks:P``: a cost of the truth masks alone, road 1, off the road 4, positive obstacles
   50 and negative obstacles P; several P, since the behaviours of E2-E4 price pits
   differently (F_avoid-obs dear, F_cross-obs2 cheap);
-- ``corridor:P``: what ``offroad-data synth`` plans on with detected labels (as the study's
-  E3 and E4 are made): cost 1 in the band within ``road_half_width_m`` (2.5 m) of the
-  expert's trajectory, 50 outside it and on positive obstacles, P on the detected negative
-  obstacles. The band is the synthesized demonstrations' road, but no input channel shows
-  it: the gap between ``masks`` and ``corridor`` is what knowing it is worth;
-- ``synth:P``: ``corridor:P`` plus 0.05 a cell per metre off the expert's trajectory, the
-  tie-break synth uses (closeness to the road's centre line, which with detected labels is
-  the expert's line) made large enough to matter to these planners.
+- ``corridor:P``: the area ``offroad-data synth`` plans on with detected labels (as the
+  study's E3 and E4 are made): cost 1 on synth's road (the detected ``road`` label and its
+  shoulder; in datasets from before that label, the band within ``road_half_width_m`` of
+  the expert's trajectory), 50 off it and on positive obstacles, P on the detected pits;
+- ``synth:P``: synth's own cost (``offroad_data.demos.synth.synth_costs``, ``free``: 1 on
+  the road's centre line rising to 1 + ``centre_weight`` at its edges, ``shoulder_cost`` on
+  the shoulder), 50 where synth never goes, P on the pits. With the road label every term
+  of it comes from the dataset's channels and detected labels.
 
 For each experiment, cost, lattice (the dataset's 8 x 6 kinematic lattice, the baseline's
 8-connected grid) it prints the planned path's mean Hausdorff distance to the demonstration
@@ -48,7 +48,7 @@ sys.path.insert(0, str(ROOT))
 
 from offroad_data.dataset.labels import COST_LABEL, decode_cost  # noqa: E402
 from offroad_data.dataset.shards import read_info, read_rows  # noqa: E402
-from offroad_data.demos.synth import SynthConfig, behaviour_masks  # noqa: E402
+from offroad_data.demos.synth import SynthConfig, behaviour_masks, synth_costs  # noqa: E402
 from offroad_data.lattice import Lattice  # noqa: E402
 from offroad_irl.data import load_scenes  # noqa: E402
 from offroad_irl.metrics import hausdorff  # noqa: E402
@@ -64,17 +64,23 @@ FAMILIES = {"E1": ("true",), "E2": ("true", "masks:4", "corridor:4"),
                    "synth:0.05")}
 
 
-def corridor_costs(folder: Path, scenes, pit: float, centre: float = 0.0) -> np.ndarray:
-    """(S, H, W) the ``corridor:P`` costs, from the rows' trajectories and detected masks,
-    plus ``centre`` per metre off the expert's trajectory (``synth:P``)."""
+def corridor_costs(folder: Path, scenes, pit: float, own: bool = False) -> np.ndarray:
+    """(S, H, W) the ``corridor:P`` costs from the rows' detected masks, or with ``own`` the
+    ``synth:P`` ones (synth's own cost)."""
     info = read_info(folder)
     rows = {r.scene_id: r for r in read_rows(folder) if r.scene_id in set(scenes.ids)}
     out = np.empty(scenes.labels.shape[:1] + scenes.labels.shape[2:])
+    cfg = SynthConfig()
     for k, sid in enumerate(scenes.ids):
-        m = behaviour_masks(rows[sid], scenes.label_names, scenes.resolution, "detected",
-                            SynthConfig(), info["channels"])
-        cost = np.where(m.road & ~m.positive, 1.0, 50.0)
-        out[k] = np.where(m.negative & m.road, pit, cost) + centre * m.centre_offset
+        row = rows[sid]
+        m = behaviour_masks(row, scenes.label_names, scenes.resolution, "detected", cfg,
+                            info["channels"])
+        if own:
+            free = synth_costs(m, cfg, scenes.resolution, row.start, row.goal)["free"]
+            cost = np.where(np.isfinite(free), free, 50.0)
+        else:
+            cost = np.where(m.road & ~m.positive, 1.0, 50.0)
+        out[k] = np.where(m.negative & m.road, pit, cost)
     return out
 
 
@@ -86,7 +92,7 @@ def truth_costs(scenes, family: str, folder: Path) -> np.ndarray:
         return np.where(np.isfinite(c), c, top)
     pit = float(family.split(":")[1])
     if family.startswith(("corridor:", "synth:")):
-        return corridor_costs(folder, scenes, pit, 0.05 if family.startswith("synth:") else 0)
+        return corridor_costs(folder, scenes, pit, own=family.startswith("synth:"))
     road = scenes.label("road_truth")
     cost = np.where(road, 1.0, 4.0)
     cost = np.where(scenes.label("positive_obstacle_truth"), 50.0, cost)

@@ -75,7 +75,9 @@ class SceneSet:
     def with_label_channels(self, names: list[str] | tuple[str, ...]) -> SceneSet:
         """The scenes with the named labels' masks appended as input channels
         ``label:<name>`` (1 inside, 0 outside; not normalised: mean 0, std 1 in the stats).
-        For ablations only (an oracle that is given the truth): a vehicle has no truth."""
+        The detected labels (``road``, ``negative_obstacle``) come from the LiDAR alone, as
+        the features do; the truth's are for ablations only (an oracle that is given the
+        truth): a vehicle has no truth."""
         if not names:
             return self
         if len(set(names)) != len(names):

@@ -88,8 +88,11 @@ def test_a_pit_is_a_negative_obstacle_on_the_road():
     negative[5:8, 19:23] = True  # on the road's edge
     negative[20:23, 13:16] = True  # inside
     negative[30:33, 30:33] = True  # 2.5 m off the road: a dip beside a tree, say
+    negative[12:15, 21:24] = True  # one cell past the edge: its rough rim between
     pits, with_pits = pits_on_road(negative, road, RES)
-    assert pits[5:8, 19:23].all() and pits[20:23, 13:16].all()
+    assert pits[5:8, 19:23].all() and pits[20:23, 13:16].all() and pits[12:15, 21:24].all()
+    assert with_pits[12:15, 20].all()  # the rim closed
+    assert not with_pits[25:29, 20:23].any()  # the road's edge elsewhere as it was
     assert not pits[30:33, 30:33].any()
     assert with_pits[5:8, 19:23].all() and not with_pits[30:33, 30:33].any()
     none, same = pits_on_road(np.zeros_like(road), road, RES)

@@ -406,3 +406,38 @@ def test_synth_reads_channels_by_the_datasets_names_not_by_position(tmp_path):
     synth_dataset(flipped, tmp_path / "pb", "avoid")
     got = [[r.lattice_path.tolist() for r in read_rows(tmp_path / p)] for p in ("pa", "pb")]
     assert got[0] and got[0] == got[1]
+
+
+STUDY_SYNTH = SynthConfig(half_width_m=0.8, detour_ratio=0.0, detour_m=0.5, block_rule="road",
+                          pass_margin_m=0.1)
+
+
+@pytest.mark.parametrize("behavior", ["avoid", "cross-blocking", "cross-all"])
+def test_a_demonstration_is_planned_from_what_the_shards_hold(sample_shards, tmp_path,
+                                                              behavior):
+    """With detected labels a synthesized demonstration depends on the dataset's channels,
+    its detected labels and the scene's start and goal alone, not on where the expert drove
+    or on the simulator's truth: each written demonstration is planned again from its own
+    row (whose trajectory is now the synthesized one) with the truth labels blanked, and
+    comes out the same, path and all."""
+    from dataclasses import replace
+
+    out = tmp_path / behavior
+    synth_dataset(sample_shards, out, behavior, cfg=STUDY_SYNTH)
+    info = read_info(out)
+    names, res = info["labels"], float(info["grid"]["resolution"])
+    truth = [k for k, n in enumerate(names) if n.endswith("_truth")]
+    assert "road" in names and truth
+    rows = read_rows(out)
+    assert len(rows) >= 2
+    for row in rows:
+        blank = row.labels.copy()
+        blank[truth] = 0
+        # a trajectory straight from start to goal: no longer where anyone drove
+        line = np.linspace([row.start[1] + 0.5, row.start[0] + 0.5, 0.0],
+                           [row.goal[1] + 0.5, row.goal[0] + 0.5, 5.0], 50)
+        again = replace(row, labels=blank, trajectory=line)
+        got = synthesize(again, names, behavior, LATTICE, res, labels="detected",
+                         cfg=STUDY_SYNTH, channels=info["channels"])
+        assert got.path is not None, (row.scene_id, got.reason)
+        np.testing.assert_array_equal(got.path, row.lattice_path, err_msg=row.scene_id)

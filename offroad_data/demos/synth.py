@@ -7,9 +7,13 @@ for each steering action and ``backward_cost`` for each backward step: paths kee
 and steer seldom, as a driver does, instead of zig-zagging between equally long lattice
 paths. The areas (``behaviour_masks``):
 
-- road: the simulator's road mask where ``labels="truth"`` (widened by 1 m around the
-  expert's trajectory, where the expert was), else the cells within ``road_half_width_m``
-  of the expert's trajectory;
+- road: with ``labels="detected"`` the detected ``road`` label (the road the LiDAR shows,
+  pits included: ``offroad_data.mapping.road``), its shoulder (the cells within
+  ``shoulder_m`` of it, each costing ``shoulder_cost``) and the cells within 1 m of the
+  start and the goal (the expert may begin on a shoulder); a dataset built before that label has the
+  cells within ``road_half_width_m`` of the expert's trajectory instead. With
+  ``labels="truth"`` the simulator's road mask, widened by 1 m around the expert's
+  trajectory (where the expert was);
 - positive obstacles: the truth mask, or observed cells whose max height stands more than
   ``max_step_m`` above the local ground (a median of mean heights over ``ground_window_m``);
 - negative obstacles: the detected ``negative_obstacle`` mask, every group of it (the build
@@ -17,6 +21,14 @@ paths. The areas (``behaviour_masks``):
   and synth agree on what is a pit), or the truth's, its connected groups of at least
   ``min_obstacle_cells`` cells;
 - drivable: road minus both kinds of obstacle.
+
+Every path keeps to the road's centre as a driver does: each cell costs ``centre_weight``
+times (its offset from the centre line / the road's half width) squared more, 0 on the centre
+line and ``centre_weight`` at the edge (the simulated driver's own rule, docs/simulator.md),
+with the centre line and half width taken from the road above (the line farthest from its
+edges; the expert's trajectory where the road is the band round it). With detected labels
+every cost term comes from the dataset's channels and detected labels and the scene's start
+and goal (``synth_costs``), so a cost function can learn it.
 
 Behaviours:
 
@@ -39,11 +51,14 @@ Behaviours:
     itself: no lattice path on the drivable area whose centre keeps ``half_width_m`` inside
     the road's edges and ``half_width_m + pass_margin_m`` from every negative obstacle (the
     start and goal cells, and the cells within 1 m of them, count as road: the expert may
-    begin on a shoulder). The road surface is the ``road_truth`` label where the dataset has
-    it (simulated drives; the road without its shoulders), else the road above. A driver
+    begin on a shoulder). The road surface is the detected ``road`` label with detected
+    labels (the band above in datasets without it), the ``road_truth`` label with truth
+    labels (the road without its shoulders, both). A driver
     with a capable vehicle crosses a ditch rather than squeeze past it onto the shoulder.
-- ``cross-all``: the negative obstacles on the road within ``road_half_width_m`` of the
-  expert's trajectory, ordered by where the expert passes them; the path must enter the
+- ``cross-all``: the negative obstacles on the road between start and goal, ordered along
+  the line from the start to the goal (with the road label; in older datasets those within
+  ``road_half_width_m`` of the expert's trajectory, ordered by where the expert passes
+  them); the path must enter the
   core of each (the group eroded by ``core_erosion_cells``, or the whole group when that
   leaves nothing) in that order: a shortest path over (stage, orientation, row, col) where
   entering the next obstacle's core moves to the next stage.
@@ -84,6 +99,9 @@ class SynthConfig:
     core_erosion_cells: int = 1
     turn_cost: float = 0.4  # metres of travel one steering action is worth
     backward_cost: float = 20.0
+    centre_weight: float = 1.0  # extra cost a cell at the road's edge, over one on its centre
+    shoulder_m: float = 1.0  # detected labels: the drivable strip beside the road label
+    shoulder_cost: float = 4.0  # a shoulder cell's cost (a road cell: 1 to 1 + centre_weight)
     block_rule: str = "detour"  # cross-blocking: detour (by length) or road (see above)
     pass_margin_m: float = 0.3  # block_rule road: spare beside a pit, beyond half_width_m
 
@@ -109,6 +127,8 @@ class Masks:
     negative: np.ndarray
     obstacles: list[np.ndarray]  # one mask per negative obstacle on the road, in travel order
     centre_offset: np.ndarray  # (H, W) metres from the road's centre line (the tie-break)
+    centre_share: np.ndarray | None = None  # (H, W) offset / half width, 0 to 1 (module doc)
+    shoulder: np.ndarray | None = None  # (H, W) the shoulder, part of ``road``
 
     @property
     def drivable(self) -> np.ndarray:
@@ -167,12 +187,25 @@ def behaviour_masks(row: SceneRow, names: list[str], resolution: float, labels: 
         road = _label(row, names, "road_truth") | (near <= 1.0)
         positive = _label(row, names, "positive_obstacle_truth")
         negative = _label(row, names, "negative_obstacle_truth")
+        shoulder = None
         # the centre line is where the road's edges are farthest
         edge = ndimage.distance_transform_edt(road) * resolution
         centre_offset = np.where(road, edge.max() - edge, edge.max() + near)
+        share = _centre_share(_label(row, names, "road_truth"), resolution)
     else:
-        road = near <= cfg.road_half_width_m
-        centre_offset = near  # the road is the band round the expert's line
+        shoulder = None
+        if "road" in names:
+            surface = _label(row, names, "road")
+            shoulder = ~surface & (ndimage.distance_transform_edt(~surface) * resolution
+                                   <= cfg.shoulder_m + 1e-9) if surface.any() else surface
+            road = surface | shoulder | _near_ends(row, size, resolution)
+            share = _centre_share(surface, resolution)
+            edge = ndimage.distance_transform_edt(road) * resolution
+            centre_offset = np.where(road, edge.max() - edge, edge.max() + 1.0)
+        else:  # a dataset from before the road label: the band round the expert's line
+            road = near <= cfg.road_half_width_m
+            centre_offset = near
+            share = np.clip(near / max(cfg.road_half_width_m, 1e-9), 0.0, 1.0)
         chans = list(CHANNELS) if channels is None else list(channels)
         obs = _channel(row, chans, "observed") > 0
         mean = _channel(row, chans, "mean_height")
@@ -189,19 +222,73 @@ def behaviour_masks(row: SceneRow, names: list[str], resolution: float, labels: 
     for cell in (row.start[:2], row.goal):
         positive[cell] = False
         road[cell] = True
+    # with the road label nothing below reads the expert's trajectory: the pits on the road
+    # between start and goal, in order along the line from one to the other
+    from_label = labels != "truth" and "road" in names
+    s0 = np.array([row.start[1] + 0.5, row.start[0] + 0.5])
+    chord = np.array([row.goal[1] + 0.5, row.goal[0] + 0.5]) - s0
     obstacles, where = [], []
     for g in range(1, n + 1):
         m = groups == g
         # on the road, and near the driven line (not on a stretch of road past the goal)
         on_road = m & road & ~positive
-        if keep[g] and on_road.any() and near[on_road].min() <= cfg.road_half_width_m:
+        if not (keep[g] and on_road.any()):
+            continue
+        r, c = np.nonzero(m)
+        centre = np.array([c.mean() + 0.5, r.mean() + 0.5])
+        along = float((centre - s0) @ chord / max(float(chord @ chord), 1e-9))
+        if (-0.05 <= along <= 1.05 if from_label
+                else near[on_road].min() <= cfg.road_half_width_m):
             obstacles.append(m)
-            r, c = np.nonzero(m)
-            where.append([c.mean() + 0.5, r.mean() + 0.5])
+            where.append(along if from_label else centre)
     if obstacles:
-        order = np.argsort(_arc_length(traj, np.array(where)), kind="stable")
+        key = np.array(where) if from_label else _arc_length(traj, np.array(where))
+        order = np.argsort(key, kind="stable")
         obstacles = [obstacles[k] for k in order]
-    return Masks(road, positive, negative, obstacles, centre_offset)
+    return Masks(road, positive, negative, obstacles, centre_offset, share, shoulder)
+
+
+def _near_ends(row: SceneRow, size: int, resolution: float) -> np.ndarray:
+    """The cells within 1 m of the scene's start and goal."""
+    rr, cc = np.mgrid[0:size, 0:size]
+    out = np.zeros((size, size), bool)
+    for cell in (row.start[:2], row.goal):
+        out |= np.hypot(rr - cell[0], cc - cell[1]) * resolution <= 1.0
+    return out
+
+
+def _centre_share(surface: np.ndarray, resolution: float, reach_m: float = 6.0) -> np.ndarray:
+    """Per cell the offset from the road's centre line over the road's half width, 0 on the
+    centre line, 1 at the edge and beyond: 1 - e / E, e the cell's distance to the road's
+    edge and E the largest such distance within ``reach_m`` (the half width there)."""
+    if not surface.any():
+        return np.ones(surface.shape)
+    e = ndimage.distance_transform_edt(surface) * resolution
+    k = max(3, int(round(2 * reach_m / resolution)) | 1)
+    half = ndimage.maximum_filter(e, size=k, mode="nearest")
+    return np.where(surface & (half > 0), np.clip(1.0 - e / np.maximum(half, 1e-9), 0.0, 1.0),
+                    1.0)
+
+
+def synth_costs(masks: Masks, cfg: SynthConfig, resolution: float, start, goal
+                ) -> dict[str, np.ndarray]:
+    """The cost maps synth plans each behaviour on (+inf: not entered), from the masks alone:
+    ``free`` (the road without positive obstacles: cross-all), ``avoid`` (its area away from
+    the pits, dearer near their rims) and ``cross`` (cross-blocking where the pits block the
+    way: ``free`` with pit cells at ``cross_cost``); each plus the centre-keeping cost."""
+    centre = (cfg.centre_weight * masks.centre_share ** 2
+              if masks.centre_share is not None and cfg.centre_weight > 0 else 0.0)
+    if masks.shoulder is not None:  # a shoulder cell costs shoulder_cost in all
+        centre = np.where(masks.shoulder, cfg.shoulder_cost - 1.0, centre)
+    free = np.where(masks.road & ~masks.positive, 1.0, np.inf)
+    area = avoid_area(masks, cfg, resolution, start, goal)
+    avoid = np.where(area, 1.0, np.inf)
+    if cfg.margin_m > 0 and cfg.clearance_cost > 0:
+        gap = ndimage.distance_transform_edt(~masks.negative) * resolution
+        near = gap <= cfg.half_width_m + cfg.margin_m
+        avoid = np.where(near & area, 1.0 + cfg.clearance_cost, avoid)
+    cross = np.where(masks.negative & np.isfinite(free), cfg.cross_cost, free)
+    return {"free": free + centre, "avoid": avoid + centre, "cross": cross + centre}
 
 
 def avoid_area(masks: Masks, cfg: SynthConfig, resolution: float, start, goal) -> np.ndarray:
@@ -305,13 +392,9 @@ def synthesize(row: SceneRow, names: list[str], behavior: str, lattice: Lattice,
         return SynthResult(None, "the start or the goal lies in a negative obstacle")
     kw = {"turn_cost": cfg.turn_cost, "backward_cost": cfg.backward_cost,
           "centre_offset": masks.centre_offset}
-    free = np.where(masks.road & ~masks.positive, 1.0, np.inf)
-    area = avoid_area(masks, cfg, resolution, start, goal)
-    avoid_cost = np.where(area, 1.0, np.inf)
-    if cfg.margin_m > 0 and cfg.clearance_cost > 0:
-        gap = ndimage.distance_transform_edt(~masks.negative) * resolution
-        near = gap <= cfg.half_width_m + cfg.margin_m
-        avoid_cost = np.where(near & area, 1.0 + cfg.clearance_cost, avoid_cost)
+    costs = synth_costs(masks, cfg, resolution, start, goal)
+    free, avoid_cost = costs["free"], costs["avoid"]
+    area = np.isfinite(avoid_cost)
 
     def avoiding() -> SynthResult:
         got = plan_path(avoid_cost, start, goal, lattice, resolution, **kw)
@@ -322,17 +405,19 @@ def synthesize(row: SceneRow, names: list[str], behavior: str, lattice: Lattice,
     if behavior == "avoid":
         return avoiding()
     if behavior == "cross-blocking" and cfg.block_rule == "road":
-        passable = _passable_on_road(row, names, masks, cfg, resolution, lattice, start, goal)
+        passable = _passable_on_road(row, names, masks, cfg, resolution, lattice, start, goal,
+                                     labels)
         figures = {"passable_on_road": float(passable)}
         if passable:
             res = avoiding()
             return replace(res, figures=figures) if res.path is not None else SynthResult(
                 None, "the obstacles do not block the way, but no avoiding path keeps clear "
                       "of them", figures=figures)
-        return _crossing(masks, free, cfg, start, goal, lattice, resolution, kw, figures)
+        return _crossing(masks, costs["cross"], start, goal, lattice, resolution, kw, figures)
     if behavior == "cross-blocking":
         lengths = {}
-        for name, c in (("free", free), ("avoid", np.where(area, 1.0, np.inf))):
+        for name, c in (("free", np.where(np.isfinite(free), 1.0, np.inf)),
+                        ("avoid", np.where(area, 1.0, np.inf))):
             got = plan_path(c, start, goal, lattice, resolution, tie_break=False)
             lengths[name] = got[1] if got else np.inf
         if not np.isfinite(lengths["free"]):
@@ -344,7 +429,7 @@ def synthesize(row: SceneRow, names: list[str], behavior: str, lattice: Lattice,
             return replace(res, figures=figures) if res.path is not None else SynthResult(
                 None, "the obstacles do not block the way, but no avoiding path keeps clear "
                       "of them", figures=figures)
-        return _crossing(masks, free, cfg, start, goal, lattice, resolution, kw, figures)
+        return _crossing(masks, costs["cross"], start, goal, lattice, resolution, kw, figures)
     # cross-all
     if not masks.obstacles:
         return SynthResult(None, "no negative obstacle on the road")
@@ -362,10 +447,10 @@ def synthesize(row: SceneRow, names: list[str], behavior: str, lattice: Lattice,
     return SynthResult(got[0], None, True, {"obstacles": float(len(cores))})
 
 
-def _crossing(masks: Masks, free: np.ndarray, cfg: SynthConfig, start, goal, lattice: Lattice,
+def _crossing(masks: Masks, cross: np.ndarray, start, goal, lattice: Lattice,
               resolution: float, kw: dict[str, Any], figures: dict[str, float]) -> SynthResult:
-    """Cross-blocking where the obstacles block the way: the cheapest path that enters one."""
-    cross = np.where(masks.negative & np.isfinite(free), cfg.cross_cost, free)
+    """Cross-blocking where the obstacles block the way: the cheapest path on ``cross`` (the
+    ``synth_costs``) that enters one."""
     got = plan_path(cross, start, goal, lattice, resolution, stages=[masks.negative], **kw)
     if got is None:
         return SynthResult(None, "the obstacles block the way, but no path crosses one",
@@ -374,11 +459,14 @@ def _crossing(masks: Masks, free: np.ndarray, cfg: SynthConfig, start, goal, lat
 
 
 def _passable_on_road(row: SceneRow, names: list[str], masks: Masks, cfg: SynthConfig,
-                      resolution: float, lattice: Lattice, start, goal) -> bool:
+                      resolution: float, lattice: Lattice, start, goal, labels: str) -> bool:
     """``block_rule = "road"``: whether a lattice path from start to goal keeps its centre
     ``half_width_m`` inside the road surface and ``half_width_m + pass_margin_m`` from every
     negative obstacle (the module docstring)."""
-    surface = _label(row, names, "road_truth") if "road_truth" in names else masks.road
+    # the road surface: the truth's where the demonstrations are planned on the truth, else
+    # the one the LiDAR shows (the road label, or the band of older datasets)
+    surface = (_label(row, names, "road_truth") if labels == "truth"
+               else _label(row, names, "road") if "road" in names else masks.road)
     inside = ndimage.distance_transform_edt(surface) * resolution > cfg.half_width_m
     size = surface.shape[0]
     rr, cc = np.mgrid[0:size, 0:size]

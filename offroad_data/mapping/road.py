@@ -14,7 +14,8 @@ area stops short of it by about half a window).
 
 A pit is a negative obstacle on that road: a group of the negative-obstacle detector's mask
 (``offroad_data.mapping.negobs``) within ``pit_gap_m`` of the road. Those groups are the
-``negative_obstacle`` label and part of the road (they lie in its surface); groups farther
+``negative_obstacle`` label and part of the road (they lie in its surface, and the rough rim
+between a pit and the smooth road is closed up to ``pit_gap_m`` round each); groups farther
 off (dips beside trees and rocks, half-seen hollows of the verge) are not pits of the road.
 This one definition serves the scene tags, ``offroad-data split`` and ``offroad-data synth``.
 """
@@ -125,7 +126,16 @@ def pits_on_road(negative: np.ndarray, road: np.ndarray, resolution: float,
         return np.zeros(negative.shape, bool), road.astype(bool)
     near = ndimage.distance_transform_edt(~road) * resolution <= cfg.pit_gap_m + 1e-9
     pits = _touching(negative, near)
-    return pits, road | pits
+    if not pits.any():
+        return pits, road.astype(bool)
+    # the rough rim between a pit and the smooth road is road too: close the gaps of up to
+    # pit_gap_m round each pit (and only there), then fill what the pit and road enclose
+    gap = max(1, int(np.ceil(cfg.pit_gap_m / resolution)))
+    grown = road | pits
+    closed = ndimage.binary_erosion(ndimage.binary_dilation(grown, iterations=gap),
+                                    iterations=gap, border_value=1)
+    by_pit = ndimage.binary_dilation(pits, iterations=2 * gap)
+    return pits, ndimage.binary_fill_holes(grown | (closed & by_pit))
 
 
 def _touching(mask: np.ndarray, seed: np.ndarray) -> np.ndarray:
