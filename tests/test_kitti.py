@@ -280,7 +280,7 @@ def test_build_from_kitti_drives_gives_a_valid_dataset(tmp_path):
     for s, d in zip(srcs, (a, b), strict=True):
         assert s["sha256"] == kitti.drive_digest(kitti.open_drive(d))
         assert s["calib"] == str(d.parent / kitti.CALIB_NAME)
-    assert info["labels"] == ["negative_obstacle"]
+    assert info["labels"] == ["negative_obstacle", "road"]
     from offroad_data.dataset.shards import read_scenes
 
     table = read_scenes(out)

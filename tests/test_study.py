@@ -61,8 +61,8 @@ def test_the_oracle_ablation_runs_on_the_main_study_data(tmp_path):
 
     oracle = load_study(REPO / "experiments" / "oracle.toml", quick=False)
     paper = load_study(PAPER, quick=False)
-    assert oracle["train"].label_channels and not paper["train"].label_channels
-    assert replace(oracle["train"], label_channels=[]) == paper["train"]
+    assert oracle["train"].label_channels != paper["train"].label_channels
+    assert replace(oracle["train"], label_channels=paper["train"].label_channels) == paper["train"]
     _fake_study(tmp_path / "main", paper)
     datasets, exp = _data_of(oracle, tmp_path / "main")
     drives = len(paper["study"].flat_seeds) + len(paper["study"].negative_seeds)
@@ -120,9 +120,12 @@ def test_a_study_resumes_across_keys_added_with_their_defaults():
 
     now = study_dict(load_study(PAPER, quick=False))
     old = copy.deepcopy(now)
-    for key in ("label_channels", "lattice", "turn_radius_m"):
+    for key in ("lattice", "turn_radius_m"):
         del old["train"][key]
     assert same_study(old, now) and same_study(now, now)
+    no_labels = copy.deepcopy(now)
+    del no_labels["train"]["label_channels"]  # its default ([]) is not paper.toml's value
+    assert not same_study(no_labels, now)
     turning = copy.deepcopy(now)
     turning["train"]["lattice"] = "turning"
     assert not same_study(old, turning)  # an added key away from its default
