@@ -521,6 +521,41 @@ def run_study(config: str | Path, out: str | Path, *, quick: bool = False,
         return _run_study(doc, config, out, quick=quick, data_from=data_from)
 
 
+def study_provenance(config: str | Path, data_from: str | Path | None = None
+                     ) -> dict[str, Any]:
+    """What the figures of results.json come from: the config file's sha256, the git commit
+    of the toolkit's checkout (and whether it had uncommitted changes; None outside a git
+    checkout) and the versions of the packages the figures depend on."""
+    import hashlib
+    import platform
+    import subprocess
+    from importlib import metadata
+
+    root = Path(__file__).resolve().parents[1]
+
+    def git(*args: str) -> str | None:
+        try:
+            got = subprocess.run(["git", "-C", str(root), *args], capture_output=True,
+                                 text=True, timeout=30, check=True)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return got.stdout.strip()
+
+    commit = git("rev-parse", "HEAD")
+    status = git("status", "--porcelain", "--untracked-files=no") if commit else None
+    versions = {"python": platform.python_version(), "offroad-irl": __version__}
+    for name in ("numpy", "torch", "open3d", "scipy", "pyarrow"):
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return {"config": str(config),
+            "config_sha256": hashlib.sha256(Path(config).read_bytes()).hexdigest(),
+            "git_commit": commit, "git_dirty": bool(status) if commit else None,
+            "data_from": str(data_from) if data_from is not None else None,
+            "versions": versions}
+
+
 def _run_study(doc: dict[str, Any], config: str | Path, out: Path, *, quick: bool,
                data_from: str | Path | None) -> Path:
     from offroad_irl.report import record_stage, results_table, stage_timing, write_report
@@ -553,7 +588,8 @@ def _run_study(doc: dict[str, Any], config: str | Path, out: Path, *, quick: boo
     runs = stage_train(doc, exp, out)
     lap("train")
     results = stage_eval(doc, exp, runs, out)
-    atomic_write(out / "results.json", json.dumps(results_table(doc, results), indent=2) + "\n")
+    table = {**results_table(doc, results), "provenance": study_provenance(config, data_from)}
+    atomic_write(out / "results.json", json.dumps(table, indent=2) + "\n")
     lap("eval")
     timing = stage_timing(out, quick=quick)
     lap("kernel timing")

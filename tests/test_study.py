@@ -313,3 +313,19 @@ def test_stage_wall_times_add_up_across_calls_and_keep_the_kernel_timing(tmp_pat
     assert doc == json.loads((tmp_path / "timing.json").read_text())
     assert doc["stages_wall_s"] == {"drives": 105.5, "train": 30.0}
     assert doc["total_wall_s"] == 135.5 and doc["kinematic_rl_s"] == 0.1
+
+
+def test_results_record_what_they_come_from(tmp_path):
+    """results.json's provenance: the config's sha256, the checkout's commit, the versions."""
+    import hashlib
+
+    from offroad_irl.study import study_provenance
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[study]\nseeds = [0]\n")
+    prov = study_provenance(cfg)
+    assert prov["config_sha256"] == hashlib.sha256(cfg.read_bytes()).hexdigest()
+    assert prov["versions"]["numpy"] and prov["versions"]["torch"]
+    assert prov["versions"]["offroad-irl"]
+    if (REPO / ".git").exists():
+        assert len(prov["git_commit"]) == 40 and isinstance(prov["git_dirty"], bool)
