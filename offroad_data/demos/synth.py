@@ -10,8 +10,8 @@ paths. The areas (``behaviour_masks``):
 - road: with ``labels="detected"`` the detected ``road`` label (the road the LiDAR shows,
   pits included: ``offroad_data.mapping.road``), its shoulder (the cells within
   ``shoulder_m`` of it, each costing ``shoulder_cost``) and the cells within 1 m of the
-  start and the goal (the expert may begin on a shoulder); a dataset built before that label has the
-  cells within ``road_half_width_m`` of the expert's trajectory instead. With
+  start and the goal (the expert may begin on a shoulder); a dataset built before that
+  label has the cells within ``road_half_width_m`` of the expert's trajectory instead. With
   ``labels="truth"`` the simulator's road mask, widened by 1 m around the expert's
   trajectory (where the expert was);
 - positive obstacles: the truth mask, or observed cells whose max height stands more than
@@ -53,8 +53,8 @@ Behaviours:
     start and goal cells, and the cells within 1 m of them, count as road: the expert may
     begin on a shoulder). The road surface is the detected ``road`` label with detected
     labels (the band above in datasets without it), the ``road_truth`` label with truth
-    labels (the road without its shoulders, both). A driver
-    with a capable vehicle crosses a ditch rather than squeeze past it onto the shoulder.
+    labels (the road without its shoulders, both). A driver with a capable vehicle crosses
+    a ditch rather than squeeze past it onto the shoulder.
 - ``cross-all``: the negative obstacles on the road between start and goal, ordered along
   the line from the start to the goal (with the road label; in older datasets those within
   ``road_half_width_m`` of the expert's trajectory, ordered by where the expert passes
