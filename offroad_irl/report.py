@@ -177,11 +177,18 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
           f"negative-obstacle drives of {study.duration:g} s at {study.scan_rate:g} sweeps/s; "
           f"obstacle masks for synth: {study.labels}; training: "
           f"{_changed(doc['train'])}).", ""]
-    if doc["train"].label_channels:
+    given = list(doc["train"].label_channels)
+    truth_given = [n for n in given if n.endswith("_truth")]
+    if truth_given:
         L += [f"**An ablation, not a cost function a vehicle could use:** the network is given "
-              f"the labels {', '.join(doc['train'].label_channels)} as input channels besides "
+              f"the labels {', '.join(given)} as input channels besides "
               "the LiDAR features (an oracle: where it meets a target the features miss, the "
               "gap is in the features; where it misses too, in the learning).", ""]
+    elif given:
+        L += [f"The network is given the detected labels {', '.join(given)} (from the LiDAR "
+              "alone: docs/dataset.md) as input channels besides the LiDAR features.", ""]
+    at_summary = len(L)  # the summary of the targets goes here, once they are all known
+    summary: list[tuple[str, bool]] = []  # (target and figure, met)
     L += ["## Datasets", "", "| experiment | cost function | train scenes | val scenes | test scenes |",
           "| --- | --- | --- | --- | --- |"]
     short = []
@@ -228,6 +235,12 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
         ok = hd_k <= PAPER_HD[name][1] and (ratio is not None and ratio <= 0.8)
         if not ok:
             missed.append(name)
+        summary.append((f"{name} Hausdorff distance at most the paper's {PAPER_HD[name][1]:.2f} "
+                        f"cells ({hd_k:.2f}, {hd_k - PAPER_HD[name][1]:+.2f})",
+                        hd_k <= PAPER_HD[name][1]))
+        summary.append((f"{name} ours at most 0.8 x Wulfmeier's ("
+                        + ("not measured" if ratio is None else f"{ratio:.2f}") + ")",
+                        ratio is not None and ratio <= 0.8))
         res = float(json.loads((exp / name / "info.json").read_text())["grid"]["resolution"])
         n = k["by_seed"][next(iter(k["by_seed"]))].get("test_scenes", 0)
         L.append(f"| {name} ({n} scenes) | {_spread(w, 'hd_cells')} | {_spread(k, 'hd_cells')} | "
@@ -298,6 +311,11 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
         checks += [("pit-vs-road AUC of F_avoid-obs at least 0.9", got("E2", "cost_auc") >= 0.9),
                    ("pit-vs-road AUC of F_cross-obs2 at most 0.5", got("E4", "cost_auc") <= 0.5)]
     L += [""] + [f"- {what}: {'met' if ok else 'NOT met'}" for what, ok in checks] + [""]
+    shown = {"F_avoid-obs crosses": "E2", "F_cross-obs2 crosses": "E4"}
+    for what, ok in checks:
+        name = next((e for k, e in shown.items() if what.startswith(k)), None)
+        fig = f" ({got(name, 'crosses'):.0%})" if name else ""
+        summary.append((what + fig, ok))
     if not all(ok for _, ok in checks):
         L += [GAPS, ""]
     # Table III
@@ -339,6 +357,10 @@ def write_report(work: Path, doc: dict[str, Any], exp: Path, runs: dict[str, Pat
               "(red outline); then each kinematic cost function's cost map (colours from the "
               "1st to the 99th percentile) with its planned path (highest reward), and below it its "
               "visitation map (log scale).", ""]
+    L[at_summary:at_summary] = (
+        ["## Summary", "", f"{sum(ok for _, ok in summary)} of {len(summary)} targets met "
+         "(means over the seeds; the details below):", ""]
+        + [f"- {'met' if ok else 'MISSED'}: {what}" for what, ok in summary] + [""])
     md = work / "results.md"
     atomic_write(md, "\n".join(L) + "\n")
     return md
