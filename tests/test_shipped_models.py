@@ -32,7 +32,10 @@ def test_a_shipped_cost_function_fits_and_plans_on_the_sample_bags_dataset(name,
     assert state["optimizer"] is None
     meta = json.loads((folder / "config.json").read_text())
     assert meta["train"]["model"] == "kinematic" and meta["lattice"] == "kinematic"
-    scenes = load_scenes([sample_shards])
+    # the detected labels it was given as input channels (the study's label_channels) are
+    # rebuilt from the dataset, as eval and plan do
+    scenes = load_scenes([sample_shards]).with_label_channels(
+        meta["train"].get("label_channels", []))
     check_compatible(state, scenes, str(sample_shards))  # raises on any mismatch
     assert list(state["channels"]) == list(scenes.channels)
     png = tmp_path / "plan.png"
