@@ -79,6 +79,12 @@ def shortest_path(n_states: int, src: np.ndarray, dst: np.ndarray, weight: np.nd
                         (np.concatenate([src, goals]),
                          np.concatenate([dst, np.full(len(goals), sink)]))),
                        shape=(n_states + 1, n_states + 1))
+    return _search(graph, start, sink)
+
+
+def _search(graph: csr_matrix, start: int, sink: int) -> tuple[list[int], float] | None:
+    """Dijkstra from ``start``: the states to ``sink`` (which only goals reach, so the last
+    state before it is the nearest goal) and the cost, or None where it is not reached."""
     dist, pred = dijkstra(graph, indices=start, return_predecessors=True)
     if not np.isfinite(dist[sink]):
         return None
@@ -129,16 +135,7 @@ class SceneGraph:
         data = np.insert(w_sorted[keep], at, 1e-9)
         indices = np.insert(self.dst[keep], at, sink).astype(np.int32)
         graph = csr_matrix((data, indices, indptr), shape=(sink + 1, sink + 1))
-        dist, pred = dijkstra(graph, indices=start, return_predecessors=True)
-        if not np.isfinite(dist[sink]):
-            return None
-        node, out = int(pred[sink]), []
-        while node >= 0:
-            out.append(node)
-            if node == start:
-                break
-            node = int(pred[node])
-        return out[::-1], float(dist[sink])
+        return _search(graph, start, sink)
 
 
 _GRAPHS: dict[tuple, SceneGraph] = {}
