@@ -39,10 +39,15 @@ def state_moves(lattice: Lattice, h: int, w: int) -> tuple[np.ndarray, np.ndarra
     return np.concatenate(act), np.concatenate(src), np.concatenate(dst)
 
 
+def grid_key(lattice: Lattice, h: int, w: int) -> tuple:
+    """What a lattice's moves on an h x w grid depend on: the key of the caches below."""
+    return (lattice.offsets.tobytes(), lattice.next_orientation.tobytes(), lattice.swept, h, w)
+
+
 def moves(lattice: Lattice, h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``state_moves``, cached per lattice and grid size (for the scene grid searched again
     and again; a one-off box is better built with ``state_moves``)."""
-    key = (lattice.offsets.tobytes(), lattice.next_orientation.tobytes(), lattice.swept, h, w)
+    key = grid_key(lattice, h, w)
     if key not in _MOVES:
         _MOVES[key] = state_moves(lattice, h, w)
     return _MOVES[key]
@@ -143,7 +148,7 @@ _GRAPHS: dict[tuple, SceneGraph] = {}
 
 def graph(lattice: Lattice, h: int, w: int) -> SceneGraph:
     """``SceneGraph`` of the lattice on an h x w grid, cached."""
-    key = (lattice.offsets.tobytes(), lattice.next_orientation.tobytes(), lattice.swept, h, w)
+    key = grid_key(lattice, h, w)
     if key not in _GRAPHS:
         _GRAPHS[key] = SceneGraph(lattice, h, w)
     return _GRAPHS[key]

@@ -15,7 +15,14 @@ import numpy as np
 import torch
 
 from offroad_data.lattice import Lattice
-from offroad_data.latticegraph import decode, graph, has_parallel_moves, moves, shortest_path
+from offroad_data.latticegraph import (
+    decode,
+    graph,
+    grid_key,
+    has_parallel_moves,
+    moves,
+    shortest_path,
+)
 from offroad_irl.errors import PlanningError
 from offroad_irl.planning import move_lengths
 
@@ -113,7 +120,7 @@ _MOVE_CELLS: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 def _move_cells(lattice: Lattice, h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per move of ``moves(lattice, h, w)``: the cell it leaves, the cell it enters and its
     length in cells; cached per lattice and grid size."""
-    key = (lattice.offsets.tobytes(), lattice.next_orientation.tobytes(), lattice.swept, h, w)
+    key = grid_key(lattice, h, w)
     if key not in _MOVE_CELLS:
         act, src, dst = moves(lattice, h, w)
         n = lattice.n_actions

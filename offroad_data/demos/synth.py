@@ -468,10 +468,7 @@ def _passable_on_road(row: SceneRow, names: list[str], masks: Masks, cfg: SynthC
     surface = (_label(row, names, "road_truth") if labels == "truth"
                else _label(row, names, "road") if "road" in names else masks.road)
     inside = ndimage.distance_transform_edt(surface) * resolution > cfg.half_width_m
-    size = surface.shape[0]
-    rr, cc = np.mgrid[0:size, 0:size]
-    for cell in (start[:2], goal):
-        inside |= np.hypot(rr - cell[0], cc - cell[1]) * resolution <= 1.0
+    inside |= _near_ends(row, surface.shape[0], resolution)
     gap = ndimage.distance_transform_edt(~masks.negative) * resolution
     area = masks.drivable & inside & (gap > cfg.half_width_m + cfg.pass_margin_m)
     area[start[0], start[1]] = area[goal[0], goal[1]] = True
