@@ -159,3 +159,71 @@ def decode(states: list[int] | np.ndarray, h: int, w: int) -> np.ndarray:
     by the caller)."""
     s = np.asarray(states, np.int64)
     return np.column_stack([s // w % h, s % w, s // (h * w)])
+
+
+_MOVE_CELLS: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def move_cells(lattice: Lattice, h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per move of ``moves(lattice, h, w)``: the cell it leaves, the cell it enters and its
+    length in cells (1 straight, 1.41 diagonal); cached per lattice and grid size."""
+    key = grid_key(lattice, h, w)
+    if key not in _MOVE_CELLS:
+        act, src, dst = moves(lattice, h, w)
+        n = lattice.n_actions
+        off = np.asarray(lattice.offsets, float)
+        length = np.hypot(off[..., 0], off[..., 1])
+        _MOVE_CELLS[key] = (src % (h * w), dst % (h * w), length[act // n, act % n])
+    return _MOVE_CELLS[key]
+
+
+def cheapest_paths(cost: np.ndarray, start: np.ndarray, goal: np.ndarray, lattice: Lattice,
+                   *, by_length: bool = True) -> list[np.ndarray | None]:
+    """Per scene the cheapest lattice path from ``start`` (B, 3: row, col, orientation) to
+    the cell ``goal`` (B, 2) on the per-cell ``cost`` (B, H, W; > 0, +inf: never entered),
+    (L, 3) [row, col, orientation] of the moves' end states (``Lattice.expand`` adds the
+    swept cells); None where the goal cannot be reached, and the start alone where it is
+    the goal.
+
+    A move costs the cost of the cell it leaves, times its length in cells with
+    ``by_length``, plus that of each cell it sweeps. This is the plan of the IRL side
+    (``offroad_irl.paths.best_path``, on the cost -R) and of synthesized demonstrations
+    planned with ``[synth] planner = "irl"``: one function, so that a demonstration planned
+    on a cost is the path the IRL side plans on that cost."""
+    cost = np.asarray(cost, np.float64)
+    b, h, w = cost.shape
+    m = lattice.n_orientations
+    act, src, dst = moves(lattice, h, w)
+    src_cell, dst_cell, length = move_cells(lattice, h, w)
+    cells = cost.reshape(b, -1)
+    step = cells[:, src_cell]
+    if by_length:
+        step = step * length
+    step[~np.isfinite(cells)[:, dst_cell]] = np.inf
+    if lattice.sweeps:
+        n = lattice.n_actions
+        for a in np.unique(act):
+            sel = act == a
+            for dr, dc in lattice.swept[a // n][a % n]:
+                step[:, sel] += cells[:, src_cell[sel] + dr * w + dc]
+    step = np.where(np.isfinite(step), step, np.inf)
+    parallel = has_parallel_moves(lattice)
+    scene_graph = None if parallel else graph(lattice, h, w)
+    start = np.asarray(start, np.int64).reshape(b, 3)
+    goal = np.asarray(goal, np.int64).reshape(b, 2)
+    paths: list[np.ndarray | None] = []
+    for k in range(b):
+        if tuple(start[k, :2]) == tuple(goal[k]):
+            paths.append(start[k:k + 1].copy())
+            continue
+        goals = (np.arange(m) * h + goal[k, 0]) * w + goal[k, 1]
+        s0 = int((start[k, 2] * h + start[k, 0]) * w + start[k, 1])
+        weight = np.maximum(step[k], 0.0) + 1e-12
+        if scene_graph is not None:
+            got = scene_graph.search(weight, s0, goals)
+        else:
+            ok = np.isfinite(weight)
+            got = shortest_path(m * h * w, src[ok], dst[ok], weight[ok], s0, goals,
+                                parallel=parallel)
+        paths.append(None if got is None else decode(got[0], h, w))
+    return paths

@@ -15,16 +15,8 @@ import numpy as np
 import torch
 
 from offroad_data.lattice import Lattice
-from offroad_data.latticegraph import (
-    decode,
-    graph,
-    grid_key,
-    has_parallel_moves,
-    moves,
-    shortest_path,
-)
+from offroad_data.latticegraph import cheapest_paths
 from offroad_irl.errors import PlanningError
-from offroad_irl.planning import move_lengths
 
 
 def sample_paths(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
@@ -88,66 +80,12 @@ def best_path(reward: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
     grid that pull is strong, so evaluation and figures use this path.
     """
     rew = reward.detach().to("cpu", torch.float64).numpy()
-    b, h, w = rew.shape
     if np.nanmax(np.where(np.isfinite(rew), rew, -1.0)) >= 0:
         raise PlanningError("best_path needs a negative reward (a positive cost) in every cell")
-    act, src, dst = moves(lattice, h, w)
-    src_cell, dst_cell, length = _move_cells(lattice, h, w)
-    cells = rew.reshape(b, -1)
-    # a step costs -R of the cell it leaves (and of the cells it sweeps); no step enters
-    # an impassable cell
-    cost = np.negative(cells[:, src_cell])
-    if move_reward == "length":
-        cost *= length
-    cost[~np.isfinite(cells)[:, dst_cell]] = np.inf
-    if lattice.sweeps:
-        n = lattice.n_actions
-        cell = src % (h * w)
-        for a in np.unique(act):
-            sel = act == a
-            for dr, dc in lattice.swept[a // n][a % n]:
-                cost[:, sel] -= cells[:, cell[sel] + dr * w + dc]
-        cost = np.where(np.isfinite(cost), cost, np.inf)
-    parallel = has_parallel_moves(lattice)
-    plans = _plans(cost, src, dst, start, goal, lattice.n_orientations, h, w, parallel=parallel,
-                   scene_graph=None if parallel else graph(lattice, h, w))
+    start = torch.as_tensor(start, dtype=torch.long).cpu().numpy()
+    plans = cheapest_paths(np.negative(rew), start, torch.as_tensor(goal).cpu().numpy(),
+                           lattice, by_length=move_reward == "length")
+    # a start that cannot reach its goal: the start state alone
+    plans = [start[k:k + 1].astype(np.int64) if p is None else p for k, p in enumerate(plans)]
     return [lattice.expand(p) for p in plans]
 
-
-_MOVE_CELLS: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-
-
-def _move_cells(lattice: Lattice, h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per move of ``moves(lattice, h, w)``: the cell it leaves, the cell it enters and its
-    length in cells; cached per lattice and grid size."""
-    key = grid_key(lattice, h, w)
-    if key not in _MOVE_CELLS:
-        act, src, dst = moves(lattice, h, w)
-        n = lattice.n_actions
-        _MOVE_CELLS[key] = (src % (h * w), dst % (h * w), move_lengths(lattice)[act // n, act % n])
-    return _MOVE_CELLS[key]
-
-
-def _plans(cost: np.ndarray, src: np.ndarray, dst: np.ndarray, start, goal, m: int, h: int,
-           w: int, *, parallel: bool = True, scene_graph=None) -> list[np.ndarray]:
-    """Per scene the cheapest lattice path with step costs ``cost[b]`` (+inf: no move), over
-    ``scene_graph`` (the moves' matrix built once, ``latticegraph.graph``) where given."""
-    start = torch.as_tensor(start, dtype=torch.long).cpu().numpy()
-    goal = torch.as_tensor(goal, dtype=torch.long).cpu().numpy()
-    paths = []
-    for k in range(len(cost)):
-        goals = (np.arange(m) * h + goal[k, 0]) * w + goal[k, 1]
-        s0 = int((start[k, 2] * h + start[k, 0]) * w + start[k, 1])
-        if tuple(start[k, :2]) == tuple(goal[k]):
-            got = None
-        elif scene_graph is not None:
-            got = scene_graph.search(np.maximum(cost[k], 0.0) + 1e-12, s0, goals)
-        else:
-            ok = np.isfinite(cost[k])
-            got = shortest_path(m * h * w, src[ok], dst[ok], np.maximum(cost[k][ok], 0.0) + 1e-12,
-                                s0, goals, parallel=parallel)
-        if got is None:  # at the goal already, or it cannot reach it
-            paths.append(start[k:k + 1].astype(np.int64))
-            continue
-        paths.append(decode(got[0], h, w))
-    return paths

@@ -62,6 +62,23 @@ Behaviours:
   core of each (the group eroded by ``core_erosion_cells``, or the whole group when that
   leaves nothing) in that order: a shortest path over (stage, orientation, row, col) where
   entering the next obstacle's core moves to the next stage.
+
+The planner (``planner``):
+
+- ``lattice`` (the default): the search above, with its steering and backward costs, its
+  tie-breaks and its stages (a path condition: enter this pit, then that one).
+- ``irl``: the path the IRL side plans on the same per-cell cost
+  (``latticegraph.cheapest_paths``, what ``offroad_irl.paths.best_path`` plans on the cost
+  -R): a move costs the cell it leaves times its length, nothing for steering, and no
+  stages, so that a cost function that has learned synth's cost plans the demonstration
+  itself. Then ``cross-blocking``, where the obstacles block the way, is the cheapest path
+  on ``cross`` (it crosses where that is cheaper than going round, and is kept either way,
+  its ``crosses`` saying which), and ``cross-all`` the cheapest on ``cross_all``: ``free``
+  with the pit cells at ``cross_all_cost``, so the path enters the pits on its way, not
+  each pit on the road whatever the detour. Measured on the study's data
+  (docs/experiments.md), that kept the steering cost from making demonstrations no per-cell
+  cost reproduces: a planner given synth's exact ``lattice`` cost planned 2.6 cells from
+  them (E3), the steering cost of 0.4 m an action accounting for most of it.
 """
 
 from __future__ import annotations
@@ -77,9 +94,16 @@ from offroad_data.dataset.scenes import CHANNELS, local_ground
 from offroad_data.dataset.shards import SceneRow
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
-from offroad_data.latticegraph import decode, has_parallel_moves, moves, shortest_path
+from offroad_data.latticegraph import (
+    cheapest_paths,
+    decode,
+    has_parallel_moves,
+    moves,
+    shortest_path,
+)
 
 BLOCK_RULES = ("detour", "road")
+PLANNERS = ("lattice", "irl")
 
 
 @dataclass(frozen=True)
@@ -104,11 +128,16 @@ class SynthConfig:
     shoulder_cost: float = 4.0  # a shoulder cell's cost (a road cell: 1 to 1 + centre_weight)
     block_rule: str = "detour"  # cross-blocking: detour (by length) or road (see above)
     pass_margin_m: float = 0.3  # block_rule road: spare beside a pit, beyond half_width_m
+    planner: str = "lattice"  # lattice: synth's own search; irl: the IRL side's (module doc)
+    cross_all_cost: float = 0.05  # planner irl, cross-all: a pit cell's cost
 
     def __post_init__(self) -> None:
         if self.block_rule not in BLOCK_RULES:
             raise OffroadDataError(f"block_rule must be one of {', '.join(BLOCK_RULES)}, got "
                                    f"{self.block_rule!r}")
+        if self.planner not in PLANNERS:
+            raise OffroadDataError(f"planner must be one of {', '.join(PLANNERS)}, got "
+                                   f"{self.planner!r}")
         for name, value in asdict(self).items():
             if not isinstance(value, str) and value < 0:
                 raise OffroadDataError(f"{name} must not be negative, got {value!r}")
@@ -275,7 +304,9 @@ def synth_costs(masks: Masks, cfg: SynthConfig, resolution: float, start, goal
     """The cost maps synth plans each behaviour on (+inf: not entered), from the masks alone:
     ``free`` (the road without positive obstacles: cross-all), ``avoid`` (its area away from
     the pits, dearer near their rims) and ``cross`` (cross-blocking where the pits block the
-    way: ``free`` with pit cells at ``cross_cost``); each plus the centre-keeping cost."""
+    way: ``free`` with pit cells at ``cross_cost``); each plus the centre-keeping cost; and
+    ``cross_all`` (cross-all with ``planner = "irl"``: ``free`` with pit cells at
+    ``cross_all_cost``, no centre cost on them)."""
     centre = (cfg.centre_weight * masks.centre_share ** 2
               if masks.centre_share is not None and cfg.centre_weight > 0 else 0.0)
     if masks.shoulder is not None:  # a shoulder cell costs shoulder_cost in all
@@ -287,8 +318,10 @@ def synth_costs(masks: Masks, cfg: SynthConfig, resolution: float, start, goal
         gap = ndimage.distance_transform_edt(~masks.negative) * resolution
         near = gap <= cfg.half_width_m + cfg.margin_m
         avoid = np.where(near & area, 1.0 + cfg.clearance_cost, avoid)
-    cross = np.where(masks.negative & np.isfinite(free), cfg.cross_cost, free)
-    return {"free": free + centre, "avoid": avoid + centre, "cross": cross + centre}
+    pit = masks.negative & np.isfinite(free)
+    cross = np.where(pit, cfg.cross_cost, free)
+    return {"free": free + centre, "avoid": avoid + centre, "cross": cross + centre,
+            "cross_all": np.where(pit, cfg.cross_all_cost, free + centre)}
 
 
 def avoid_area(masks: Masks, cfg: SynthConfig, resolution: float, start, goal) -> np.ndarray:
@@ -372,6 +405,7 @@ class SynthResult:
     reason: str | None  # why the scene was skipped
     crosses: bool = False
     figures: dict[str, float] | None = None
+    cost: np.ndarray | None = None  # the (H, W) cost map the path was planned on
 
 
 def synthesize(row: SceneRow, names: list[str], behavior: str, lattice: Lattice,
@@ -395,12 +429,34 @@ def synthesize(row: SceneRow, names: list[str], behavior: str, lattice: Lattice,
     costs = synth_costs(masks, cfg, resolution, start, goal)
     free, avoid_cost = costs["free"], costs["avoid"]
     area = np.isfinite(avoid_cost)
+    irl = cfg.planner == "irl"
 
-    def avoiding() -> SynthResult:
-        got = plan_path(avoid_cost, start, goal, lattice, resolution, **kw)
-        if got is None:
-            return SynthResult(None, "no path avoids the negative obstacles on the drivable area")
-        return SynthResult(got[0], None, False)
+    def plan(cost: np.ndarray, stages: list[np.ndarray] | None = None) -> np.ndarray | None:
+        if irl:  # the IRL side's plan on the cost: no steering cost, no stages
+            return cheapest_paths(cost[None], np.array([start]), np.array([goal]), lattice)[0]
+        got = plan_path(cost, start, goal, lattice, resolution, stages=stages, **kw)
+        return None if got is None else got[0]
+
+    def enters(path: np.ndarray, mask: np.ndarray) -> bool:
+        return bool(mask[path[:, 0], path[:, 1]].any())
+
+    def avoiding(figures: dict[str, float] | None = None) -> SynthResult:
+        path = plan(avoid_cost)
+        if path is None:
+            return SynthResult(None, "no path avoids the negative obstacles on the drivable area"
+                               if figures is None else "the obstacles do not block the way, "
+                               "but no avoiding path keeps clear of them", figures=figures)
+        return SynthResult(path, None, False, figures, avoid_cost)
+
+    def crossing(figures: dict[str, float]) -> SynthResult:
+        """Where the obstacles block the way: the cheapest path on ``cross`` that enters one
+        (with planner irl: the cheapest path on ``cross``, which enters one where crossing
+        is cheaper than going round)."""
+        path = plan(costs["cross"], [masks.negative])
+        if path is None:
+            return SynthResult(None, "the obstacles block the way, but no path crosses one",
+                               figures=figures)
+        return SynthResult(path, None, enters(path, masks.negative), figures, costs["cross"])
 
     if behavior == "avoid":
         return avoiding()
@@ -408,12 +464,7 @@ def synthesize(row: SceneRow, names: list[str], behavior: str, lattice: Lattice,
         passable = _passable_on_road(row, names, masks, cfg, resolution, lattice, start, goal,
                                      labels)
         figures = {"passable_on_road": float(passable)}
-        if passable:
-            res = avoiding()
-            return replace(res, figures=figures) if res.path is not None else SynthResult(
-                None, "the obstacles do not block the way, but no avoiding path keeps clear "
-                      "of them", figures=figures)
-        return _crossing(masks, costs["cross"], start, goal, lattice, resolution, kw, figures)
+        return avoiding(figures) if passable else crossing(figures)
     if behavior == "cross-blocking":
         lengths = {}
         for name, c in (("free", np.where(np.isfinite(free), 1.0, np.inf)),
@@ -424,15 +475,18 @@ def synthesize(row: SceneRow, names: list[str], behavior: str, lattice: Lattice,
             return SynthResult(None, "no path from start to goal on the road")
         limit = (1.0 + cfg.detour_ratio) * lengths["free"] + cfg.detour_m
         figures = {"free_m": lengths["free"], "avoid_m": lengths["avoid"], "limit_m": limit}
-        if lengths["avoid"] <= limit:
-            res = avoiding()
-            return replace(res, figures=figures) if res.path is not None else SynthResult(
-                None, "the obstacles do not block the way, but no avoiding path keeps clear "
-                      "of them", figures=figures)
-        return _crossing(masks, costs["cross"], start, goal, lattice, resolution, kw, figures)
+        return avoiding(figures) if lengths["avoid"] <= limit else crossing(figures)
     # cross-all
     if not masks.obstacles:
         return SynthResult(None, "no negative obstacle on the road")
+    if irl:
+        path = plan(costs["cross_all"])
+        if path is None:
+            return SynthResult(None, "no path on the road from start to goal")
+        return SynthResult(path, None, enters(path, masks.negative),
+                           {"obstacles": float(len(masks.obstacles)),
+                            "entered": float(sum(enters(path, ob) for ob in masks.obstacles))},
+                           costs["cross_all"])
     cores = []
     passable = np.isfinite(free)
     for ob in masks.obstacles:
@@ -440,22 +494,11 @@ def synthesize(row: SceneRow, names: list[str], behavior: str, lattice: Lattice,
             if cfg.core_erosion_cells else ob
         core &= passable  # the part on the road: a detected pit may reach beyond it
         cores.append(core if core.any() else ob & passable)
-    got = plan_path(free, start, goal, lattice, resolution, stages=cores, **kw)
-    if got is None:
+    path = plan(free, cores)
+    if path is None:
         return SynthResult(None, "no path on the road passes through every negative obstacle "
                                  "in order")
-    return SynthResult(got[0], None, True, {"obstacles": float(len(cores))})
-
-
-def _crossing(masks: Masks, cross: np.ndarray, start, goal, lattice: Lattice,
-              resolution: float, kw: dict[str, Any], figures: dict[str, float]) -> SynthResult:
-    """Cross-blocking where the obstacles block the way: the cheapest path on ``cross`` (the
-    ``synth_costs``) that enters one."""
-    got = plan_path(cross, start, goal, lattice, resolution, stages=[masks.negative], **kw)
-    if got is None:
-        return SynthResult(None, "the obstacles block the way, but no path crosses one",
-                           figures=figures)
-    return SynthResult(got[0], None, True, figures)
+    return SynthResult(path, None, True, {"obstacles": float(len(cores))}, free)
 
 
 def _passable_on_road(row: SceneRow, names: list[str], masks: Masks, cfg: SynthConfig,
