@@ -74,9 +74,11 @@ def block_scene(rng: np.random.Generator, k: int, size: int, split: str,
     feats = np.stack([hmax, hmax - 0.05, hmax - 0.02, np.abs(noise) + 0.05 * block,
                       np.full((size, size), 3.0) + rng.normal(0, 0.1, (size, size)),
                       np.ones((size, size)), np.zeros((size, size)),
-                      # depth and ray below ground left empty: these scenes show their pits in
-                      # the heights alone, so that an untrained network does not see them
-                      np.zeros((size, size)), np.zeros((size, size))]).astype(np.float32)
+                      # depth and ray below ground (and their max) left empty: these scenes
+                      # show their pits in the heights alone, so that an untrained network
+                      # does not see them
+                      np.zeros((size, size)), np.zeros((size, size)),
+                      np.zeros((size, size))]).astype(np.float32)
     assert feats.shape[0] == len(CHANNELS)
     traj = np.column_stack([path[:, 1] + 0.5, path[:, 0] + 0.5, np.arange(len(path)) * 0.1])
     return SceneRow(
@@ -105,7 +107,8 @@ def lane_scene(rng: np.random.Generator, k: int, size: int, split: str,
     feats = np.stack([hmax, noise - 0.02, hmax / 2, 0.08 * grass + np.abs(noise),
                       np.full((size, size), 3.0) + rng.normal(0, 0.1, (size, size)),
                       np.ones((size, size)), np.zeros((size, size)),
-                      np.zeros((size, size)), np.zeros((size, size))]).astype(np.float32)
+                      np.zeros((size, size)), np.zeros((size, size)),
+                      np.zeros((size, size))]).astype(np.float32)
     traj = np.column_stack([path[:, 1] + 0.5, path[:, 0] + 0.5, np.arange(len(path)) * 0.1])
     return SceneRow(
         scene_id=f"lane-{k:04d}", source="synthetic", behavior="expert", derived_from=None,

@@ -30,11 +30,13 @@ from offroad_data.mapping.heightmap import HeightMap
 from offroad_data.projection import decimate, distance_to_polyline, project_to_lattice
 
 # Feature channels of a scene, in order. Heights are relative to the scene's z_ref; cells
-# without returns hold 0 in every channel but `observed`. The last two show negative
+# without returns hold 0 in every channel but `observed`. The last three show negative
 # obstacles from LiDAR alone (docs/dataset.md): how far the lowest return of a cell lies
-# below the local ground, and how far below it a ray passed over the cell.
+# below the local ground, how far below it a ray passed over the cell, and the larger of
+# the two (a pit's floor is seen where its near part is only passed over: the two are
+# evidence of the same pit in different cells).
 CHANNELS = ("max_height", "min_height", "mean_height", "roughness", "log_density", "observed",
-            "free_space", "depth_below_ground", "ray_below_ground")
+            "free_space", "depth_below_ground", "ray_below_ground", "below_ground")
 GROUND_WINDOW_M = 4.0  # the local ground: median of the window's mean heights over this
 
 
@@ -87,7 +89,8 @@ def features_from_map(hm: HeightMap, T: np.ndarray, size: int, z_ref: float) -> 
     ray = np.where(passed, np.maximum(ground - np.nan_to_num(s["pass_min"], nan=np.inf), 0.0),
                    0.0)
     chans = [rel(s["max"]), rel(s["min"]), rel(s["mean"]), np.where(obs, s["std"], 0.0),
-             np.log1p(s["count"]), obs.astype(np.float32), free.astype(np.float32), depth, ray]
+             np.log1p(s["count"]), obs.astype(np.float32), free.astype(np.float32), depth, ray,
+             np.maximum(depth, ray)]
     return np.stack([c.reshape(size, size) for c in chans]).astype(np.float32)
 
 
