@@ -3,7 +3,7 @@
     python benchmarks/bench_readers.py [--scenes 256] [--repeat 5]
     python benchmarks/bench_readers.py --quick      # 16 scenes, one repeat: a smoke test (CI)
 
-Writes a dataset of random scenes in the real schema (9 channels, 5 labels, 100 x 100 cells,
+Writes a dataset of random scenes in the real schema (its channels, 5 labels, 100 x 100 cells,
 64 scenes a shard) with the project's writer (version 2: tensors as HF datasets' Array3D
 nested lists), and the same shards in version 1's storage (Arrow fixed_shape_tensor), then
 times, best of ``--repeat`` taken in turns, each reader taking the whole ``features`` column

@@ -3,7 +3,7 @@
     python benchmarks/bench_scale.py [--sizes 500 5000] [--steps 10] [--in-memory]
     python benchmarks/bench_scale.py --quick        # 8 and 16 scenes, 1 step: a smoke test (CI)
 
-Builds the sample bag's dataset (3 scenes of 9 channels, 100 x 100) once, then datasets of
+Builds the sample bag's dataset (3 scenes of 10 channels, 100 x 100) once, then datasets of
 each size (500 and 5,000 scenes by default) from copies of its rows under new ids, each
 copy's features scaled by its own factor (1 + 1e-5 k, k = 1..100) so that the shards do not
 compress as repeats; all in a temporary folder, deleted at the end (5,000 scenes take about

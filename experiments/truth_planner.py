@@ -19,6 +19,13 @@ a perfect cost function would reach on each lattice:
   the road's centre line rising to 1 + ``centre_weight`` at its edges, ``shoulder_cost`` on
   the shoulder), 50 where synth never goes, P on the pits. With the road label every term
   of it comes from the dataset's channels and detected labels.
+- ``synth``: the very cost map synth planned each scene's demonstration on
+  (``SynthResult.cost``, with the dataset's own ``[synth]`` config from its provenance: the
+  avoiding or the crossing map of cross-blocking, as the scene's pits block the way or not;
+  ``cross_all`` or ``free`` for cross-all), 50 where synth never goes. With
+  ``planner = "irl"`` the planned path is the demonstration by construction (a test says
+  so: tests/test_synth.py); with ``planner = "lattice"`` it shows what synth's steering
+  cost and stages add to a per-cell cost.
 
 For each experiment, cost, lattice (the dataset's 8 x 6 kinematic lattice, the baseline's
 8-connected grid) it prints the planned path's mean Hausdorff distance to the demonstration
@@ -48,7 +55,12 @@ sys.path.insert(0, str(ROOT))
 
 from offroad_data.dataset.labels import COST_LABEL, decode_cost  # noqa: E402
 from offroad_data.dataset.shards import read_info, read_rows  # noqa: E402
-from offroad_data.demos.synth import SynthConfig, behaviour_masks, synth_costs  # noqa: E402
+from offroad_data.demos.synth import (  # noqa: E402
+    SynthConfig,
+    behaviour_masks,
+    synth_costs,
+    synthesize,
+)
 from offroad_data.lattice import Lattice  # noqa: E402
 from offroad_irl.data import load_scenes  # noqa: E402
 from offroad_irl.metrics import hausdorff  # noqa: E402
@@ -59,9 +71,36 @@ from offroad_irl.steps import start_states  # noqa: E402
 # the cost families each experiment is planned with (E1 has no pits; E2's expert steers by
 # the true cost; E3 and E4 are synthesized, crossing some or all of the pits)
 FAMILIES = {"E1": ("true",), "E2": ("true", "masks:4", "corridor:4"),
-            "E3": ("true", "masks:0.25", "masks:1", "corridor:0.25", "corridor:1", "synth:1"),
+            "E3": ("true", "masks:0.25", "masks:1", "corridor:0.25", "corridor:1", "synth:1",
+                   "synth"),
             "E4": ("true", "masks:0.05", "masks:0.25", "corridor:0.05", "corridor:0.25",
-                   "synth:0.05")}
+                   "synth:0.05", "synth")}
+BEHAVIOUR = {"E3": "cross-blocking", "E4": "cross-all"}
+
+
+def synth_config(folder: Path) -> SynthConfig:
+    """The ``[synth]`` config the dataset's demonstrations were made with (its provenance),
+    or the defaults for a dataset that does not record one."""
+    known = set(SynthConfig.__dataclass_fields__)
+    got = read_info(folder).get("provenance", {}).get("synth_config") or {}
+    return SynthConfig(**{k: v for k, v in got.items() if k in known})
+
+
+def own_costs(folder: Path, scenes, behavior: str) -> np.ndarray:
+    """(S, H, W) the ``synth`` costs: per scene the map synth planned its demonstration on."""
+    info = read_info(folder)
+    rows = {r.scene_id: r for r in read_rows(folder) if r.scene_id in set(scenes.ids)}
+    cfg = synth_config(folder)
+    out = np.empty(scenes.labels.shape[:1] + scenes.labels.shape[2:])
+    for k, sid in enumerate(scenes.ids):
+        got = synthesize(rows[sid], scenes.label_names, behavior, scenes.lattice,
+                         scenes.resolution, labels="detected", cfg=cfg,
+                         channels=info["channels"])
+        if got.path is None or not np.array_equal(got.path, scenes.paths[k]):
+            raise SystemExit(f"{sid}: synth plans another demonstration with today's code "
+                             "and the dataset's config; rerun the study")
+        out[k] = np.where(np.isfinite(got.cost), got.cost, 50.0)
+    return out
 
 
 def corridor_costs(folder: Path, scenes, pit: float, own: bool = False) -> np.ndarray:
@@ -70,7 +109,7 @@ def corridor_costs(folder: Path, scenes, pit: float, own: bool = False) -> np.nd
     info = read_info(folder)
     rows = {r.scene_id: r for r in read_rows(folder) if r.scene_id in set(scenes.ids)}
     out = np.empty(scenes.labels.shape[:1] + scenes.labels.shape[2:])
-    cfg = SynthConfig()
+    cfg = synth_config(folder)
     for k, sid in enumerate(scenes.ids):
         row = rows[sid]
         m = behaviour_masks(row, scenes.label_names, scenes.resolution, "detected", cfg,
@@ -84,8 +123,10 @@ def corridor_costs(folder: Path, scenes, pit: float, own: bool = False) -> np.nd
     return out
 
 
-def truth_costs(scenes, family: str, folder: Path) -> np.ndarray:
+def truth_costs(scenes, family: str, folder: Path, exp: str) -> np.ndarray:
     """(S, H, W) positive costs of one family (see the module docstring)."""
+    if family == "synth":
+        return own_costs(folder, scenes, BEHAVIOUR[exp])
     if family == "true":
         c = decode_cost(scenes.labels[:, scenes.label_names.index(COST_LABEL)])
         top = np.nanmax(c.reshape(len(c), -1), 1)[:, None, None]
@@ -129,6 +170,8 @@ def main() -> None:
     ap.add_argument("experiments", type=Path, help="the study's experiments/ folder")
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--only", nargs="*", default=["E1", "E2", "E3", "E4"])
+    ap.add_argument("--families", nargs="*", default=None,
+                    help="only these cost families (default: each experiment's, FAMILIES)")
     ap.add_argument("--scales", type=float, nargs="*", default=[10.0, 30.0])
     ap.add_argument("--samples", type=int, default=30)
     ap.add_argument("--max-scenes", type=int, default=0, help="0: every test scene")
@@ -146,8 +189,8 @@ def main() -> None:
             rng = np.random.default_rng(args.seed)
             keep = np.sort(rng.choice(len(scenes), min(args.max_scenes, len(scenes)), False))
             scenes = scenes.subset(keep)
-        for fam in FAMILIES[exp]:
-            cost = truth_costs(scenes, fam, args.experiments / exp)
+        for fam in [f for f in FAMILIES[exp] if args.families is None or f in args.families]:
+            cost = truth_costs(scenes, fam, args.experiments / exp, exp)
             for name, lat in (("kinematic", scenes.lattice), ("grid", Lattice.holonomic())):
                 key = f"{exp} {fam} {name}"
                 if key in result:

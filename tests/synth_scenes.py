@@ -61,7 +61,8 @@ def scene(k: int, kind: str | None, *, source: str = "drive", y0: float = 0.0,
     hmax = noise - 0.5 * neg + 0.6 * rock + 0.1 * ~road
     feats = np.stack([hmax, hmax - 0.02, hmax - 0.01, np.abs(noise),
                       np.full((SIZE, SIZE), 3.0), np.ones((SIZE, SIZE)),
-                      np.zeros((SIZE, SIZE)), 0.5 * neg, 0.5 * neg]).astype(np.float32)
+                      np.zeros((SIZE, SIZE)), 0.5 * neg, 0.5 * neg,
+                      0.5 * neg]).astype(np.float32)
     labels = np.stack([neg, neg, rock, road]).astype(np.uint8)
     y = y0 + spacing * k
     T = np.array([[RES, 0, -SIZE / 2 * RES], [0, -RES, y + SIZE * RES], [0, 0, 1.0]])

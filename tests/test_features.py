@@ -52,6 +52,12 @@ def test_depth_and_ray_below_ground_show_the_pit_and_nothing_else():
     # rays to the wall pass below the ground over the pit's cells; over flat ground, never
     assert (ray[pit & ~observed] > 0.05).mean() > 0.5 and ray[pit].max() > 0.2
     assert (ray[ground] == 0).all()
+    # below_ground holds the pit wherever either shows it: the wall's 0.35 m where it is
+    # seen, the rays' depth where it is only passed over; flat ground stays under 0.01 m
+    below = f[CHANNELS.index("below_ground")]
+    assert np.allclose(below[wall], 0.35, atol=0.01)
+    assert (below[pit] > 0.05).mean() > max((depth[pit] > 0.05).mean(), (ray[pit] > 0.05).mean())
+    assert (below[ground] < 0.01).all()
     assert world_to_grid(T, np.array([[PIT[0], 0.0]]))[0, 1] < 100  # the pit is in the window
 
 

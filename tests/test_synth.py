@@ -441,3 +441,80 @@ def test_a_demonstration_is_planned_from_what_the_shards_hold(sample_shards, tmp
                          cfg=STUDY_SYNTH, channels=info["channels"])
         assert got.path is not None, (row.scene_id, got.reason)
         np.testing.assert_array_equal(got.path, row.lattice_path, err_msg=row.scene_id)
+
+
+IRL_SYNTH = SynthConfig(**{**STUDY_SYNTH.to_dict(), "planner": "irl", "cross_cost": 1.0})
+
+
+@pytest.mark.parametrize("behavior", ["avoid", "cross-blocking", "cross-all"])
+def test_the_irl_side_plans_each_irl_demonstration_from_a_cost_of_the_shards(
+        sample_shards, tmp_path, behavior):
+    """With ``planner = "irl"`` the IRL side's own planner (``best_path``, a move costing the
+    cell it leaves times its length) given synth's per-cell cost, recomputed here from the
+    written row with the truth blanked (masks, ``synth_costs``), plans the demonstration
+    itself: the cost a cost function must learn to reproduce it is a map of cells."""
+    from dataclasses import replace
+
+    import torch
+
+    from offroad_data.demos.synth import synth_costs
+    from offroad_irl.paths import best_path
+
+    out = tmp_path / behavior
+    synth_dataset(sample_shards, out, behavior, cfg=IRL_SYNTH)
+    info = read_info(out)
+    names, res = info["labels"], float(info["grid"]["resolution"])
+    truth = [k for k, n in enumerate(names) if n.endswith("_truth")]
+    rows = read_rows(out)
+    assert len(rows) >= 2
+    for row in rows:
+        blank = row.labels.copy()
+        blank[truth] = 0
+        again = replace(row, labels=blank)
+        m = behaviour_masks(again, names, res, "detected", IRL_SYNTH, info["channels"])
+        costs = synth_costs(m, IRL_SYNTH, res, row.start, row.goal)
+        key = {"avoid": ["avoid"], "cross-all": ["cross_all"],
+               "cross-blocking": ["avoid", "cross"]}[behavior]
+        plans = [best_path(-torch.from_numpy(costs[k])[None], torch.tensor([row.start]),
+                           torch.tensor([row.goal]), LATTICE, "length")[0] for k in key]
+        assert any(np.array_equal(p, row.lattice_path) for p in plans), row.scene_id
+
+
+def test_irl_cross_all_enters_the_pits_on_its_way(designed):
+    """Cross-all with planner irl: pit cells cost ``cross_all_cost``, so the path enters a
+    pit whose way round costs more (the blocking ditch, the pit in the road's middle) and
+    keeps the road elsewhere; where the designed scene has a pit by the road's edge and one
+    in its middle, it enters at least the one in the middle."""
+    cfg = SynthConfig(planner="irl")
+    every = _synth(designed, "cross-all", cfg=cfg)
+    avoid = _synth(designed, "avoid", cfg=cfg)
+    kinds = ["none", "side", "gap", "blocking", "two"]
+    entered = {}
+    for k, sid in enumerate(sorted(every)):
+        kind = kinds[k]
+        row, res = every[sid]
+        if kind == "none":
+            assert res.path is None
+            continue
+        p = res.path
+        assert LATTICE.is_feasible(p)
+        assert tuple(p[0]) == row.start and tuple(p[-1, :2]) == row.goal
+        neg = synth_scenes.pits(kind)
+        entered[kind] = int(neg[p[:, 0], p[:, 1]].sum())
+        assert res.crosses == (entered[kind] > 0)
+        # it is the cheapest path on its cost: no dearer than the avoiding one, where one is
+        if avoid[sid][1].path is not None:
+            assert path_cost(res.cost, p) <= path_cost(res.cost, avoid[sid][1].path) + 1e-9
+    assert entered["blocking"] > 0 and entered["two"] > 0
+
+
+def path_cost(cost: np.ndarray, path: np.ndarray) -> float:
+    """What ``latticegraph.cheapest_paths`` charges a path on a non-sweeping lattice: each
+    move the cost of the cell it leaves times its length in cells."""
+    step = np.hypot(*np.diff(path[:, :2], axis=0).T)
+    return float((cost[path[:-1, 0], path[:-1, 1]] * step).sum())
+
+
+def test_synth_refuses_an_unknown_planner():
+    with pytest.raises(OffroadDataError, match="planner must be one of lattice, irl"):
+        SynthConfig(planner="astar")

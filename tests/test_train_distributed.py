@@ -22,6 +22,7 @@ from irl_scenes import write_block_dataset
 
 from cli.irl import main as irl_cli
 from conftest import REPO
+from offroad_data.dataset.scenes import CHANNELS
 from offroad_irl.checkpoints import load_checkpoint
 from offroad_irl.distributed import ENV, World
 from offroad_irl.train import train
@@ -50,9 +51,10 @@ STEPS = 8
 #     from a net.0 weight whose gradient (6e-9) is as small as Adam's eps (1e-8), where the
 #     step is most sensitive to its gradient's rounding
 #   metrics (float64 sums of the float32 forward pass at these weights): rel C; measured 1.9e-6
-_H = CFG["hidden"]  # 9 feature channels, convolutions of 5, 5, 3, 3, 3 cells, 16 x 16 scenes
-ROUNDINGS = (9 * 25 + _H * 25 + _H * 9 + _H * 9 + _H // 2 * 9 + CFG["n_iter"] + CFG["n_steps"]
-             + _H * 25 + _H * 9 + _H // 2 * 9 + 9 + CFG["batch_size"] * 16 * 16)
+_H = CFG["hidden"]  # the feature channels, convolutions of 5, 5, 3, 3, 3 cells, 16 x 16 scenes
+_C = len(CHANNELS)
+ROUNDINGS = (_C * 25 + _H * 25 + _H * 9 + _H * 9 + _H // 2 * 9 + CFG["n_iter"] + CFG["n_steps"]
+             + _H * 25 + _H * 9 + _H // 2 * 9 + _C + CFG["batch_size"] * 16 * 16)
 C = STEPS * ROUNDINGS * torch.finfo(torch.float32).eps
 ATOL = STEPS * CFG["lr"] * 2 * C
 
