@@ -125,19 +125,32 @@ def plan(run: Path, data: tuple[Path, ...], scene_id: str | None, png: Path, sam
 @main.command()
 @click.argument("run", type=click.Path(path_type=Path, file_okay=False))
 @click.option("--out", required=True, type=click.Path(path_type=Path, file_okay=False),
-              help="Folder for the cost function: checkpoint.pt and config.json.")
+              help="Folder for the cost function: checkpoint.pt (or cost.onnx) and "
+                   "config.json.")
+@click.option("--format", "fmt", type=click.Choice(["torch", "onnx"]), default="torch",
+              show_default=True,
+              help="torch: a checkpoint plan and eval read; onnx: the network as cost.onnx "
+                   "(any window size) for an ONNX runtime (the deploy extra).")
 @overwrite_option("a cost function already in --out")
-def export(run: Path, out: Path, overwrite: bool) -> None:
+def export(run: Path, out: Path, fmt: str, overwrite: bool) -> None:
     """Ship a trained cost function: RUN's best.pt (else its last checkpoint) without the
-    optimizer state, a few hundred KB, which plan and eval read like a run."""
+    optimizer state, a few hundred KB, which plan and eval read like a run; or, with
+    --format onnx, its network as an ONNX file checked against torch with onnxruntime."""
     from offroad_irl.checkpoints import export_model
 
     try:
-        meta = export_model(run, out, overwrite=overwrite)
+        if fmt == "onnx":
+            from offroad_irl.onnxnet import export_onnx
+
+            meta = export_onnx(run, out, overwrite=overwrite)
+        else:
+            meta = export_model(run, out, overwrite=overwrite)
     except ERRORS as err:
         fail(err)
+    extra = (f"; onnxruntime within {meta['check']['max_abs_difference']:.1e} of torch"
+             if fmt == "onnx" else "")
     click.echo(f"wrote {out} (step {meta['step']} of {run}, {meta['lattice']} lattice, "
-               f"{len(meta['channels'])} channels)")
+               f"{len(meta['channels'])} channels{extra})")
 
 
 @main.command()
