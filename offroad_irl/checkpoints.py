@@ -144,15 +144,22 @@ def resume_config(run: str | Path, iterations: int | None = None) -> TrainConfig
     return TrainConfig.from_dict(saved, where=f"{Path(run)} (checkpoint)")
 
 
+def chosen_checkpoint(run: str | Path) -> tuple[Path, dict[str, Any]]:
+    """The checkpoint a run ships (best.pt, the lowest validation Hausdorff distance, else
+    the last; an exported cost function's checkpoint.pt) and its loaded state."""
+    run = Path(run)
+    src = run / BEST if (run / BEST).exists() else run / CHECKPOINT
+    return src, load_checkpoint(src)
+
+
 def export_model(run: str | Path, out: str | Path, *, overwrite: bool = False
                  ) -> dict[str, Any]:
     """A trained cost function to ship: the run's chosen checkpoint (best.pt, the lowest
     validation Hausdorff distance, else the last) without the optimizer state, as
     ``out/checkpoint.pt``, with ``out/config.json`` (its training config, step and where it
     came from). ``offroad-irl plan`` and ``eval`` read the folder as they read a run."""
-    run, out = Path(run), Path(out)
-    src = run / BEST if (run / BEST).exists() else run / CHECKPOINT
-    state = load_checkpoint(src)
+    out = Path(out)
+    src, state = chosen_checkpoint(run)
     if (out / CHECKPOINT).exists() and not overwrite:
         raise OffroadIrlError(f"{out} already holds a cost function; pass --overwrite to "
                               "replace it")

@@ -30,13 +30,7 @@ import torch
 
 from offroad_data.atomic import atomic_write
 from offroad_irl import __version__
-from offroad_irl.checkpoints import (
-    BEST,
-    CHECKPOINT,
-    CONFIG,
-    load_checkpoint,
-    net_from_checkpoint,
-)
+from offroad_irl.checkpoints import CONFIG, chosen_checkpoint, net_from_checkpoint
 from offroad_irl.errors import OffroadIrlError
 
 ONNX_FILE = "cost.onnx"
@@ -63,9 +57,8 @@ def export_onnx(run: str | Path, out: str | Path, *, overwrite: bool = False
     """Write RUN's chosen checkpoint (best.pt, else the last; or an exported cost function's
     checkpoint.pt) as ``out/cost.onnx`` with ``out/config.json``; returns the config."""
     onnx, _ = _deps()
-    run, out = Path(run), Path(out)
-    src = run / BEST if (run / BEST).exists() else run / CHECKPOINT
-    state = load_checkpoint(src)
+    out = Path(out)
+    src, state = chosen_checkpoint(run)
     if (out / ONNX_FILE).exists() and not overwrite:
         raise OffroadIrlError(f"{out} already holds an ONNX cost function; pass --overwrite "
                               "to replace it")
