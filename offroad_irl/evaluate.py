@@ -164,10 +164,12 @@ def obstacle_costs(run: str | Path, data: list[str | Path], *, split: str = "tes
     rr, cc = np.mgrid[0:size, 0:size]
     ob_costs, road_costs = [], []
     ob_cells, road_cells = [], []
+    ranks = _RankCorrelations(scenes)
     for k0 in range(0, len(scenes), cfg.batch_size):
         idx = list(range(k0, min(k0 + cfg.batch_size, len(scenes))))
-        batch = make_batch(scenes, idx, lattice, dev)
-        cost = net(batch.features).cpu().numpy()
+        features = make_batch(scenes, idx, lattice, dev).features
+        cost = net(features).cpu().numpy()  # one pass of the network serves both figures
+        ranks.add(idx, features, cost)
         sub = scenes.subset(idx)  # the batch's masks, (B, H, W) each
         neg, road, pos = (sub.label(n) for n in (neg_name, "road_truth",
                                                   "positive_obstacle_truth"))
@@ -189,7 +191,7 @@ def obstacle_costs(run: str | Path, data: list[str | Path], *, split: str = "tes
             road_costs.append(float(cost[j][flat].mean()))
             ob_cells.append(cost[j][neg[j]])
             road_cells.append(cost[j][flat])
-    ranks = _rank_correlations(scenes, net, lattice, cfg.batch_size, dev)
+    ranks = ranks.result()
     if not ob_costs:
         return {"scenes": 0, "mask": source, **ranks}
     ob, rd = float(np.mean(ob_costs)), float(np.mean(road_costs))
@@ -199,25 +201,32 @@ def obstacle_costs(run: str | Path, data: list[str | Path], *, split: str = "tes
             "auc": auc(np.concatenate(ob_cells), np.concatenate(road_cells)), **ranks}
 
 
-def _rank_correlations(scenes, net, lattice, batch_size: int, dev) -> dict[str, Any]:
-    """Spearman correlation of learned and true cost on each scene's observed cells."""
-    if COST_LABEL not in scenes.label_names or "observed" not in scenes.channels:
-        return {}
-    code, obs = scenes.label_names.index(COST_LABEL), scenes.channels.index("observed")
-    rhos = []
-    for k0 in range(0, len(scenes), batch_size):
-        idx = list(range(k0, min(k0 + batch_size, len(scenes))))
-        features = make_batch(scenes, idx, lattice, dev).features
-        cost = net(features).cpu().numpy()
-        observed = (features[:, obs] > 0).cpu().numpy()
-        codes = scenes.subset(idx).labels[:, code]  # (B, H, W) uint8
+class _RankCorrelations:
+    """Spearman correlation of learned and true cost on each scene's observed cells, over
+    the batches of ``obstacle_costs`` (``add``), then summed up (``result``)."""
+
+    def __init__(self, scenes) -> None:
+        self.scenes, self.rhos = scenes, []
+        self.on = COST_LABEL in scenes.label_names and "observed" in scenes.channels
+        if self.on:
+            self.code = scenes.label_names.index(COST_LABEL)
+            self.obs = scenes.channels.index("observed")
+
+    def add(self, idx: list[int], features: torch.Tensor, cost: np.ndarray) -> None:
+        if not self.on:
+            return
+        observed = (features[:, self.obs] > 0).cpu().numpy()
+        codes = self.scenes.subset(idx).labels[:, self.code]  # (B, H, W) uint8
         for j in range(len(idx)):
             known = observed[j] & (codes[j] > 0)
             rho = spearman(cost[j][known], codes[j][known])
             if rho is not None:
-                rhos.append(rho)
-    if not rhos:
-        return {}
-    return {"rank_corr": float(np.mean(rhos)), "rank_corr_min": float(np.min(rhos)),
-            "rank_corr_max": float(np.max(rhos)), "rank_corr_scenes": len(rhos)}
+                self.rhos.append(rho)
+
+    def result(self) -> dict[str, Any]:
+        rhos = self.rhos
+        if not rhos:
+            return {}
+        return {"rank_corr": float(np.mean(rhos)), "rank_corr_min": float(np.min(rhos)),
+                "rank_corr_max": float(np.max(rhos)), "rank_corr_scenes": len(rhos)}
 
