@@ -10,9 +10,10 @@ from pathlib import Path
 import click
 
 from cli.common import config_option, fail, overwrite_option, quiet_option
+from cli.mapoptions import map_options as _map_options
 from offroad_data.errors import OffroadDataError
 from offroad_irl import __version__
-from offroad_irl.choices import DEVICES, MODELS
+from offroad_irl.choices import DEVICES, ENGINES, MODELS
 from offroad_irl.errors import OffroadIrlError
 
 # The two packages' exception roots: a bad dataset is the data package's error, a bad run or
@@ -151,6 +152,65 @@ def export(run: Path, out: Path, fmt: str, overwrite: bool) -> None:
              if fmt == "onnx" else "")
     click.echo(f"wrote {out} (step {meta['step']} of {run}, {meta['lattice']} lattice, "
                f"{len(meta['channels'])} channels{extra})")
+
+
+@main.command()
+@click.argument("model", type=click.Path(path_type=Path))
+@click.option("--bag", "bags", multiple=True, type=click.Path(path_type=Path),
+              help="A ROS1 .bag (repeat for the parts of a split bag) or a ROS2 bag folder.")
+@click.option("--kitti", type=click.Path(path_type=Path), default=None,
+              help="A KITTI raw drive folder instead of a bag.")
+@click.option("--out", required=True, type=click.Path(path_type=Path, file_okay=False),
+              help="Folder for cost.tif, cost.png, cost.npz and costmap.json.")
+@config_option("a [build] section: the mapping and detectors, as offroad-data build reads it")
+@_map_options
+@click.option("--engine", type=click.Choice(ENGINES), default=ENGINES[0], show_default=True,
+              help="Run the network with torch, or with onnxruntime (MODEL an ONNX export, or "
+                   "exported on the fly; the deploy extra).")
+@device_option
+@click.option("--tile", type=click.IntRange(min=16), default=None,
+              help="Cells of a tile's side (default 512): the network runs a tile at a time.")
+@overwrite_option("a cost map already in --out")
+@quiet_option
+def costmap(model: Path, bags: tuple[Path, ...], kitti: Path | None, out: Path,
+            config_file: Path | None, map_options: dict, no_register: bool, engine: str,
+            device: str, tile: int | None, overwrite: bool, quiet: bool) -> None:
+    """The traversability map of a whole drive by a learned cost function (MODEL: a run, an
+    exported cost function or an ONNX export): a GeoTIFF in the datum's UTM zone, a PNG and
+    an npz (docs/irl.md)."""
+    from offroad_data.dataset.build import load_build_config
+    from offroad_irl.costmap import TILE
+    from offroad_irl.costmap import costmap as run
+
+    if bool(bags) == (kitti is not None):
+        fail(OffroadIrlError("give the bag (--bag) or a KITTI raw drive (--kitti), one of them"))
+    try:
+        cfg = load_build_config(config_file, register=False if no_register else None,
+                                map_options=map_options)
+        if kitti is not None:
+            from offroad_data.ingest.kitti import open_drive
+
+            inputs = open_drive(kitti, cfg.map.calib)
+        else:
+            inputs = list(bags)
+        rep = run(model, inputs, out, cfg, engine=engine, device=device, tile=tile or TILE,
+                  overwrite=overwrite, progress=not quiet)
+    except ERRORS as err:
+        fail(err)
+    g = rep["grid"]
+    click.echo(f"wrote {', '.join(rep['files'])} to {out}: {g['width']} x {g['height']} cells "
+               f"of {g['resolution_m']:g} m, {g['seen_share']:.0%} seen"
+               + (f", EPSG:{rep['epsg']}" if rep["epsg"] else "")
+               + f"; {sum(rep['timings_s'].values()):.1f} s ({rep['engine']})")
+    for key, what in (("map", "whole map"), ("corridor", "within "
+                                              f"{rep.get('truth', {}).get('corridor_m')} m")):
+        tr = rep.get("truth", {}).get(key, {})
+        if "auc" in tr:
+            click.echo(f"  against the simulator's truth, {what}: pit-vs-road AUC "
+                       f"{tr['auc']:.3f} ({tr['pit_cells']} pit cells, {tr['road_cells']} "
+                       "road cells)")
+    if "note" in rep:
+        click.echo(f"  {rep['note']}")
 
 
 @main.command()

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 MODELS = ("kinematic", "wulfmeier")
 DEVICES = ("auto", "cpu", "cuda")
 PLANNING_LATTICES = ("dataset", "turning")  # the kinematic model's lattice ([train] lattice)
+ENGINES = ("torch", "onnxruntime")  # what runs the network of offroad-irl costmap
 
 
 def check_choice(name: str, value: object, choices: Sequence[str]) -> None:

@@ -90,11 +90,20 @@ def export_onnx(run: str | Path, out: str | Path, *, overwrite: bool = False
             "mean": [float(v) for v in state["model"]["mean"]],
             "std": [float(v) for v in state["model"]["std"]],
             "channels": channels, "lattice": state["lattice"]["name"],
+            # cells of context each side that a cell's cost depends on (a tiled map's margin)
+            "halo": receptive_halo(net),
             "train": state["config"], "step": int(state["step"]), "from": str(src),
             "check": {"max_abs_difference": worst, "tolerance": TOLERANCE},
             "tool": f"offroad-irl {__version__}"}
     atomic_write(out / CONFIG, json.dumps(meta, indent=2) + "\n")
     return meta
+
+
+def receptive_halo(net: torch.nn.Module) -> int:
+    """The cells of context each side of a cell that its cost depends on: the sum of the
+    convolutions' kernel radii (each pads by its radius, so the map keeps its size)."""
+    convs = [m for m in net.modules() if isinstance(m, torch.nn.Conv2d)]
+    return int(sum((m.kernel_size[0] - 1) // 2 * m.dilation[0] for m in convs))
 
 
 def onnx_costs(path: str | Path, features: np.ndarray) -> np.ndarray:

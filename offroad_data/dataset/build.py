@@ -355,11 +355,18 @@ def build_bag(bag: Path | KittiDrive, digest: str, cfg: BuildConfig, labels: lis
 
 def _map_bag(bag: Path | KittiDrive, map_cfg: MapConfig, progress: bool, on_scan: Any) -> Any:
     """Map one bag (or KITTI drive), the simulator's datum applied where it has one."""
-    kitti = isinstance(bag, KittiDrive)
-    datum = None if kitti else truth_datum(bag)
+    return map_drive(bag if isinstance(bag, KittiDrive) else [bag], map_cfg, progress, on_scan)
+
+
+def map_drive(inputs: list[str | Path] | KittiDrive, map_cfg: MapConfig, progress: bool = False,
+              on_scan: Any = None) -> Any:
+    """Map a drive as the build maps it: the files of one bag, or a KITTI drive; a simulated
+    bag's datum (from its truth) applied where the config gives none."""
+    kitti = isinstance(inputs, KittiDrive)
+    datum = None if kitti else truth_datum(Path(inputs[0]))
     if datum is not None and map_cfg.datum is None:
         map_cfg = replace(map_cfg, datum=datum)
-    return build_map(bag if kitti else [bag], map_cfg, progress=progress, on_scan=on_scan)
+    return build_map(inputs, map_cfg, progress=progress, on_scan=on_scan)
 
 
 def _write_bag(bag: Path | KittiDrive, digest: str, cfg: BuildConfig, labels: list[str],

@@ -102,13 +102,20 @@ def sample_mask(mask: np.ndarray, T_mask: np.ndarray, T: np.ndarray, size: int,
     xy = cell_centers_world(T, size)
     if offset is not None:
         xy = xy + offset
-    col = np.floor((xy[:, 0] - T_mask[0, 2]) / T_mask[0, 0]).astype(int)
-    row = np.floor((xy[:, 1] - T_mask[1, 2]) / T_mask[1, 1]).astype(int)
-    h, w = mask.shape
+    return read_grid(mask, T_mask, xy).astype(np.uint8).reshape(size, size)
+
+
+def read_grid(grid: np.ndarray, T_grid: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """A world grid (its T_world_grid ``T_grid``) read at world points (N, 2), nearest cell,
+    (N,) of its dtype; 0 beyond the grid."""
+    xy = np.asarray(xy, np.float64).reshape(-1, 2)
+    col = np.floor((xy[:, 0] - T_grid[0, 2]) / T_grid[0, 0]).astype(int)
+    row = np.floor((xy[:, 1] - T_grid[1, 2]) / T_grid[1, 1]).astype(int)
+    h, w = grid.shape
     ok = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    out = np.zeros(size * size, np.uint8)
-    out[ok] = mask[row[ok], col[ok]]
-    return out.reshape(size, size)
+    out = np.zeros(len(xy), grid.dtype)
+    out[ok] = grid[row[ok], col[ok]]
+    return out
 
 
 def scene_labels(T: np.ndarray, size: int, t_enter_ns: int,

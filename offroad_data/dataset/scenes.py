@@ -75,7 +75,18 @@ class Scene:
 
 def features_from_map(hm: HeightMap, T: np.ndarray, size: int, z_ref: float) -> np.ndarray:
     """The CHANNELS of a window sampled from the height map: (C, size, size) float32."""
-    s = hm.sample(cell_centers_world(T, size))
+    return channels_of_samples(hm.sample(cell_centers_world(T, size)), (size, size), z_ref,
+                               round(GROUND_WINDOW_M / float(np.hypot(T[0, 0], T[1, 0]))))
+
+
+def channels_of_samples(s: dict[str, np.ndarray], shape: tuple[int, int],
+                        z_ref: float | np.ndarray, ground_cells: int) -> np.ndarray:
+    """The CHANNELS (C, H, W) float32 of height-map samples ``s`` (``HeightMap.sample`` or
+    ``to_grid``: one value per cell of an H x W grid) with heights relative to ``z_ref`` (a
+    number, or one per cell) and the local ground over ``ground_cells`` cells: one
+    definition for a scene's window and for a whole drive's map."""
+    s = {k: np.asarray(v).reshape(-1) for k, v in s.items()}
+    z_ref = np.asarray(z_ref, np.float64).reshape(-1) if np.ndim(z_ref) else float(z_ref)
     obs = s["observed"].astype(bool)
 
     def rel(a: np.ndarray) -> np.ndarray:
@@ -83,15 +94,14 @@ def features_from_map(hm: HeightMap, T: np.ndarray, size: int, z_ref: float) -> 
 
     passed = s["pass_count"] > 0
     free = passed & ~obs
-    ground = local_ground(s["mean"].reshape(size, size), obs.reshape(size, size),
-                         round(GROUND_WINDOW_M / float(np.hypot(T[0, 0], T[1, 0])))).ravel()
+    ground = local_ground(s["mean"].reshape(shape), obs.reshape(shape), ground_cells).ravel()
     depth = np.where(obs, np.maximum(ground - s["min"], 0.0), 0.0)
     ray = np.where(passed, np.maximum(ground - np.nan_to_num(s["pass_min"], nan=np.inf), 0.0),
                    0.0)
     chans = [rel(s["max"]), rel(s["min"]), rel(s["mean"]), np.where(obs, s["std"], 0.0),
              np.log1p(s["count"]), obs.astype(np.float32), free.astype(np.float32), depth, ray,
              np.maximum(depth, ray)]
-    return np.stack([c.reshape(size, size) for c in chans]).astype(np.float32)
+    return np.stack([c.reshape(shape) for c in chans]).astype(np.float32)
 
 
 def local_ground(mean: np.ndarray, observed: np.ndarray, window: int) -> np.ndarray:
