@@ -170,23 +170,49 @@ def export(run: Path, out: Path, fmt: str, overwrite: bool) -> None:
 @device_option
 @click.option("--tile", type=click.IntRange(min=16), default=None,
               help="Cells of a tile's side (default 512): the network runs a tile at a time.")
+@click.option("--online", is_flag=True,
+              help="Replay the bag as the vehicle saw it: per sweep the online map, the window "
+                   "ahead, its cost map and a path, written as a bag (replay.bag or replay/).")
+@click.option("--goal-ahead", type=click.FloatRange(min=0.5), default=20.0, show_default=True,
+              help="With --online: metres along the driven trajectory to each path's goal.")
+@click.option("--video", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="With --online: an MP4 of one frame per sweep (height, cost, path).")
+@click.option("--cost-max", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="With --online: the cost shown as 100 in the occupancy grid (default 20).")
 @overwrite_option("a cost map already in --out")
 @quiet_option
 def costmap(model: Path, bags: tuple[Path, ...], kitti: Path | None, out: Path,
             config_file: Path | None, map_options: dict, no_register: bool, engine: str,
-            device: str, tile: int | None, overwrite: bool, quiet: bool) -> None:
+            device: str, tile: int | None, online: bool, goal_ahead: float, video: Path | None,
+            cost_max: float | None, overwrite: bool, quiet: bool) -> None:
     """The traversability map of a whole drive by a learned cost function (MODEL: a run, an
     exported cost function or an ONNX export): a GeoTIFF in the datum's UTM zone, a PNG and
-    an npz (docs/irl.md)."""
+    an npz; with --online, the drive replayed sweep by sweep into a bag (docs/irl.md)."""
     from offroad_data.dataset.build import load_build_config
     from offroad_irl.costmap import TILE
     from offroad_irl.costmap import costmap as run
 
     if bool(bags) == (kitti is not None):
         fail(OffroadIrlError("give the bag (--bag) or a KITTI raw drive (--kitti), one of them"))
+    if not online and (video is not None or cost_max is not None):
+        fail(OffroadIrlError("--video and --cost-max go with --online"))
+    if online and kitti is not None:
+        fail(OffroadIrlError("--online replays a bag (its messages are copied into the "
+                             "replay); a KITTI drive has none: convert it to a bag first"))
+    if online and tile is not None:
+        fail(OffroadIrlError("--tile is for the whole-drive map; --online runs the network "
+                             "on one window a sweep"))
     try:
         cfg = load_build_config(config_file, register=False if no_register else None,
                                 map_options=map_options)
+        if online:
+            from offroad_irl.replay import COST_MAX, replay
+
+            rep = replay(model, list(bags), out, cfg, goal_ahead=goal_ahead, video=video,
+                         engine=engine, device=device, cost_max=cost_max or COST_MAX,
+                         overwrite=overwrite, progress=not quiet)
+            _say_replay(rep, out)
+            return
         if kitti is not None:
             from offroad_data.ingest.kitti import open_drive
 
@@ -211,6 +237,23 @@ def costmap(model: Path, bags: tuple[Path, ...], kitti: Path | None, out: Path,
                        "road cells)")
     if "note" in rep:
         click.echo(f"  {rep['note']}")
+
+
+def _say_replay(rep: dict, out: Path) -> None:
+    t = rep["timings_ms"]
+    parts = ", ".join(f"{k} {t[k]['median']:.0f}" for k in
+                      ("map", "channels", "labels", "network", "path") if k in t)
+    click.echo(f"replayed {rep['sweeps']} sweeps of {rep['input']} into {rep['bag']} "
+               f"(+{rep['copied_messages']} input messages): median ms per sweep {parts}; "
+               f"cost map {t['costmap_hz']:.1f} Hz, with the path {t['path_hz']:.1f} Hz")
+    if rep.get("video"):
+        click.echo(f"  video {rep['video']['file']}: {rep['video']['frames']} frames")
+    pits = rep.get("pits", {})
+    for before in ("5", "10"):
+        share = pits.get(f"entered_share_{before}m")
+        if share is not None:
+            click.echo(f"  against the simulator's truth: the path planned {before} m before a "
+                       f"pit enters it for {share:.0%} of {pits[f'judged_{before}m']} pits")
 
 
 @main.command()

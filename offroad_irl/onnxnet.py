@@ -90,6 +90,7 @@ def export_onnx(run: str | Path, out: str | Path, *, overwrite: bool = False
             "mean": [float(v) for v in state["model"]["mean"]],
             "std": [float(v) for v in state["model"]["std"]],
             "channels": channels, "lattice": state["lattice"]["name"],
+            "lattice_tables": state["lattice"],  # what a planner on this cost plans with
             # cells of context each side that a cell's cost depends on (a tiled map's margin)
             "halo": receptive_halo(net),
             "train": state["config"], "step": int(state["step"]), "from": str(src),

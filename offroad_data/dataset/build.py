@@ -392,11 +392,20 @@ def _write_bag(bag: Path | KittiDrive, digest: str, cfg: BuildConfig, labels: li
 
 
 def detected_masks(grids: dict[str, np.ndarray], t_map: np.ndarray, path_xy: np.ndarray,
-                   cfg: BuildConfig) -> list[np.ndarray]:
+                   cfg: BuildConfig, *, online: bool = False) -> list[np.ndarray]:
     """The DETECTED_LABELS' grids of a drive's height map: the pits (the negative obstacles
-    on the road) and the road with them (``offroad_data.mapping.road``)."""
-    negative = detect_negative_obstacles(grids, t_map, path_xy, cfg.detector)
+    on the road) and the road with them (``offroad_data.mapping.road``). The road grows from
+    the driven path; the negative-obstacle detector looks near the path, or with ``online``
+    (``path_xy`` the trajectory driven so far, as a vehicle has it) near the detected road,
+    since the path ahead is not driven yet."""
     road = detect_road(grids, t_map, path_xy, cfg.road)
+    if online:
+        rr, cc = np.nonzero(road)
+        near = (t_map @ np.stack([cc + 0.5, rr + 0.5, np.ones(len(rr))]))[:2].T
+        negative = detect_negative_obstacles(grids, t_map, near if len(near) else path_xy,
+                                             cfg.detector)
+    else:
+        negative = detect_negative_obstacles(grids, t_map, path_xy, cfg.detector)
     pits, road = pits_on_road(negative, road, abs(float(t_map[0, 0])), cfg.road)
     return [pits.astype(np.uint8), road.astype(np.uint8)]
 

@@ -1,0 +1,525 @@
+"""A drive replayed as the vehicle saw it: ``offroad-irl costmap MODEL --bag BAG --online``.
+
+The bag is mapped sweep by sweep (the mapping stage of ``build``, registration included),
+and after each sweep, from the map as it is then (only what was seen so far):
+
+1. the window ahead: the 100 x 100 heading-up window of the dataset's online scenes, the
+   vehicle 1 m above the middle of its bottom edge (``windows.window_transform``), its
+   channels sampled as a scene's are (``scenes.features_from_map``);
+2. the detected labels, online: the build's road and negative-obstacle detectors run on a
+   north-up patch of the map round the window (``PATCH_M`` a side), the road seeded by the
+   trajectory driven so far, the pits looked for near that road (the build looks near the
+   whole drive's path, which an online planner does not know yet), read at the window's
+   cells;
+3. the cost map: the network on the window;
+4. the path: the lattice path of highest reward (``paths.best_path``, the plan of ``eval``)
+   from the vehicle to the point ``goal_ahead`` metres further along the driven trajectory
+   (the farthest point of it still inside the window where that one is not).
+
+Steps 1-3 run inside the mapping loop; step 4 needs the goal, a point of the trajectory yet
+to be driven, so the paths are planned once the drive's poses are known, each on its
+sweep's cost map (the same computation a vehicle that knows its goal makes, timed per
+sweep all the same).
+
+It writes ``--out``: a bag in the input's format (``replay.bag`` for ROS1, ``replay/`` for
+ROS2 with the input's storage, sqlite3 or mcap) holding every input message and, per sweep,
+``/traversability/costmap`` (``nav_msgs/OccupancyGrid``), ``/traversability/path``
+(``nav_msgs/Path``) and ``/tf`` (``map`` -> ``base_link``, the registered pose); with
+``video``, an MP4 of one frame per sweep (height, cost, path); and ``replay.json``: the
+timings per sweep and part, and for a simulated bag with ground truth, for every true pit on
+the road the vehicle passed, whether the path planned 5 m and 10 m before it enters it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from offroad_data.atomic import atomic_write
+from offroad_data.dataset.drivemap import LABEL_PREFIX
+from offroad_data.dataset.labels import DETECTED_LABELS, read_grid
+from offroad_data.dataset.scenes import CHANNELS, features_from_map
+from offroad_data.dataset.windows import cell_centers_world, window_transform, world_to_grid
+from offroad_data.lattice import Lattice
+from offroad_irl import __version__
+from offroad_irl.costmap import CostModel, load_model
+from offroad_irl.errors import OffroadIrlError
+
+PATCH_M = 48.0  # side of the north-up map patch the online detectors run on, metres
+COSTMAP_TOPIC = "/traversability/costmap"
+PATH_TOPIC = "/traversability/path"
+TF_TOPIC = "/tf"
+MAP_FRAME, BASE_FRAME = "map", "base_link"
+COST_MAX = 20.0  # the cost shown as 100 in the occupancy grid (higher costs too)
+BEFORE_M = (5.0, 10.0)  # a pit's entry is judged on the paths planned this far before it
+
+
+@dataclass
+class Sweep:
+    """What one sweep gave: its window, cost map and the time each part took."""
+
+    stamp_ns: int
+    pose: np.ndarray  # (4, 4) world <- base_link, registered
+    T: np.ndarray  # (3, 3) the window's T_world_grid
+    cost: np.ndarray  # (H, W) float32
+    seen: np.ndarray  # (H, W) bool
+    height: np.ndarray  # (H, W) float32, max height relative to the vehicle (for the video)
+    times: dict[str, float] = field(default_factory=dict)
+    path: np.ndarray | None = None  # (L, 3) row, col, orientation
+    goal: tuple[int, int] | None = None
+
+
+class OnlineCostmap:
+    """The ``on_scan`` callback of the mapping chain: steps 1-3 of the module's doc."""
+
+    def __init__(self, model: CostModel, build_cfg: Any, lattice: Lattice) -> None:
+        self.model, self.cfg = model, build_cfg
+        self.windows = build_cfg.scenes.windows
+        self.lattice = lattice
+        self.sweeps: list[Sweep] = []
+        self._path_xy: list[np.ndarray] = []
+        self._last_map = time.perf_counter()
+        missing = [n for n in model.channels
+                   if n not in CHANNELS and n not in {LABEL_PREFIX + d for d in DETECTED_LABELS}]
+        if missing:
+            raise OffroadIrlError(f"the model ({model.source}) needs the channel"
+                                  f"{'s' if len(missing) > 1 else ''} {', '.join(missing)}, "
+                                  "which a drive's LiDAR map cannot provide")
+
+    def __call__(self, rec: Any, hm: Any) -> None:
+        t0 = time.perf_counter()
+        times = {"map_s": t0 - self._last_map}  # reading, registering, accumulating the sweep
+        xy = rec.pose[:2, 3].copy()
+        self._path_xy.append(xy)
+        heading = float(np.arctan2(rec.pose[1, 0], rec.pose[0, 0]))
+        T = window_transform(xy, heading, self.windows)
+        n = self.windows.size
+        feats = features_from_map(hm, T, n, float(rec.pose[2, 3]))
+        by_name = {name: feats[k] for k, name in enumerate(CHANNELS)}
+        t1 = time.perf_counter()
+        times["channels_s"] = t1 - t0
+        if any(name.startswith(LABEL_PREFIX) for name in self.model.channels):
+            for name, mask in zip(DETECTED_LABELS, self._labels(hm, T), strict=True):
+                by_name[LABEL_PREFIX + name] = mask.astype(np.float32)
+        t2 = time.perf_counter()
+        times["labels_s"] = t2 - t1
+        x = np.stack([by_name[c] for c in self.model.channels])[None].astype(np.float32)
+        cost = self.model.run(x)[0]
+        t3 = time.perf_counter()
+        times["network_s"] = t3 - t2
+        seen = (by_name["observed"] > 0) | (by_name["free_space"] > 0)
+        self.sweeps.append(Sweep(rec.stamp_ns, rec.pose.copy(), T, cost.astype(np.float32),
+                                 seen, by_name["max_height"].copy(), times))
+        self._last_map = time.perf_counter()
+
+    def _labels(self, hm: Any, T: np.ndarray) -> list[np.ndarray]:
+        """The detected road and pits at the window's cells, from a north-up patch of the map
+        as it is now (step 2 of the module's doc)."""
+        from offroad_data.dataset.build import detected_masks
+
+        res = hm.res
+        n = self.windows.size
+        centre = (T @ np.array([n / 2, n / 2, 1.0]))[:2]
+        half = int(round(PATCH_M / res / 2))
+        i0, j0 = (int(np.floor(v / res)) - half for v in centre)  # world cell of the corner
+        side = 2 * half
+        cols = (np.arange(side) + i0 + 0.5) * res
+        rows = (j0 + side - 0.5 - np.arange(side)) * res  # row 0 at the north edge
+        cx, ry = np.meshgrid(cols, rows)
+        grids = {k: v.reshape(side, side) for k, v in
+                 hm.sample(np.stack([cx.ravel(), ry.ravel()], 1)).items()}
+        t_patch = np.array([[res, 0.0, i0 * res], [0.0, -res, (j0 + side) * res],
+                            [0.0, 0.0, 1.0]])
+        driven = np.asarray(self._path_xy)
+        masks = detected_masks(grids, t_patch, driven, self.cfg, online=True)
+        xy = cell_centers_world(T, n)
+        return [read_grid(m, t_patch, xy).reshape(n, n) > 0 for m in masks]
+
+
+def start_state(lattice: Lattice, T: np.ndarray, pose: np.ndarray, size: int
+                ) -> tuple[int, int, int]:
+    """The vehicle's lattice state in its window: its cell and the orientation nearest its
+    heading seen in the grid (up, for a heading-up window)."""
+    col, row = world_to_grid(T, pose[None, :2, 3])[0]
+    fwd = pose[:2, 0]
+    dcol, drow = np.linalg.solve(T[:2, :2], fwd)
+    angle = math.atan2(-drow, dcol)  # counter-clockwise from (0, +1) as seen on the picture
+    diff = np.angle(np.exp(1j * (np.asarray(lattice.headings) - angle)))
+    r, c = (min(size - 1, max(0, int(np.floor(v)))) for v in (row, col))
+    return r, c, int(np.argmin(np.abs(diff)))
+
+
+def goal_cell(T: np.ndarray, size: int, s: np.ndarray, xy: np.ndarray, s_now: float,
+              ahead: float) -> tuple[int, int] | None:
+    """The cell of the trajectory point ``ahead`` metres past arc length ``s_now``, or of
+    the farthest point before it still inside the window (None: none ahead is inside)."""
+    k0 = int(np.searchsorted(s, s_now))
+    k1 = int(np.searchsorted(s, s_now + ahead, side="right"))
+    g = world_to_grid(T, xy[k0:max(k1, k0 + 1)])
+    inside = (g[:, 0] >= 0) & (g[:, 0] < size) & (g[:, 1] >= 0) & (g[:, 1] < size)
+    if not inside.any():
+        return None
+    # the run inside the window from the vehicle on: up to where the trajectory first leaves
+    out = np.flatnonzero(~inside)
+    last = (out[0] - 1) if len(out) else len(g) - 1
+    if last < 0:
+        return None
+    col, row = g[last]
+    return int(np.floor(row)), int(np.floor(col))
+
+
+def plan_paths(sweeps: list[Sweep], result: Any, lattice: Lattice, move_reward: str,
+               ahead: float, size: int) -> None:
+    """Step 4: each sweep's path to its goal on its cost map, timed."""
+    import torch
+
+    from offroad_irl.paths import best_path
+
+    t_ns, p = result.dense_trajectory(0.02)
+    xy = p[:, :2]
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    for sw in sweeps:
+        t0 = time.perf_counter()
+        k = min(int(np.searchsorted(t_ns, sw.stamp_ns)), len(s) - 1)
+        goal = goal_cell(sw.T, size, s, xy, float(s[k]), ahead)
+        start = start_state(lattice, sw.T, sw.pose, size)
+        if goal is not None and goal != start[:2]:
+            reward = -torch.from_numpy(sw.cost[None].astype(np.float64))
+            sw.path = best_path(reward, torch.tensor([start]), torch.tensor([goal]), lattice,
+                                move_reward)[0]
+            sw.goal = goal
+        sw.times["path_s"] = time.perf_counter() - t0
+
+
+def pit_entries(bag: Path, result: Any, sweeps: list[Sweep], size: int) -> dict[str, Any]:
+    """For every true pit on the road within 2 m of the driven trajectory: whether the path
+    planned ``BEFORE_M`` metres before the vehicle reached it (the sweep nearest that point
+    of the trajectory, before it) enters the pit (the truth moved onto the map by the offset
+    between the true and the estimated pose, as the scenes' truth labels are)."""
+    from scipy import ndimage
+
+    from offroad_data.dataset.labels import load_truth_grid, truth_offset
+
+    T_truth, grids = load_truth_grid(bag)
+    negative, road = grids[0] > 0, grids[2] > 0
+    groups, n = ndimage.label(negative & ndimage.binary_dilation(road, iterations=2),
+                              structure=np.ones((3, 3)))
+    if n == 0:
+        return {"pits": 0}
+    offset = truth_offset(bag, result)
+    t_ns, p = result.dense_trajectory(0.02)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(p[:, :2], axis=0).T))])
+    stamps = np.array([sw.stamp_ns for sw in sweeps])
+    rr, cc = np.nonzero(groups)
+    cells = np.stack([cc + 0.5, rr + 0.5, np.ones(len(rr))])
+    world = (T_truth @ cells)[:2].T
+    label_of = groups[rr, cc]
+    rows: list[dict[str, Any]] = []
+    for g in range(1, n + 1):
+        pts = world[label_of == g]  # true world positions of the pit's cells
+        centre = pts.mean(0)
+        # where the (estimated) trajectory passes the pit, in true coordinates
+        true_traj = p[:, :2] + np.array([offset(float(t)) for t in t_ns[::25]]).repeat(
+            25, axis=0)[:len(t_ns)]
+        d = np.hypot(*(true_traj - centre).T)
+        k = int(np.argmin(d))
+        if d[k] > 2.0 + 0.5 * np.ptp(pts, axis=0).max():
+            continue  # a pit the vehicle did not pass by
+        row: dict[str, Any] = {"pit": g, "centre_m": [float(v) for v in centre],
+                               "cells": int(len(pts)), "distance_m": float(d[k])}
+        for before in BEFORE_M:
+            j = int(np.searchsorted(s, s[k] - before, side="right")) - 1
+            if j < 0:
+                row[f"entered_{before:g}m"] = None
+                continue
+            i = int(np.searchsorted(stamps, t_ns[j], side="right")) - 1
+            sw = sweeps[i] if i >= 0 else None
+            if sw is None or sw.path is None:
+                row[f"entered_{before:g}m"] = None
+                continue
+            # the pit's true cells onto the map, then into the sweep's window
+            on_map = pts - offset(float(sw.stamp_ns))
+            g_cells = np.floor(world_to_grid(sw.T, on_map)).astype(int)
+            pit_set = {(int(r), int(c)) for c, r in g_cells}
+            row[f"entered_{before:g}m"] = any((int(a), int(b)) in pit_set
+                                               for a, b in sw.path[:, :2])
+        rows.append(row)
+    out: dict[str, Any] = {"pits": len(rows), "by_pit": rows}
+    for before in BEFORE_M:
+        judged = [r[f"entered_{before:g}m"] for r in rows if r[f"entered_{before:g}m"] is not None]
+        out[f"judged_{before:g}m"] = len(judged)
+        out[f"entered_share_{before:g}m"] = float(np.mean(judged)) if judged else None
+    return out
+
+
+def occupancy(cost: np.ndarray, seen: np.ndarray, cost_max: float) -> np.ndarray:
+    """The cost as occupancy values: 0-100 linear in the cost up to ``cost_max`` (and 100
+    above it), -1 where unseen; (H, W) int8, rows as in the window."""
+    occ = np.clip(np.round(100.0 * cost / cost_max), 0, 100).astype(np.int8)
+    return np.where(seen, occ, np.int8(-1)).astype(np.int8)
+
+
+def grid_origin(T: np.ndarray, size: int) -> tuple[np.ndarray, float]:
+    """The OccupancyGrid's origin (x, y) and yaw for a window: its cell (i, j) is the
+    window's cell (row size - 1 - j, col i), so that x runs along the columns and y up the
+    rows (a right-handed frame; the window's rows run down the picture)."""
+    corner = (T @ np.array([0.0, float(size), 1.0]))[:2]  # (col 0, row size): bottom-left
+    x_axis = T[:2, 0]
+    return corner, float(math.atan2(x_axis[1], x_axis[0]))
+
+
+def _quat_yaw(yaw: float) -> tuple[float, float, float, float]:
+    return 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)
+
+
+def _quat_of(R: np.ndarray) -> tuple[float, float, float, float]:
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    return float(x), float(y), float(z), float(w)
+
+
+class ReplayBag:
+    """The output bag: the input's messages copied as they are, and the replay's topics."""
+
+    def __init__(self, src: Path, fmt: str, out: Path) -> None:
+        from offroad_data.sim.bagwrite import BagSink
+
+        self.src, self.fmt = src, fmt
+        storage = "sqlite3"
+        if fmt == "ros2":
+            storage = "mcap" if any(src.glob("*.mcap")) else "sqlite3"
+        self.sink = BagSink(out, fmt, "none", storage)
+        self.storage = storage
+        self.sink.add_topic(COSTMAP_TOPIC, "nav_msgs/msg/OccupancyGrid")
+        self.sink.add_topic(PATH_TOPIC, "nav_msgs/msg/Path")
+        self._tf_in_input = False
+
+    def copy_input(self) -> int:
+        """Every message of the input bag, raw, on connections like the input's."""
+        writer = self.sink.writer
+        n = 0
+        if self.fmt == "ros1":
+            from rosbags.rosbag1 import Reader
+        else:
+            from rosbags.rosbag2 import Reader
+        with Reader(self.src) as reader:
+            conns = {}
+            for c in reader.connections:
+                if c.topic == TF_TOPIC:
+                    self._tf_in_input = True
+                if self.fmt == "ros1":
+                    conns[c.id] = writer.add_connection(
+                        c.topic, c.msgtype, msgdef=c.msgdef.data, md5sum=c.digest,
+                        callerid=c.ext.callerid, latching=c.ext.latching)
+                else:
+                    conns[c.id] = writer.add_connection(
+                        c.topic, c.msgtype, msgdef=c.msgdef.data, rihs01=c.digest,
+                        serialization_format=c.ext.serialization_format,
+                        offered_qos_profiles=c.ext.offered_qos_profiles)
+                if c.topic == TF_TOPIC:
+                    self.sink._conns[TF_TOPIC] = conns[c.id]
+            for c, t, raw in reader.messages():
+                writer.write(conns[c.id], t, raw)
+                n += 1
+        if TF_TOPIC not in self.sink._conns:
+            self.sink.add_topic(TF_TOPIC, "tf2_msgs/msg/TFMessage")
+        return n
+
+    def write_sweep(self, sw: Sweep, size: int, res: float, cost_max: float) -> None:
+        t = self.sink.types
+        stamp = sw.stamp_ns
+        occ = occupancy(sw.cost, sw.seen, cost_max)[::-1]  # row j of the grid: window row H-1-j
+        origin, yaw = grid_origin(sw.T, size)
+        pose_type = t["geometry_msgs/msg/Pose"]
+        point, quat = t["geometry_msgs/msg/Point"], t["geometry_msgs/msg/Quaternion"]
+        qx, qy, qz, qw = _quat_yaw(yaw)
+        info = t["nav_msgs/msg/MapMetaData"](
+            map_load_time=self.sink.header(stamp, MAP_FRAME, "_").stamp, resolution=float(res),
+            width=size, height=size,
+            origin=pose_type(position=point(x=float(origin[0]), y=float(origin[1]),
+                                            z=float(sw.pose[2, 3])),
+                             orientation=quat(x=qx, y=qy, z=qz, w=qw)))
+        grid = t["nav_msgs/msg/OccupancyGrid"](
+            header=self.sink.header(stamp, MAP_FRAME, COSTMAP_TOPIC), info=info,
+            data=np.ascontiguousarray(occ).reshape(-1))
+        self.sink.write(COSTMAP_TOPIC, stamp, grid)
+        poses = []
+        if sw.path is not None:
+            heads = self._world_headings(sw)
+            for (r, c, _), h in zip(sw.path, heads, strict=True):
+                xy = (sw.T @ np.array([c + 0.5, r + 0.5, 1.0]))[:2]
+                qx, qy, qz, qw = _quat_yaw(h)
+                poses.append(t["geometry_msgs/msg/PoseStamped"](
+                    header=self.sink.header(stamp, MAP_FRAME, PATH_TOPIC + "/pose"),
+                    pose=pose_type(position=point(x=float(xy[0]), y=float(xy[1]),
+                                                  z=float(sw.pose[2, 3])),
+                                   orientation=quat(x=qx, y=qy, z=qz, w=qw))))
+        self.sink.write(PATH_TOPIC, stamp, t["nav_msgs/msg/Path"](
+            header=self.sink.header(stamp, MAP_FRAME, PATH_TOPIC), poses=poses))
+        tf = self.sink.tf_static(stamp, TF_TOPIC, [(MAP_FRAME, BASE_FRAME, sw.pose[:3, 3],
+                                                    np.array(_quat_of(sw.pose[:3, :3])))])
+        self.sink.write(TF_TOPIC, stamp, tf)
+
+    @staticmethod
+    def _world_headings(sw: Sweep) -> list[float]:
+        """The world heading of each path state: the direction of the move out of it (the
+        last state keeps the one before)."""
+        path = sw.path
+        xy = (sw.T @ np.stack([path[:, 1] + 0.5, path[:, 0] + 0.5, np.ones(len(path))]))[:2].T
+        d = np.diff(xy, axis=0)
+        if len(d) == 0:
+            return [float(np.arctan2(sw.pose[1, 0], sw.pose[0, 0]))]
+        heads = list(np.arctan2(d[:, 1], d[:, 0]))
+        return [float(h) for h in heads + heads[-1:]]
+
+    def close(self) -> None:
+        self.sink.close()
+
+
+def video_frame(sw: Sweep, scale: int = 3, cost_max: float = COST_MAX) -> np.ndarray:
+    """One frame (BGR): the window's max height, its cost and its path side by side."""
+    import cv2
+
+    def colour(a: np.ndarray, lo: float, hi: float, cmap: int) -> np.ndarray:
+        u8 = np.clip((a - lo) / max(hi - lo, 1e-9) * 255, 0, 255).astype(np.uint8)
+        img = cv2.applyColorMap(u8, cmap)
+        img[~sw.seen] = (200, 200, 200)
+        return cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+
+    height = colour(sw.height, -1.0, 1.0, cv2.COLORMAP_VIRIDIS)
+    cost = colour(sw.cost, 0.0, cost_max, cv2.COLORMAP_MAGMA)
+    plan = cost.copy()
+    if sw.path is not None:
+        pts = np.stack([(sw.path[:, 1] + 0.5) * scale, (sw.path[:, 0] + 0.5) * scale], 1)
+        cv2.polylines(plan, [pts.astype(np.int32)], False, (255, 255, 0), 2)
+    if sw.goal is not None:
+        cv2.circle(plan, (int((sw.goal[1] + 0.5) * scale), int((sw.goal[0] + 0.5) * scale)), 4,
+                   (0, 255, 0), -1)
+    frame = np.concatenate([height, cost, plan], axis=1)
+    for k, text in enumerate(("height", "cost", "path")):
+        cv2.putText(frame, text, (k * frame.shape[1] // 3 + 6, 16), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.5, (255, 255, 255), 1)
+    return frame
+
+
+def write_video(path: Path, sweeps: list[Sweep], fps: float) -> int:
+    import cv2
+
+    frames = [video_frame(sw) for sw in sweeps]
+    h, w = frames[0].shape[:2]
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
+    if not writer.isOpened():
+        raise OffroadIrlError(f"{path}: opencv cannot write an MP4 here (no mp4v encoder)")
+    for f in frames:
+        writer.write(f)
+    writer.release()
+    tmp.replace(path)
+    return len(frames)
+
+
+def replay(model: str | Path, bags: list[Path], out: str | Path, build_cfg: Any, *,
+           goal_ahead: float = 20.0, video: Path | None = None, engine: str = "torch",
+           device: str = "cpu", cost_max: float = COST_MAX, overwrite: bool = False,
+           progress: bool = False) -> dict[str, Any]:
+    """Replay one bag (module doc); returns replay.json's content."""
+    import shutil
+
+    from offroad_data.dataset.build import map_drive
+    from offroad_data.ingest.bags import bag_paths
+    from offroad_data.sim.truthfile import has_truth
+
+    files, fmt = bag_paths(bags)
+    if len(files) > 1:
+        raise OffroadIrlError("--online replays one bag at a time (a split ROS1 bag: merge "
+                              "its parts first)")
+    if goal_ahead <= 0:
+        raise OffroadIrlError(f"--goal-ahead must be > 0 metres, got {goal_ahead}")
+    out = Path(out)
+    name = "replay.bag" if fmt == "ros1" else "replay"
+    if (out / "replay.json").exists() and not overwrite:
+        raise OffroadIrlError(f"{out} already holds a replay; pass --overwrite to replace it, "
+                              "or choose another folder")
+    net = load_model(model, engine, device)
+    lattice, move_reward = _planning(model, engine)
+    size, res = build_cfg.scenes.windows.size, build_cfg.scenes.windows.resolution
+    online = OnlineCostmap(net, build_cfg, lattice)
+    t0 = time.perf_counter()
+    result = map_drive(files, build_cfg.map, progress, online)
+    wall_map = time.perf_counter() - t0
+    sweeps = online.sweeps
+    if not sweeps:
+        raise OffroadIrlError(f"{files[0]}: no sweep could be placed")
+    plan_paths(sweeps, result, lattice, move_reward, goal_ahead, size)
+    out.mkdir(parents=True, exist_ok=True)
+    staged = out / f".{name}.tmp"
+    if staged.is_dir():
+        shutil.rmtree(staged)
+    elif staged.exists():
+        staged.unlink()
+    writer = ReplayBag(files[0], fmt, staged)
+    try:
+        copied = writer.copy_input()
+        for sw in sweeps:
+            writer.write_sweep(sw, size, res, cost_max)
+    finally:
+        writer.close()
+    final = out / name
+    if final.is_dir():
+        shutil.rmtree(final)
+    staged.replace(final)
+    frames = None
+    if video is not None:
+        span = (sweeps[-1].stamp_ns - sweeps[0].stamp_ns) * 1e-9
+        fps = (len(sweeps) - 1) / span if span > 0 and len(sweeps) > 1 else 10.0
+        frames = write_video(Path(video), sweeps, fps)
+    report: dict[str, Any] = {
+        "model": net.source, "engine": net.engine, "input": str(files[0]), "format": fmt,
+        "bag": str(final), "storage": writer.storage if fmt == "ros2" else None,
+        "sweeps": len(sweeps), "copied_messages": copied, "goal_ahead_m": goal_ahead,
+        "cost_max": cost_max, "lattice": lattice.name, "move_reward": move_reward,
+        "video": None if video is None else {"file": str(video), "frames": frames},
+        "timings_ms": _timing_table(sweeps), "mapping_wall_s": wall_map,
+        "tool": f"offroad-irl {__version__}"}
+    if has_truth(files[0]):
+        report["pits"] = pit_entries(files[0], result, sweeps, size)
+    atomic_write(out / "replay.json", json.dumps(report, indent=2) + "\n")
+    return report
+
+
+def _planning(model: str | Path, engine: str) -> tuple[Lattice, str]:
+    """The lattice and move reward the model was trained to plan with."""
+    from offroad_irl.checkpoints import CONFIG, chosen_checkpoint, load_checkpoint
+
+    model = Path(model)
+    if (model / "cost.onnx").exists():
+        meta = json.loads((model / CONFIG).read_text())
+        if "lattice_tables" not in meta:
+            raise OffroadIrlError(f"{model}: config.json has no lattice tables (an export of "
+                                  "an older toolkit): export the model again")
+        return Lattice.from_dict(meta["lattice_tables"]), meta["train"].get("move_reward",
+                                                                            "state")
+    state = chosen_checkpoint(model)[1] if model.is_dir() else load_checkpoint(model)
+    return Lattice.from_dict(state["lattice"]), state["config"].get("move_reward", "state")
+
+
+def _timing_table(sweeps: list[Sweep]) -> dict[str, Any]:
+    """Median and 90th percentile per part (milliseconds), and the rates they allow."""
+    parts = sorted({k for sw in sweeps for k in sw.times})
+    table: dict[str, Any] = {}
+    for k in parts:
+        v = np.array([sw.times[k] for sw in sweeps if k in sw.times]) * 1e3
+        table[k.removesuffix("_s")] = {"median": float(np.median(v)),
+                                       "p90": float(np.percentile(v, 90))}
+    med = {k: table[k]["median"] for k in table}
+    costmap_ms = sum(med.get(k, 0.0) for k in ("map", "channels", "labels", "network"))
+    table["costmap_hz"] = 1e3 / costmap_ms if costmap_ms else None
+    table["path_hz"] = 1e3 / (costmap_ms + med.get("path", 0.0)) if costmap_ms else None
+    return table
