@@ -44,7 +44,7 @@ import numpy as np
 from offroad_data.atomic import atomic_write
 from offroad_data.dataset.drivemap import LABEL_PREFIX
 from offroad_data.dataset.labels import DETECTED_LABELS, read_grid
-from offroad_data.dataset.scenes import CHANNELS, features_from_map
+from offroad_data.dataset.scenes import CHANNELS, GROUND_WINDOW_M, channels_of_samples
 from offroad_data.dataset.windows import cell_centers_world, window_transform, world_to_grid
 from offroad_data.lattice import Lattice
 from offroad_irl import __version__
@@ -76,15 +76,30 @@ class Sweep:
 
 
 class OnlineCostmap:
-    """The ``on_scan`` callback of the mapping chain: steps 1-3 of the module's doc."""
+    """The ``on_scan`` callback of the mapping chain: steps 1-3 of the module's doc.
 
-    def __init__(self, model: CostModel, build_cfg: Any, lattice: Lattice) -> None:
+    The callback only reads the map (the window's cells and the labels' patch, a few
+    milliseconds); the rest (channels, detectors, network) works on those copies, on a
+    worker thread where ``pipelined``, while the mapping goes on with the next sweep, as a
+    vehicle's two cores would (numpy, scipy and torch leave the interpreter lock while they
+    compute). The results are the same either way: each sweep's work reads only its own
+    copies of the map.
+    """
+
+    def __init__(self, model: CostModel, build_cfg: Any, lattice: Lattice, *,
+                 pipelined: bool = True) -> None:
+        from concurrent.futures import ThreadPoolExecutor
+
         self.model, self.cfg = model, build_cfg
         self.windows = build_cfg.scenes.windows
         self.lattice = lattice
-        self.sweeps: list[Sweep] = []
+        self._futures: list[Any] = []
         self._path_xy: list[np.ndarray] = []
         self._last_map = time.perf_counter()
+        self._pool = ThreadPoolExecutor(1) if pipelined else None
+        self.first_t: float | None = None
+        self.loop_s = 0.0
+        self.labels = any(n.startswith(LABEL_PREFIX) for n in model.channels)
         missing = [n for n in model.channels
                    if n not in CHANNELS and n not in {LABEL_PREFIX + d for d in DETECTED_LABELS}]
         if missing:
@@ -94,52 +109,86 @@ class OnlineCostmap:
 
     def __call__(self, rec: Any, hm: Any) -> None:
         t0 = time.perf_counter()
-        times = {"map_s": t0 - self._last_map}  # reading, registering, accumulating the sweep
+        # reading, deskewing, registering and accumulating the sweep (the first one's time
+        # holds the opening of the bag too, so it is not counted)
+        times = {"map_s": t0 - self._last_map} if self._futures else {}
+        if self.first_t is None:
+            self.first_t = t0
         xy = rec.pose[:2, 3].copy()
         self._path_xy.append(xy)
         heading = float(np.arctan2(rec.pose[1, 0], rec.pose[0, 0]))
         T = window_transform(xy, heading, self.windows)
         n = self.windows.size
-        feats = features_from_map(hm, T, n, float(rec.pose[2, 3]))
-        by_name = {name: feats[k] for k, name in enumerate(CHANNELS)}
-        t1 = time.perf_counter()
-        times["channels_s"] = t1 - t0
-        if any(name.startswith(LABEL_PREFIX) for name in self.model.channels):
-            for name, mask in zip(DETECTED_LABELS, self._labels(hm, T), strict=True):
-                by_name[LABEL_PREFIX + name] = mask.astype(np.float32)
-        t2 = time.perf_counter()
-        times["labels_s"] = t2 - t1
-        x = np.stack([by_name[c] for c in self.model.channels])[None].astype(np.float32)
-        cost = self.model.run(x)[0]
-        t3 = time.perf_counter()
-        times["network_s"] = t3 - t2
-        seen = (by_name["observed"] > 0) | (by_name["free_space"] > 0)
-        self.sweeps.append(Sweep(rec.stamp_ns, rec.pose.copy(), T, cost.astype(np.float32),
-                                 seen, by_name["max_height"].copy(), times))
+        window = hm.sample(cell_centers_world(T, n))
+        patch = _patch(hm, T, n) if self.labels else None
+        times["read_s"] = time.perf_counter() - t0
+        args = (rec.stamp_ns, rec.pose.copy(), T, window, patch, np.asarray(self._path_xy),
+                hm.res, times)
+        self._futures.append(self._pool.submit(self._compute, *args) if self._pool
+                             else _Done(self._compute(*args)))
         self._last_map = time.perf_counter()
 
-    def _labels(self, hm: Any, T: np.ndarray) -> list[np.ndarray]:
-        """The detected road and pits at the window's cells, from a north-up patch of the map
-        as it is now (step 2 of the module's doc)."""
+    def _compute(self, stamp_ns: int, pose: np.ndarray, T: np.ndarray, window: dict,
+                 patch: tuple | None, driven: np.ndarray, res: float,
+                 times: dict[str, float]) -> Sweep:
         from offroad_data.dataset.build import detected_masks
 
-        res = hm.res
         n = self.windows.size
-        centre = (T @ np.array([n / 2, n / 2, 1.0]))[:2]
-        half = int(round(PATCH_M / res / 2))
-        i0, j0 = (int(np.floor(v / res)) - half for v in centre)  # world cell of the corner
-        side = 2 * half
-        cols = (np.arange(side) + i0 + 0.5) * res
-        rows = (j0 + side - 0.5 - np.arange(side)) * res  # row 0 at the north edge
-        cx, ry = np.meshgrid(cols, rows)
-        grids = {k: v.reshape(side, side) for k, v in
-                 hm.sample(np.stack([cx.ravel(), ry.ravel()], 1)).items()}
-        t_patch = np.array([[res, 0.0, i0 * res], [0.0, -res, (j0 + side) * res],
-                            [0.0, 0.0, 1.0]])
-        driven = np.asarray(self._path_xy)
-        masks = detected_masks(grids, t_patch, driven, self.cfg, online=True)
-        xy = cell_centers_world(T, n)
-        return [read_grid(m, t_patch, xy).reshape(n, n) > 0 for m in masks]
+        t1 = time.perf_counter()
+        feats = channels_of_samples(window, (n, n), float(pose[2, 3]),
+                                    round(GROUND_WINDOW_M / self.windows.resolution))
+        by_name = {name: feats[k] for k, name in enumerate(CHANNELS)}
+        t2 = time.perf_counter()
+        times["channels_s"] = t2 - t1
+        if patch is not None:
+            grids, t_patch = patch
+            masks = detected_masks(grids, t_patch, driven, self.cfg, online=True)
+            xy = cell_centers_world(T, n)
+            for name, mask in zip(DETECTED_LABELS, masks, strict=True):
+                by_name[LABEL_PREFIX + name] = (read_grid(mask, t_patch, xy).reshape(n, n)
+                                                > 0).astype(np.float32)
+        t3 = time.perf_counter()
+        times["labels_s"] = t3 - t2
+        x = np.stack([by_name[c] for c in self.model.channels])[None].astype(np.float32)
+        cost = self.model.run(x)[0]
+        times["network_s"] = time.perf_counter() - t3
+        seen = (by_name["observed"] > 0) | (by_name["free_space"] > 0)
+        return Sweep(stamp_ns, pose, T, cost.astype(np.float32), seen,
+                     by_name["max_height"].copy(), times)
+
+    def finish(self) -> list[Sweep]:
+        """Every sweep's result, in order (waiting for the worker); ``loop_s`` the time from
+        the first sweep's arrival to the last one's cost map."""
+        out = [f.result() for f in self._futures]
+        if self._pool is not None:
+            self._pool.shutdown()
+        self.loop_s = time.perf_counter() - (self.first_t or time.perf_counter())
+        return out
+
+
+class _Done:
+    def __init__(self, value: Any) -> None:
+        self.value = value
+
+    def result(self) -> Any:
+        return self.value
+
+
+def _patch(hm: Any, T: np.ndarray, n: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """The map's channels on a north-up patch of ``PATCH_M`` round the window (its cells
+    the map's own), and the patch's T_world_grid: where the online detectors run."""
+    res = hm.res
+    centre = (T @ np.array([n / 2, n / 2, 1.0]))[:2]
+    half = int(round(PATCH_M / res / 2))
+    i0, j0 = (int(np.floor(v / res)) - half for v in centre)  # world cell of the corner
+    side = 2 * half
+    cols = (np.arange(side) + i0 + 0.5) * res
+    rows = (j0 + side - 0.5 - np.arange(side)) * res  # row 0 at the north edge
+    cx, ry = np.meshgrid(cols, rows)
+    grids = {k: v.reshape(side, side) for k, v in
+             hm.sample(np.stack([cx.ravel(), ry.ravel()], 1)).items()}
+    t_patch = np.array([[res, 0.0, i0 * res], [0.0, -res, (j0 + side) * res], [0.0, 0.0, 1.0]])
+    return grids, t_patch
 
 
 def start_state(lattice: Lattice, T: np.ndarray, pose: np.ndarray, size: int
@@ -427,8 +476,8 @@ def write_video(path: Path, sweeps: list[Sweep], fps: float) -> int:
 
 def replay(model: str | Path, bags: list[Path], out: str | Path, build_cfg: Any, *,
            goal_ahead: float = 20.0, video: Path | None = None, engine: str = "torch",
-           device: str = "cpu", cost_max: float = COST_MAX, overwrite: bool = False,
-           progress: bool = False) -> dict[str, Any]:
+           device: str = "cpu", cost_max: float = COST_MAX, pipelined: bool = True,
+           overwrite: bool = False, progress: bool = False) -> dict[str, Any]:
     """Replay one bag (module doc); returns replay.json's content."""
     import shutil
 
@@ -450,11 +499,17 @@ def replay(model: str | Path, bags: list[Path], out: str | Path, build_cfg: Any,
     net = load_model(model, engine, device)
     lattice, move_reward = _planning(model, engine)
     size, res = build_cfg.scenes.windows.size, build_cfg.scenes.windows.resolution
-    online = OnlineCostmap(net, build_cfg, lattice)
-    t0 = time.perf_counter()
-    result = map_drive(files, build_cfg.map, progress, online)
-    wall_map = time.perf_counter() - t0
-    sweeps = online.sweeps
+    online = OnlineCostmap(net, build_cfg, lattice, pipelined=pipelined)
+    import torch
+
+    threads = torch.get_num_threads()
+    if pipelined:  # the mapping keeps a core busy: the network takes one thread, not all
+        torch.set_num_threads(max(1, threads - 1))
+    try:
+        result = map_drive(files, build_cfg.map, progress, online)
+    finally:
+        sweeps = online.finish()
+        torch.set_num_threads(threads)
     if not sweeps:
         raise OffroadIrlError(f"{files[0]}: no sweep could be placed")
     plan_paths(sweeps, result, lattice, move_reward, goal_ahead, size)
@@ -486,7 +541,7 @@ def replay(model: str | Path, bags: list[Path], out: str | Path, build_cfg: Any,
         "sweeps": len(sweeps), "copied_messages": copied, "goal_ahead_m": goal_ahead,
         "cost_max": cost_max, "lattice": lattice.name, "move_reward": move_reward,
         "video": None if video is None else {"file": str(video), "frames": frames},
-        "timings_ms": _timing_table(sweeps), "mapping_wall_s": wall_map,
+        "timings_ms": _timing_table(sweeps, online.loop_s, pipelined), "pipelined": pipelined,
         "tool": f"offroad-irl {__version__}"}
     if has_truth(files[0]):
         report["pits"] = pit_entries(files[0], result, sweeps, size)
@@ -510,8 +565,13 @@ def _planning(model: str | Path, engine: str) -> tuple[Lattice, str]:
     return Lattice.from_dict(state["lattice"]), state["config"].get("move_reward", "state")
 
 
-def _timing_table(sweeps: list[Sweep]) -> dict[str, Any]:
-    """Median and 90th percentile per part (milliseconds), and the rates they allow."""
+def _timing_table(sweeps: list[Sweep], wall_s: float, pipelined: bool) -> dict[str, Any]:
+    """Median and 90th percentile per part (milliseconds), and the rates: ``costmap_hz``
+    the sweeps a second the mapping loop kept up with, cost maps included (measured: the
+    sweeps over the loop's wall time; with ``pipelined`` each sweep's cost map is made
+    beside the next sweep's mapping), ``path_hz`` that with each sweep's path planned after
+    its cost map (the loop's time a sweep plus the path's median), and ``latency_ms``: from
+    a sweep's arrival to its cost map (map, read, channels, labels, network)."""
     parts = sorted({k for sw in sweeps for k in sw.times})
     table: dict[str, Any] = {}
     for k in parts:
@@ -519,7 +579,10 @@ def _timing_table(sweeps: list[Sweep]) -> dict[str, Any]:
         table[k.removesuffix("_s")] = {"median": float(np.median(v)),
                                        "p90": float(np.percentile(v, 90))}
     med = {k: table[k]["median"] for k in table}
-    costmap_ms = sum(med.get(k, 0.0) for k in ("map", "channels", "labels", "network"))
-    table["costmap_hz"] = 1e3 / costmap_ms if costmap_ms else None
-    table["path_hz"] = 1e3 / (costmap_ms + med.get("path", 0.0)) if costmap_ms else None
+    per_sweep = wall_s / max(1, len(sweeps) - 1) * 1e3  # the first sweep starts the clock
+    table["loop_ms_per_sweep"] = per_sweep
+    table["latency_ms"] = sum(med.get(k, 0.0) for k in ("map", "read", "channels", "labels",
+                                                          "network"))
+    table["costmap_hz"] = 1e3 / per_sweep
+    table["path_hz"] = 1e3 / (per_sweep + med.get("path", 0.0))
     return table

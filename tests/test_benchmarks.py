@@ -30,6 +30,7 @@ QUICK = {
     ("bench_readers.py", "--quick"): ["readers_v2", "readers_v1", "median_ratio_v2_over_v1"],
     ("bench_scale.py", "--quick"): ["peak_mb_8", "peak_mb_16", "train_steps_per_s"],
     ("bench_jobs.py", "--quick"): ["serial_s", "jobs2_s", "speedup"],
+    ("bench_costmap.py", "--quick"): ["costmap_hz", "path_hz"],
 }
 
 

@@ -169,6 +169,26 @@ def test_the_truth_pits_lie_under_dearer_cells(depth_replay):
     assert np.concatenate(flipped).mean() < 0.6 * pits.mean()
 
 
+def test_the_pipelined_replay_is_the_sequential_one(sample_replay, tmp_path):
+    """Made beside the next sweep's mapping or after it, each sweep's cost map and path are
+    the same: each sweep's work reads only its own copies of the map."""
+    from offroad_data.dataset.build import BuildConfig
+    from offroad_irl.replay import replay
+
+    replay(AVOID, [SAMPLE], tmp_path / "seq", BuildConfig(), pipelined=False)
+    a = _by_topic(sample_replay / "r" / "replay.bag", "ros1")
+    b = _by_topic(tmp_path / "seq" / "replay.bag", "ros1")
+    for topic in ("/traversability/costmap", "/traversability/path"):
+        assert len(a[topic]) == len(b[topic])
+        for (ta, ma), (tb, mb) in zip(a[topic], b[topic], strict=True):
+            assert ta == tb
+            if topic.endswith("costmap"):
+                assert np.array_equal(ma.data, mb.data)
+            else:
+                assert [(p.pose.position.x, p.pose.position.y) for p in ma.poses] == \
+                       [(p.pose.position.x, p.pose.position.y) for p in mb.poses]
+
+
 def test_the_video_has_a_frame_per_sweep(sample_replay):
     import cv2
 
@@ -187,7 +207,7 @@ def test_the_video_has_a_frame_per_sweep(sample_replay):
 
 def test_the_report_holds_timings_and_pits(sample_replay):
     rep = json.loads((sample_replay / "r" / "replay.json").read_text())
-    for part in ("map", "channels", "labels", "network", "path"):
+    for part in ("map", "read", "channels", "labels", "network", "path"):
         assert rep["timings_ms"][part]["median"] > 0
     assert rep["timings_ms"]["costmap_hz"] > 0
     assert rep["pits"]["pits"] >= 1
