@@ -196,29 +196,26 @@ def costmap(model: Path, bags: tuple[Path, ...], kitti: Path | None, out: Path,
         fail(OffroadIrlError("give the bag (--bag) or a KITTI raw drive (--kitti), one of them"))
     if not online and (video is not None or cost_max is not None):
         fail(OffroadIrlError("--video and --cost-max go with --online"))
-    if online and kitti is not None:
-        fail(OffroadIrlError("--online replays a bag (its messages are copied into the "
-                             "replay); a KITTI drive has none: convert it to a bag first"))
     if online and tile is not None:
         fail(OffroadIrlError("--tile is for the whole-drive map; --online runs the network "
                              "on one window a sweep"))
     try:
         cfg = load_build_config(config_file, register=False if no_register else None,
                                 map_options=map_options)
-        if online:
-            from offroad_irl.replay import COST_MAX, replay
-
-            rep = replay(model, list(bags), out, cfg, goal_ahead=goal_ahead, video=video,
-                         engine=engine, device=device, cost_max=cost_max or COST_MAX,
-                         overwrite=overwrite, progress=not quiet)
-            _say_replay(rep, out)
-            return
         if kitti is not None:
             from offroad_data.ingest.kitti import open_drive
 
             inputs = open_drive(kitti, cfg.map.calib)
         else:
             inputs = list(bags)
+        if online:
+            from offroad_irl.replay import COST_MAX, replay
+
+            rep = replay(model, inputs, out, cfg, goal_ahead=goal_ahead, video=video,
+                         engine=engine, device=device, cost_max=cost_max or COST_MAX,
+                         overwrite=overwrite, progress=not quiet)
+            _say_replay(rep, out)
+            return
         rep = run(model, inputs, out, cfg, engine=engine, device=device, tile=tile or TILE,
                   overwrite=overwrite, progress=not quiet)
     except ERRORS as err:

@@ -337,12 +337,12 @@ def _quat_of(R: np.ndarray) -> tuple[float, float, float, float]:
 class ReplayBag:
     """The output bag: the input's messages copied as they are, and the replay's topics."""
 
-    def __init__(self, src: Path, fmt: str, out: Path) -> None:
+    def __init__(self, src: Path | None, fmt: str, out: Path) -> None:
         from offroad_data.sim.bagwrite import BagSink
 
-        self.src, self.fmt = src, fmt
+        self.src, self.fmt = src, fmt  # src None: no input bag (a KITTI drive)
         storage = "sqlite3"
-        if fmt == "ros2":
+        if fmt == "ros2" and src is not None:
             storage = "mcap" if any(src.glob("*.mcap")) else "sqlite3"
         self.sink = BagSink(out, fmt, "none", storage)
         self.storage = storage
@@ -354,6 +354,9 @@ class ReplayBag:
         """Every message of the input bag, raw, on connections like the input's."""
         writer = self.sink.writer
         n = 0
+        if self.src is None:
+            self.sink.add_topic(TF_TOPIC, "tf2_msgs/msg/TFMessage")
+            return 0
         if self.fmt == "ros1":
             from rosbags.rosbag1 import Reader
         else:
@@ -474,21 +477,28 @@ def write_video(path: Path, sweeps: list[Sweep], fps: float) -> int:
     return len(frames)
 
 
-def replay(model: str | Path, bags: list[Path], out: str | Path, build_cfg: Any, *,
+def replay(model: str | Path, inputs: Any, out: str | Path, build_cfg: Any, *,
            goal_ahead: float = 20.0, video: Path | None = None, engine: str = "torch",
            device: str = "cpu", cost_max: float = COST_MAX, pipelined: bool = True,
            overwrite: bool = False, progress: bool = False) -> dict[str, Any]:
-    """Replay one bag (module doc); returns replay.json's content."""
+    """Replay one bag (a list of its files), or a KITTI drive (``ingest.kitti.KittiDrive``:
+    its replay is a ROS2 bag, sqlite3, of the replay's topics alone), as the module's doc
+    says; returns replay.json's content."""
     import shutil
 
     from offroad_data.dataset.build import map_drive
     from offroad_data.ingest.bags import bag_paths
+    from offroad_data.ingest.kitti import KittiDrive
     from offroad_data.sim.truthfile import has_truth
 
-    files, fmt = bag_paths(bags)
-    if len(files) > 1:
-        raise OffroadIrlError("--online replays one bag at a time (a split ROS1 bag: merge "
-                              "its parts first)")
+    if isinstance(inputs, KittiDrive):
+        files, fmt, src, where = inputs, "ros2", None, inputs.folder
+    else:
+        files, fmt = bag_paths(inputs)
+        if len(files) > 1:
+            raise OffroadIrlError("--online replays one bag at a time (a split ROS1 bag: "
+                                  "merge its parts first)")
+        src = where = files[0]
     if goal_ahead <= 0:
         raise OffroadIrlError(f"--goal-ahead must be > 0 metres, got {goal_ahead}")
     out = Path(out)
@@ -511,7 +521,7 @@ def replay(model: str | Path, bags: list[Path], out: str | Path, build_cfg: Any,
         sweeps = online.finish()
         torch.set_num_threads(threads)
     if not sweeps:
-        raise OffroadIrlError(f"{files[0]}: no sweep could be placed")
+        raise OffroadIrlError(f"{where}: no sweep could be placed")
     plan_paths(sweeps, result, lattice, move_reward, goal_ahead, size)
     out.mkdir(parents=True, exist_ok=True)
     staged = out / f".{name}.tmp"
@@ -519,7 +529,7 @@ def replay(model: str | Path, bags: list[Path], out: str | Path, build_cfg: Any,
         shutil.rmtree(staged)
     elif staged.exists():
         staged.unlink()
-    writer = ReplayBag(files[0], fmt, staged)
+    writer = ReplayBag(src, fmt, staged)
     try:
         copied = writer.copy_input()
         for sw in sweeps:
@@ -536,15 +546,15 @@ def replay(model: str | Path, bags: list[Path], out: str | Path, build_cfg: Any,
         fps = (len(sweeps) - 1) / span if span > 0 and len(sweeps) > 1 else 10.0
         frames = write_video(Path(video), sweeps, fps)
     report: dict[str, Any] = {
-        "model": net.source, "engine": net.engine, "input": str(files[0]), "format": fmt,
+        "model": net.source, "engine": net.engine, "input": str(where), "format": fmt,
         "bag": str(final), "storage": writer.storage if fmt == "ros2" else None,
         "sweeps": len(sweeps), "copied_messages": copied, "goal_ahead_m": goal_ahead,
         "cost_max": cost_max, "lattice": lattice.name, "move_reward": move_reward,
         "video": None if video is None else {"file": str(video), "frames": frames},
         "timings_ms": _timing_table(sweeps, online.loop_s, pipelined), "pipelined": pipelined,
         "tool": f"offroad-irl {__version__}"}
-    if has_truth(files[0]):
-        report["pits"] = pit_entries(files[0], result, sweeps, size)
+    if src is not None and has_truth(src):
+        report["pits"] = pit_entries(src, result, sweeps, size)
     atomic_write(out / "replay.json", json.dumps(report, indent=2) + "\n")
     return report
 

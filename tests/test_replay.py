@@ -231,6 +231,22 @@ def test_online_options_are_checked(tmp_path):
     res = CliRunner().invoke(main, ["costmap", str(AVOID), "--bag", str(SAMPLE), "--out",
                                     str(tmp_path / "o"), "--video", str(tmp_path / "v.mp4")])
     assert res.exit_code == 1 and "--online" in res.output
-    res = _replay(AVOID, "--kitti", tmp_path, "--out", tmp_path / "o")
-    assert res.exit_code == 1 and "KITTI" in res.output
+    res = _replay(AVOID, "--bag", tmp_path / "missing.bag", "--out", tmp_path / "o")
+    assert res.exit_code == 1 and "missing.bag" in res.output
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.skipif(not (REPO.parent / "shared" / "data" / "kitti_hdl64").exists(),
+                    reason="../shared/data/kitti_hdl64 is not here")
+def test_a_kitti_drive_replays_into_a_ros2_bag(tmp_path):
+    from test_kitti import write_drive
+
+    drive = write_drive(tmp_path)
+    out = tmp_path / "r"
+    res = _replay(AVOID, "--kitti", drive, "--out", out)
+    assert res.exit_code == 0, res.output
+    rep = json.loads((out / "replay.json").read_text())
+    assert rep["format"] == "ros2" and rep["copied_messages"] == 0 and rep["sweeps"] == 6
+    got = _by_topic(out / "replay", "ros2")
+    assert sorted(got) == ["/tf", "/traversability/costmap", "/traversability/path"]
+    assert all(len(v) == 6 for v in got.values())
