@@ -38,8 +38,8 @@ import numpy as np
 import torch
 
 from offroad_data.atomic import atomic_write
-from offroad_data.dataset.drivemap import LABEL_PREFIX, DriveMap, drive_map, truth_on_map
-from offroad_data.dataset.labels import DETECTED_LABELS
+from offroad_data.dataset.drivemap import DriveMap, drive_map, truth_on_map
+from offroad_data.dataset.labels import DETECTED_LABELS, LABEL_PREFIX
 from offroad_data.dataset.scenes import CHANNELS
 from offroad_data.dataset.separability import auc
 from offroad_irl import __version__

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from offroad_data.dataset.labels import COST_LABEL
+from offroad_data.dataset.labels import COST_LABEL, LABEL_PREFIX
 from offroad_data.dataset.shards import CONTENT_VERSION, FORMAT, VERSION, read_info, read_stats
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
@@ -96,8 +96,8 @@ class SceneSet:
         else:
             extra = np.asarray(self.labels)[:, index] > 0
             features = np.concatenate([self.features, extra.astype(np.float32)], 1)
-        channels = [*self.channels, *(f"label:{n}" for n in names)]
-        stats = {**self.stats, **{f"label:{n}": {"mean": 0.0, "std": 1.0} for n in names}}
+        channels = [*self.channels, *(LABEL_PREFIX + n for n in names)]
+        stats = {**self.stats, **{LABEL_PREFIX + n: {"mean": 0.0, "std": 1.0} for n in names}}
         return replace(self, features=features, channels=channels, stats=stats)
 
     def label(self, name: str) -> np.ndarray | None:

@@ -42,8 +42,7 @@ from typing import Any
 import numpy as np
 
 from offroad_data.atomic import atomic_write
-from offroad_data.dataset.drivemap import LABEL_PREFIX
-from offroad_data.dataset.labels import DETECTED_LABELS, read_grid
+from offroad_data.dataset.labels import DETECTED_LABELS, LABEL_PREFIX, read_grid
 from offroad_data.dataset.scenes import CHANNELS, GROUND_WINDOW_M, channels_of_samples
 from offroad_data.dataset.windows import cell_centers_world, window_transform, world_to_grid
 from offroad_data.lattice import Lattice

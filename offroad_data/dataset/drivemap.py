@@ -27,16 +27,18 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.spatial import cKDTree
 
-from offroad_data.dataset.labels import DETECTED_LABELS, load_truth_grid, read_grid
+from offroad_data.dataset.labels import (
+    DETECTED_LABELS,
+    LABEL_PREFIX,
+    load_truth_grid,
+    read_grid,
+)
 from offroad_data.dataset.scenes import CHANNELS, GROUND_WINDOW_M, channels_of_samples
 
 if TYPE_CHECKING:
     from offroad_data.dataset.build import BuildConfig
     from offroad_data.mapping.chain import MapResult
     from offroad_data.mapping.poses import Datum
-
-LABEL_PREFIX = "label:"  # a label mask as an input channel (offroad_irl.data.with_label_channels)
-
 
 @dataclass
 class DriveMap:

@@ -32,6 +32,7 @@ from offroad_data.sim.truthfile import (
 DETECTED_LABEL = "negative_obstacle"  # from the LiDAR (offroad_data.mapping.negobs, .road)
 ROAD_LABEL = "road"  # the road the LiDAR shows (offroad_data.mapping.road)
 DETECTED_LABELS = (DETECTED_LABEL, ROAD_LABEL)
+LABEL_PREFIX = "label:"  # a label's mask as a network's input channel, "label:road"
 TRUTH_LABELS = ("negative_obstacle_truth", "positive_obstacle_truth", "road_truth",
                 "cost_truth")
 COST_LABEL = "cost_truth"
