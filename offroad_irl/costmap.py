@@ -93,9 +93,10 @@ def load_model(model: str | Path, engine: str = "torch", device: str = "cpu") ->
 
         from offroad_irl.onnxnet import export_onnx
 
-        tmp = Path(tempfile.mkdtemp(prefix="offroad-irl-onnx-"))
-        meta = export_onnx(model, tmp)
-        return _onnx_model(tmp / "cost.onnx", channels, meta, str(src))
+        # exported on the fly; onnxruntime holds the graph once its session is made
+        with tempfile.TemporaryDirectory(prefix="offroad-irl-onnx-") as tmp:
+            meta = export_onnx(model, tmp)
+            return _onnx_model(Path(tmp) / "cost.onnx", channels, meta, str(src))
     from offroad_irl.trainconfig import resolve_device
 
     dev = resolve_device(device)
@@ -192,7 +193,7 @@ def to_utm(cost: np.ndarray, map_: DriveMap) -> tuple[np.ndarray, Any, int]:
     xy = (map_.T_world_grid @ np.column_stack([edge, np.ones(len(edge))]).T)[:2].T
     lat, lon, _ = enu_to_geodetic(np.column_stack([xy, np.zeros(len(xy))]), d.lat, d.lon,
                                   d.alt)
-    ex, ny = (np.asarray(v) for v in warp(wgs, utm, lon.tolist(), lat.tolist()))
+    ex, ny = (np.asarray(v) for v in warp(wgs, utm, lon, lat))
     west, east = np.floor(ex.min() / res) * res, np.ceil(ex.max() / res) * res
     south, north = np.floor(ny.min() / res) * res, np.ceil(ny.max() / res) * res
     cols, rows = int(round((east - west) / res)), int(round((north - south) / res))
@@ -201,8 +202,7 @@ def to_utm(cost: np.ndarray, map_: DriveMap) -> tuple[np.ndarray, Any, int]:
     ux = west + (np.arange(cols) + 0.5) * res
     uy = north - (np.arange(rows) + 0.5) * res
     gx, gy = np.meshgrid(ux, uy)
-    lon_c, lat_c = (np.asarray(v) for v in warp(utm, wgs, gx.ravel().tolist(),
-                                                  gy.ravel().tolist()))
+    lon_c, lat_c = (np.asarray(v) for v in warp(utm, wgs, gx.ravel(), gy.ravel()))
     enu = geodetic_to_enu(lat_c, lon_c, np.full(lat_c.shape, d.alt), d.lat, d.lon, d.alt)
     inv = np.linalg.inv(map_.T_world_grid)
     g = inv @ np.column_stack([enu[:, :2], np.ones(len(enu))]).T
@@ -295,6 +295,8 @@ def costmap(model: str | Path, inputs: Any, out: str | Path, build_cfg: Any, *,
     from offroad_data.ingest.kitti import KittiDrive
 
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OffroadIrlError(f"--out {out} is a file, not a folder")
     if (out / "cost.npz").exists() and not overwrite:
         raise OffroadIrlError(f"{out} already holds a cost map; pass --overwrite to replace "
                               "it, or choose another folder")

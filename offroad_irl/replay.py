@@ -501,6 +501,8 @@ def replay(model: str | Path, inputs: Any, out: str | Path, build_cfg: Any, *,
     if goal_ahead <= 0:
         raise OffroadIrlError(f"--goal-ahead must be > 0 metres, got {goal_ahead}")
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OffroadIrlError(f"--out {out} is a file, not a folder")
     name = "replay.bag" if fmt == "ros1" else "replay"
     if (out / "replay.json").exists() and not overwrite:
         raise OffroadIrlError(f"{out} already holds a replay; pass --overwrite to replace it, "
