@@ -268,14 +268,14 @@ def pit_entries(bag: Path, result: Any, sweeps: list[Sweep], size: int) -> dict[
     cells = np.stack([cc + 0.5, rr + 0.5, np.ones(len(rr))])
     world = (T_truth @ cells)[:2].T
     label_of = groups[rr, cc]
+    # the (estimated) trajectory in true coordinates (the offset drifts slowly: every 0.5 s)
+    true_traj = p[:, :2] + np.array([offset(float(t)) for t in t_ns[::25]]).repeat(
+        25, axis=0)[:len(t_ns)]
     rows: list[dict[str, Any]] = []
     for g in range(1, n + 1):
         pts = world[label_of == g]  # true world positions of the pit's cells
         centre = pts.mean(0)
-        # where the (estimated) trajectory passes the pit, in true coordinates
-        true_traj = p[:, :2] + np.array([offset(float(t)) for t in t_ns[::25]]).repeat(
-            25, axis=0)[:len(t_ns)]
-        d = np.hypot(*(true_traj - centre).T)
+        d = np.hypot(*(true_traj - centre).T)  # where the trajectory passes the pit
         k = int(np.argmin(d))
         if d[k] > 2.0 + 0.5 * np.ptp(pts, axis=0).max():
             continue  # a pit the vehicle did not pass by
