@@ -41,6 +41,13 @@ offroad-irl train out/sample_shards --out out/sample_run --config sample_data/sa
 offroad-irl eval out/sample_run out/sample_shards --split train
 offroad-irl plan out/sample_run out/sample_shards --out out/sample_plan.png
 echo
+echo "== offroad-irl costmap: that cost function over the whole drive (GeoTIFF in UTM, PNG), then"
+echo "   the drive replayed as the vehicle saw it (a bag with the cost map and path per sweep)"
+offroad-irl costmap out/sample_run --bag sample_data/sample.bag --out out/sample_costmap \
+  --overwrite --quiet
+offroad-irl costmap out/sample_run --bag sample_data/sample.bag --out out/sample_replay \
+  --online --video out/sample_replay.mp4 --overwrite --quiet
+echo
 echo "== a short version of the study (docs/results/): a cost function from the cross-all"
 echo "   demonstrations beside the one from the expert's, on the same scenes"
 offroad-irl train out/sample_cross-all --out out/sample_run_cross_all \
