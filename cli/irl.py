@@ -214,7 +214,7 @@ def costmap(model: Path, bags: tuple[Path, ...], kitti: Path | None, out: Path,
             rep = replay(model, inputs, out, cfg, goal_ahead=goal_ahead, video=video,
                          engine=engine, device=device, cost_max=cost_max or COST_MAX,
                          overwrite=overwrite, progress=not quiet)
-            _say_replay(rep, out)
+            _say_replay(rep)
             return
         rep = run(model, inputs, out, cfg, engine=engine, device=device, tile=tile or TILE,
                   overwrite=overwrite, progress=not quiet)
@@ -236,7 +236,7 @@ def costmap(model: Path, bags: tuple[Path, ...], kitti: Path | None, out: Path,
         click.echo(f"  {rep['note']}")
 
 
-def _say_replay(rep: dict, out: Path) -> None:
+def _say_replay(rep: dict) -> None:
     t = rep["timings_ms"]
     parts = ", ".join(f"{k} {t[k]['median']:.0f}" for k in
                       ("map", "channels", "labels", "network", "path") if k in t)

@@ -146,8 +146,11 @@ def resume_config(run: str | Path, iterations: int | None = None) -> TrainConfig
 
 def chosen_checkpoint(run: str | Path) -> tuple[Path, dict[str, Any]]:
     """The checkpoint a run ships (best.pt, the lowest validation Hausdorff distance, else
-    the last; an exported cost function's checkpoint.pt) and its loaded state."""
+    the last; an exported cost function's checkpoint.pt; a checkpoint file itself) and its
+    loaded state."""
     run = Path(run)
+    if run.is_file():  # a checkpoint named by its file
+        return run, load_checkpoint(run)
     src = run / BEST if (run / BEST).exists() else run / CHECKPOINT
     return src, load_checkpoint(src)
 

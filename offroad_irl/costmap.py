@@ -82,11 +82,7 @@ def load_model(model: str | Path, engine: str = "torch", device: str = "cpu") ->
         return _onnx_model(onnx_file, list(meta["channels"]), meta, str(model))
     if not model.exists():
         raise OffroadIrlError(f"{model}: no such run, checkpoint or cost function")
-    src, state = chosen_checkpoint(model) if model.is_dir() else (model, None)
-    if state is None:
-        from offroad_irl.checkpoints import load_checkpoint
-
-        state = load_checkpoint(src)
+    src, state = chosen_checkpoint(model)
     channels = list(state["channels"])
     if engine == "onnxruntime":
         import tempfile

@@ -562,7 +562,7 @@ def replay(model: str | Path, inputs: Any, out: str | Path, build_cfg: Any, *,
 
 def _planning(model: str | Path, engine: str) -> tuple[Lattice, str]:
     """The lattice and move reward the model was trained to plan with."""
-    from offroad_irl.checkpoints import CONFIG, chosen_checkpoint, load_checkpoint
+    from offroad_irl.checkpoints import CONFIG, chosen_checkpoint
 
     model = Path(model)
     if (model / "cost.onnx").exists():
@@ -572,7 +572,7 @@ def _planning(model: str | Path, engine: str) -> tuple[Lattice, str]:
                                   "an older toolkit): export the model again")
         return Lattice.from_dict(meta["lattice_tables"]), meta["train"].get("move_reward",
                                                                             "state")
-    state = chosen_checkpoint(model)[1] if model.is_dir() else load_checkpoint(model)
+    state = chosen_checkpoint(model)[1]
     return Lattice.from_dict(state["lattice"]), state["config"].get("move_reward", "state")
 
 
