@@ -347,7 +347,6 @@ class ReplayBag:
         self.storage = storage
         self.sink.add_topic(COSTMAP_TOPIC, "nav_msgs/msg/OccupancyGrid")
         self.sink.add_topic(PATH_TOPIC, "nav_msgs/msg/Path")
-        self._tf_in_input = False
 
     def copy_input(self) -> int:
         """Every message of the input bag, raw, on connections like the input's."""
@@ -363,8 +362,6 @@ class ReplayBag:
         with Reader(self.src) as reader:
             conns = {}
             for c in reader.connections:
-                if c.topic == TF_TOPIC:
-                    self._tf_in_input = True
                 if self.fmt == "ros1":
                     conns[c.id] = writer.add_connection(
                         c.topic, c.msgtype, msgdef=c.msgdef.data, md5sum=c.digest,
@@ -552,7 +549,7 @@ def replay(model: str | Path, inputs: Any, out: str | Path, build_cfg: Any, *,
         "sweeps": len(sweeps), "copied_messages": copied, "goal_ahead_m": goal_ahead,
         "cost_max": cost_max, "lattice": lattice.name, "move_reward": move_reward,
         "video": None if video is None else {"file": str(video), "frames": frames},
-        "timings_ms": _timing_table(sweeps, online.loop_s, pipelined), "pipelined": pipelined,
+        "timings_ms": _timing_table(sweeps, online.loop_s), "pipelined": pipelined,
         "tool": f"offroad-irl {__version__}"}
     if src is not None and has_truth(src):
         report["pits"] = pit_entries(src, result, sweeps, size)
@@ -576,7 +573,7 @@ def _planning(model: str | Path, engine: str) -> tuple[Lattice, str]:
     return Lattice.from_dict(state["lattice"]), state["config"].get("move_reward", "state")
 
 
-def _timing_table(sweeps: list[Sweep], wall_s: float, pipelined: bool) -> dict[str, Any]:
+def _timing_table(sweeps: list[Sweep], wall_s: float) -> dict[str, Any]:
     """Median and 90th percentile per part (milliseconds), and the rates: ``costmap_hz``
     the sweeps a second the mapping loop kept up with, cost maps included (measured: the
     sweeps over the loop's wall time; with ``pipelined`` each sweep's cost map is made
