@@ -107,3 +107,14 @@ def sample_shards(tmp_path_factory):
     out = tmp_path_factory.mktemp("sample") / "shards"
     build_dataset([REPO / "sample_data" / "sample.bag"], out)
     return out
+
+
+@pytest.fixture
+def kitti_drive(tmp_path):
+    """The six real HDL-64E scans as a KITTI raw drive in tmp_path (test_kitti.write_drive);
+    the test skips where ../shared/data/kitti_hdl64 is absent."""
+    if not (SHARED / "data" / "kitti_hdl64").exists():
+        pytest.skip(f"{SHARED / 'data' / 'kitti_hdl64'} is not here")
+    from test_kitti import write_drive
+
+    return write_drive(tmp_path)

@@ -223,14 +223,11 @@ def test_bad_inputs_name_what_is_wrong(tmp_path):
     assert not (tmp_path / "o" / "cost.npz").exists()
 
 
-@pytest.mark.skipif(not (REPO.parent / "shared" / "data" / "kitti_hdl64").exists(),
-                    reason="../shared/data/kitti_hdl64 is not here")
-def test_a_kitti_drive(tmp_path):
-    from test_kitti import DATUM, write_drive
+def test_a_kitti_drive(kitti_drive, tmp_path):
+    from test_kitti import DATUM
 
-    drive = write_drive(tmp_path)
     out = tmp_path / "maps"
-    res = _costmap(AVOID, "--kitti", drive, "--out", out)
+    res = _costmap(AVOID, "--kitti", kitti_drive, "--out", out)
     assert res.exit_code == 0, res.output
     rep = json.loads((out / "costmap.json").read_text())
     assert rep["epsg"] == utm_epsg(DATUM[0], DATUM[1]) == 32632

@@ -63,6 +63,8 @@ def test_the_grid_origin_puts_each_cell_where_the_window_has_it():
     R = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
     for i, j in ((0, 0), (n - 1, 0), (0, n - 1), (37, 61)):
         got = origin + R @ (np.array([i + 0.5, j + 0.5]) * res)
+        # float64 geometry on coordinates of tens of metres: rounding is about 1e-14 m, so
+        # 1e-9 m leaves five orders of margin on any CPU (a wrong cell is 0.25 m off)
         assert np.allclose(got, want[n - 1 - j, i], atol=1e-9)
 
 
@@ -236,14 +238,9 @@ def test_online_options_are_checked(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.skipif(not (REPO.parent / "shared" / "data" / "kitti_hdl64").exists(),
-                    reason="../shared/data/kitti_hdl64 is not here")
-def test_a_kitti_drive_replays_into_a_ros2_bag(tmp_path):
-    from test_kitti import write_drive
-
-    drive = write_drive(tmp_path)
+def test_a_kitti_drive_replays_into_a_ros2_bag(kitti_drive, tmp_path):
     out = tmp_path / "r"
-    res = _replay(AVOID, "--kitti", drive, "--out", out)
+    res = _replay(AVOID, "--kitti", kitti_drive, "--out", out)
     assert res.exit_code == 0, res.output
     rep = json.loads((out / "replay.json").read_text())
     assert rep["format"] == "ros2" and rep["copied_messages"] == 0 and rep["sweeps"] == 6
