@@ -27,6 +27,7 @@ from offroad_data.dataset.windows import (
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
 from offroad_data.mapping.heightmap import HeightMap
+from offroad_data.mapping.median import median_filter
 from offroad_data.projection import decimate, distance_to_polyline, project_to_lattice
 
 # Feature channels of a scene, in order. Heights are relative to the scene's z_ref; cells
@@ -114,7 +115,7 @@ def local_ground(mean: np.ndarray, observed: np.ndarray, window: int) -> np.ndar
         idx = ndimage.distance_transform_edt(~observed, return_distances=False,
                                              return_indices=True)
         filled = filled[idx[0], idx[1]]
-    return ndimage.median_filter(filled, size=max(3, int(window) | 1), mode="nearest")
+    return median_filter(filled, max(3, int(window) | 1), mode="nearest")
 
 
 class WindowCutter:

@@ -17,6 +17,7 @@ import numpy as np
 from scipy import ndimage
 
 from offroad_data.errors import OffroadDataError
+from offroad_data.mapping.median import median_filter
 
 
 @dataclass(frozen=True)
@@ -52,7 +53,7 @@ def detect_negative_obstacles(grids: dict[str, np.ndarray], T: np.ndarray, path_
     ref = np.where(obs, grids["mean"], 0.0)[idx[0], idx[1]]
     # The ground is smooth: estimate it on every second cell (a tenth of the work), then spread.
     size = max(3, int(round(cfg.ground_window / (2 * res))) | 1)
-    coarse = ndimage.median_filter(ref[::2, ::2], size=size)
+    coarse = median_filter(ref[::2, ::2], size)
     ground = np.repeat(np.repeat(coarse, 2, axis=0), 2, axis=1)[: obs.shape[0], : obs.shape[1]]
     depth = np.where(obs, ground - np.nan_to_num(grids["min"], nan=0.0), 0.0)
     low = obs & (depth > cfg.depth) & (grids["count"] >= cfg.min_points)
