@@ -50,7 +50,8 @@ from offroad_irl import __version__
 from offroad_irl.costmap import CostModel, load_model
 from offroad_irl.errors import OffroadIrlError
 
-PATCH_M = 48.0  # side of the north-up map patch the online detectors run on, metres
+PATCH_M = 36.0  # side of the north-up patch the online detectors run on, metres: the least
+# that holds the heading-up 25 m window at any heading (its diagonal, 35.4 m, and a cell)
 COSTMAP_TOPIC = "/traversability/costmap"
 PATH_TOPIC = "/traversability/path"
 TF_TOPIC = "/tf"

@@ -19,7 +19,8 @@ from conftest import REPO
 from offroad_data.dataset.windows import WindowConfig, cell_centers_world, window_transform
 from offroad_data.ingest.rostypes import typestore
 from offroad_data.lattice import Lattice
-from offroad_irl.replay import goal_cell, grid_origin, occupancy, start_state
+from offroad_data.mapping.heightmap import HeightMap, HeightMapConfig
+from offroad_irl.replay import _patch, goal_cell, grid_origin, occupancy, start_state
 
 AVOID = REPO / "docs" / "results" / "models" / "F_avoid-obs"
 SAMPLE = REPO / "sample_data" / "sample.bag"
@@ -66,6 +67,22 @@ def test_the_grid_origin_puts_each_cell_where_the_window_has_it():
         # float64 geometry on coordinates of tens of metres: rounding is about 1e-14 m, so
         # 1e-9 m leaves five orders of margin on any CPU (a wrong cell is 0.25 m off)
         assert np.allclose(got, want[n - 1 - j, i], atol=1e-9)
+
+
+def test_the_labels_patch_holds_the_window_at_any_heading():
+    """The online detectors' north-up patch (``PATCH_M`` a side) must hold every cell of the
+    heading-up window, whatever the heading and wherever in its cell the vehicle is."""
+    cfg = WindowConfig()
+    hm = HeightMap(HeightMapConfig(resolution=cfg.resolution))
+    rng = np.random.default_rng(5)
+    for heading in np.linspace(-math.pi, math.pi, 73):
+        xy = rng.uniform(-50.0, 50.0, 2)
+        T = window_transform(xy, float(heading), cfg)
+        grids, t_patch = _patch(hm, T, cfg.size)
+        side = grids["observed"].shape[0]
+        col, row = np.floor(np.linalg.solve(t_patch, np.vstack([
+            cell_centers_world(T, cfg.size).T, np.ones(cfg.size ** 2)]))[:2]).astype(int)
+        assert col.min() >= 0 and row.min() >= 0 and max(col.max(), row.max()) < side
 
 
 def test_start_and_goal():
