@@ -107,6 +107,13 @@ def _training_scenes(data: list[str | Path], cfg: TrainConfig
         counts = {s: scenes.split.count(s) for s in sorted(set(scenes.split))}
         raise OffroadIrlError(f"{', '.join(map(str, data))}: no scenes in split 'train' "
                               f"({counts})")
+    if cfg.train_scenes:
+        if cfg.train_scenes > len(train_idx):
+            raise OffroadIrlError(f"{', '.join(map(str, data))}: train_scenes = "
+                                  f"{cfg.train_scenes}, but split 'train' holds "
+                                  f"{len(train_idx)} scenes")
+        order = np.random.default_rng([cfg.seed, 7]).permutation(len(train_idx))
+        train_idx = sorted(train_idx[i] for i in order[:cfg.train_scenes])
     lattice = planning_lattice(cfg, scenes.lattice, scenes.resolution)
     demos, left_out = None, []
     if lattice.sweeps:  # the demonstrations on the planning lattice (planning_demos)

@@ -36,6 +36,9 @@ class TrainConfig:
     samples: int = 30  # paths sampled for the policy's reward and the Hausdorff distance
     eval_every: int = 25  # steps between validation Hausdorff figures
     val_scenes: int = 10
+    # 0: every scene of split train; N: N of them, the first N of a permutation drawn from
+    # ``seed`` (the subsets of one seed are nested: its 25 scenes lie in its 50)
+    train_scenes: int = 0
     checkpoint_every: int = 50
     # ablation only: labels given to the network as input channels (e.g. the truth masks, an
     # oracle that shows whether a gap is in the features or in the learning)
@@ -59,6 +62,9 @@ class TrainConfig:
             if int(getattr(self, name)) < 1:
                 raise OffroadIrlError(f"{name} must be at least 1, got "
                                       f"{getattr(self, name)}")
+        if int(self.train_scenes) < 0:
+            raise OffroadIrlError(f"train_scenes must be 0 (all) or more, got "
+                                  f"{self.train_scenes}")
         if not 0.5 < self.discount <= 1:
             raise OffroadIrlError(f"discount must be in (0.5, 1], got {self.discount}")
         if not (math.isfinite(self.lr) and self.lr > 0) or not 0 < self.lr_decay <= 1:

@@ -301,3 +301,22 @@ def test_the_cost_network_is_the_papers_convolution_stack():
     grads_ref = torch.autograd.grad((want * g).sum(), list(net.parameters()))
     for a, b in zip(grads, grads_ref, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_train_scenes_takes_nested_subsets_of_the_training_split(blocks):
+    """``train_scenes = N``: N scenes of split train, nested across N for one seed, another
+    draw for another seed, and an error naming the data where the split holds fewer."""
+    from offroad_irl.train import _training_scenes
+
+    def ids(n, seed=0):
+        scenes, idx, *_ = _training_scenes([blocks], TrainConfig(train_scenes=n, seed=seed))
+        assert all(scenes.split[k] == "train" for k in idx)
+        return [scenes.ids[k] for k in idx]
+
+    every = ids(0)
+    assert len(every) == 30
+    five, ten = ids(5), ids(10)
+    assert len(set(five)) == 5 and set(five) < set(ten) < set(every)
+    assert set(ids(10, seed=1)) != set(ten)
+    with pytest.raises(OffroadIrlError, match="train_scenes = 31.*holds 30"):
+        ids(31)
