@@ -28,9 +28,10 @@ a perfect cost function would reach on each lattice:
   cost and stages add to a per-cell cost.
 
 For each experiment, cost, lattice (the dataset's 8 x 6 kinematic lattice, the baseline's
-8-connected grid) it prints the planned path's mean Hausdorff distance to the demonstration
-and that of paths sampled from the soft-value-iteration policy of the cost times each
-``--scales`` value (the MaxEnt temperature; the learned costs set their own), all in cells.
+8-connected grid, and with ``--lattices`` the turning-radius lattice) it prints the planned
+path's mean Hausdorff distance to the demonstration and that of paths sampled from the
+soft-value-iteration policy of the cost times each ``--scales`` value (the MaxEnt
+temperature; the learned costs set their own), all in cells.
 E1's figures are on its flat-road test scenes, as the study's are.
 
     python3 experiments/truth_planner.py results/experiments --out truth_planner.json
@@ -176,6 +177,11 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=30)
     ap.add_argument("--max-scenes", type=int, default=0, help="0: every test scene")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--lattices", nargs="*", default=["kinematic", "grid"],
+                    choices=["kinematic", "grid", "turning"],
+                    help="kinematic: the dataset's (8 x 6); grid: 8-connected; turning: "
+                         "Lattice.turning at --turn-radius-m")
+    ap.add_argument("--turn-radius-m", type=float, default=4.5)
     args = ap.parse_args()
     torch.set_num_threads(1)
     result: dict[str, dict] = {}
@@ -191,7 +197,9 @@ def main() -> None:
             scenes = scenes.subset(keep)
         for fam in [f for f in FAMILIES[exp] if args.families is None or f in args.families]:
             cost = truth_costs(scenes, fam, args.experiments / exp, exp)
-            for name, lat in (("kinematic", scenes.lattice), ("grid", Lattice.holonomic())):
+            lattices = {"kinematic": scenes.lattice, "grid": Lattice.holonomic(),
+                        "turning": Lattice.turning(args.turn_radius_m / scenes.resolution)}
+            for name, lat in ((n, lattices[n]) for n in args.lattices):
                 key = f"{exp} {fam} {name}"
                 if key in result:
                     continue

@@ -18,6 +18,7 @@ from offroad_data.errors import OffroadDataError
 from offroad_data.ingest.velodyne import read_calibration
 
 SCENARIOS = ("flat-road", "negative-obstacles", "mixed")
+ROAD_SHAPES = ("gentle", "winding")
 FORMATS = ("ros1", "ros2")
 COMPRESSIONS = {"ros1": ("none", "lz4", "bz2"), "ros2": ("none", "zstd")}  # by format
 STORAGES = ("sqlite3", "mcap")  # ROS2 storage plugins
@@ -38,13 +39,30 @@ class TerrainConfig:
 
 @dataclass(frozen=True)
 class RoadConfig:
-    """A dirt road with gentle curves and a crown."""
+    """A dirt road with a crown: gentle curves, or a winding trail (``shape``)."""
 
     width_min: float = 3.0
     width_max: float = 5.0
     crown: float = 0.06  # centre above the edges, metres
     min_curve_radius: float = 30.0
     shoulder: float = 1.0  # drivable strip beside each edge, metres
+    # "gentle": curves of min_curve_radius or more (sinusoids of the heading); "winding": a
+    # trail of bends of a radius drawn in [bend_radius_min, bend_radius_max] turning by
+    # bend_angle_min_deg..bend_angle_max_deg, entered and left along bend_transition metres
+    # of linearly changing curvature (a clothoid, as a car steers), straights of
+    # straight_min..straight_max metres between them, the next bend turning the other way
+    # (an S-bend) with probability s_bend_share, the heading kept within
+    # max_heading_swing_deg of the first one (the trail never doubles back on itself)
+    shape: str = "gentle"
+    bend_radius_min: float = 8.0
+    bend_radius_max: float = 20.0
+    bend_angle_min_deg: float = 40.0
+    bend_angle_max_deg: float = 120.0
+    bend_transition: float = 3.0
+    straight_min: float = 2.0
+    straight_max: float = 12.0
+    s_bend_share: float = 0.7
+    max_heading_swing_deg: float = 70.0
 
 
 @dataclass(frozen=True)
@@ -90,6 +108,9 @@ class VehicleConfig:
     speed_max: float = 5.0
     speed_near_pits: float = 2.5
     max_accel: float = 1.0
+    # the speed at most sqrt(max_lateral_accel / road curvature): the driver slows for bends
+    # (on the default 30 m curves the cap lies above speed_max and changes nothing)
+    max_lateral_accel: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -108,6 +129,16 @@ class DriverConfig:
     preference_bias: float = 0.3  # the drive's own preferred offset is drawn in +- this, m
     preference_noise: float = 0.1  # and varies slowly by at most this much along it, m
     preference_wavelength: float = 40.0  # metres
+    # 0: the line chooses an offset every 0.5 m, its slope bounded (max_lateral_slope);
+    # > 0: it chooses one every line_knot_spacing metres, straight between them, with its
+    # slope bounded and its curvature too, at most line_curvature_share of the vehicle's
+    # tightest turn (tan(max_steer) / wheelbase): a line the vehicle can follow at the
+    # trail's bends and swerves (the 'winding' world's experiments set it)
+    line_knot_spacing: float = 0.0
+    line_curvature_share: float = 0.8
+    # pure pursuit aims at the line this far ahead: max(lookahead_min, lookahead_time * speed)
+    lookahead_min: float = 4.0  # metres
+    lookahead_time: float = 1.6  # seconds
 
 
 @dataclass(frozen=True)
@@ -264,6 +295,22 @@ def _check(c: SimConfig) -> None:
     _positive("road", width_min=c.road.width_min, min_curve_radius=c.road.min_curve_radius)
     if c.road.width_max < c.road.width_min:
         raise OffroadDataError("road.width_max must be >= road.width_min")
+    r = c.road
+    if r.shape not in ROAD_SHAPES:
+        raise OffroadDataError(f"road.shape must be one of {', '.join(ROAD_SHAPES)}, got "
+                               f"{r.shape!r}")
+    _positive("road", bend_radius_min=r.bend_radius_min, bend_angle_min_deg=r.bend_angle_min_deg,
+              max_heading_swing_deg=r.max_heading_swing_deg)
+    for lo, hi in (("bend_radius_min", "bend_radius_max"),
+                   ("bend_angle_min_deg", "bend_angle_max_deg"), ("straight_min", "straight_max")):
+        if getattr(r, hi) < getattr(r, lo):
+            raise OffroadDataError(f"road.{hi} must be >= road.{lo}")
+    if r.bend_transition < 0 or r.straight_min < 0 or not 0 <= r.s_bend_share <= 1:
+        raise OffroadDataError("road: bend_transition and straight_min must be >= 0 and "
+                               "s_bend_share in [0, 1]")
+    if r.bend_angle_max_deg >= r.max_heading_swing_deg * 2:
+        raise OffroadDataError("road.bend_angle_max_deg must be below twice "
+                               "road.max_heading_swing_deg (a bend must fit the swing)")
     _positive("pits", size_min=c.pits.size_min, depth_min=c.pits.depth_min,
               spacing_min=c.pits.spacing_min, stretch_length=c.pits.stretch_length)
     if c.pits.size_max < c.pits.size_min or c.pits.depth_max < c.pits.depth_min:
@@ -283,7 +330,14 @@ def _check(c: SimConfig) -> None:
     _positive("driver", centre_weight=d.centre_weight, shoulder_cost=d.shoulder_cost,
               offroad_cost=d.offroad_cost, pit_cost=d.pit_cost, obstacle_cost=d.obstacle_cost,
               max_lateral_slope=d.max_lateral_slope, preference_wavelength=d.preference_wavelength)
-    for name in ("avoid_margin", "smoothness", "preference_bias", "preference_noise"):
+    _positive("driver", lookahead_min=d.lookahead_min,
+              line_curvature_share=d.line_curvature_share)
+    if d.line_knot_spacing < 0 or (d.line_knot_spacing > 0 and d.line_knot_spacing % 0.5):
+        raise OffroadDataError("driver.line_knot_spacing must be 0 or a positive multiple of "
+                               f"0.5 m, got {d.line_knot_spacing}")
+    _positive("vehicle", max_lateral_accel=v.max_lateral_accel)
+    for name in ("avoid_margin", "smoothness", "preference_bias", "preference_noise",
+                 "lookahead_time"):
         if getattr(d, name) < 0:
             raise OffroadDataError(f"driver.{name} must be >= 0, got {getattr(d, name)}")
     _positive("lidar", rotation_hz=c.lidar.rotation_hz, azimuth_step_deg=c.lidar.azimuth_step_deg,

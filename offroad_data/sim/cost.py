@@ -132,10 +132,84 @@ def driver_line(world: World) -> tuple[np.ndarray, np.ndarray]:
     cost = np.where(np.abs(d)[None] <= (hw + cfg.road.shoulder - 0.5 * cfg.vehicle.width)[:, None],
                     cost, 1e6)
     cost *= LINE_DS
+    if dr.line_knot_spacing > 0:
+        every = int(round(dr.line_knot_spacing / LINE_DS))
+        kappa = np.interp(s, road.s, np.gradient(road._heading_unwrapped, road.s))
+        bound = dr.line_curvature_share * np.tan(np.radians(cfg.vehicle.max_steer_deg)) \
+            / cfg.vehicle.wheelbase
+        return s, bounded_line(cost, d, every, kappa, bound, dr.max_lateral_slope,
+                               dr.smoothness)
     reach_steps = max(1, int(np.floor(dr.max_lateral_slope * LINE_DS / LINE_DD + 1e-9)))
     steps = np.arange(-reach_steps, reach_steps + 1)
     step_cost = dr.smoothness * (steps * LINE_DD / LINE_DS) ** 2 * LINE_DS
     return s, d[cheapest_line(cost, step_cost)]
+
+
+def line_curvature(d: np.ndarray, every: int, kappa: np.ndarray) -> np.ndarray:
+    """The curvature of the line of offsets ``d`` (one per LINE_DS row, straight between
+    knots ``every`` rows apart) at its inner knots: the road's curvature there, as a curve
+    ``d`` from the centreline sees it (1 / (R - d)), plus the second difference of the
+    knots' offsets over the knot spacing squared (small slopes)."""
+    knots = d[::every]
+    h = every * LINE_DS
+    k = kappa[::every][1:-1]
+    return k / (1.0 - k * knots[1:-1]) + (knots[2:] - 2 * knots[1:-1] + knots[:-2]) / h**2
+
+
+def bounded_line(cost: np.ndarray, d: np.ndarray, every: int, kappa: np.ndarray,
+                 bound: float, max_slope: float, smoothness: float) -> np.ndarray:
+    """The offsets (one per row of ``cost``, (N, D) over the offsets ``d``) of the cheapest
+    line whose knots, ``every`` rows apart, take offsets of ``d`` and whose rows between
+    knots lie on the straight between them (rounded to the nearest offset): the sum of the
+    rows' costs plus ``smoothness`` times the squared slope per metre, the slope at most
+    ``max_slope`` and the curvature at every inner knot (``line_curvature``) at most
+    ``bound`` in magnitude. Exact over the knots' offsets (dynamic programming over pairs of
+    knots). Where no line keeps the bound (a road bend tighter than it at an offset), the
+    bound is lifted at that knot only."""
+    n_s, n_d = cost.shape
+    h = every * LINE_DS
+    n_k = (n_s - 1) // every + 1
+    last = (n_k - 1) * every
+    a, b = np.meshgrid(np.arange(n_d), np.arange(n_d), indexing="ij")
+    frac = np.arange(every) / every  # the rows from one knot up to (not) the next
+    rows_at = np.clip(np.rint(a[None] + (b - a)[None] * frac[:, None, None]).astype(np.int64),
+                      0, n_d - 1)  # (every, D, D): the offset index of each row
+    slope = (d[b] - d[a]) / h
+    step = np.where(np.abs(slope) <= max_slope + 1e-9, smoothness * slope**2 * h, np.inf)
+
+    def segment(k: int) -> np.ndarray:  # (D, D): knot k at a to knot k + 1 at b
+        r0 = k * every
+        return cost[r0 + np.arange(every)[:, None, None], rows_at].sum(axis=0) + step
+
+    # total[a, b]: the cheapest line up to knot k with knots k - 1 at a and k at b
+    if n_k < 2:
+        raise ValueError(f"a line of {n_s} rows has no two knots {every} rows apart")
+    total = segment(0)
+    back = []
+    second = d[None, None, :] - 2 * d[None, :, None] + d[:, None, None]  # (a, b, c)
+    for k in range(1, n_k - 1):
+        kap = kappa[k * every]
+        curv = kap / (1.0 - kap * d)[None, :, None] + second / h**2
+        ok = np.abs(curv) <= bound
+        ok |= ~ok.any(axis=(0, 2), keepdims=True)  # a bend too tight for any line here
+        cand = np.where(ok, total[:, :, None], np.inf)  # (a, b, c)
+        arg = np.argmin(cand, axis=0)  # (b, c)
+        total = np.take_along_axis(cand, arg[None], axis=0)[0] + segment(k)
+        back.append(arg)
+    # the last knot's row pays its own cost; rows after it (none when every divides N - 1)
+    # keep its offset
+    total = total + cost[last][None, :]
+    i, j = np.unravel_index(int(np.argmin(total)), total.shape)
+    knots = [j, i]
+    for arg in reversed(back):
+        i, j = int(arg[i, j]), i
+        knots.append(i)
+    knots = np.array(knots[::-1])
+    out = np.empty(n_s, np.int64)
+    for k in range(n_k - 1):
+        out[k * every:(k + 1) * every] = rows_at[:, knots[k], knots[k + 1]]
+    out[last:] = knots[-1]
+    return d[out]
 
 
 def cheapest_line(cost: np.ndarray, step_cost: np.ndarray) -> np.ndarray:

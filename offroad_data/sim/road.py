@@ -88,9 +88,16 @@ class Road:
 
 
 def make_road(config: SimConfig, length: float) -> Road:
-    """A gently curving road through the origin; curvature bounded by min_curve_radius."""
+    """A road through the origin: gently curving (curvature bounded by min_curve_radius), or
+    with ``[road] shape = "winding"`` a trail of bends and S-bends (``winding_curvature``)."""
     rng = np.random.default_rng([config.seed, 101])
     s = np.arange(-ROAD_BEHIND, length + ROAD_DS / 2, ROAD_DS)
+    if config.road.shape == "winding":
+        theta0 = rng.uniform(-np.pi, np.pi)
+        kappa = winding_curvature(config, s, rng)
+        turned = np.concatenate([[0.0], np.cumsum(0.5 * (kappa[1:] + kappa[:-1]) * ROAD_DS)])
+        heading = theta0 + turned - turned[int(np.argmin(np.abs(s)))]
+        return _road_along(config, s, heading)
     wavelengths = rng.uniform(60.0, 260.0, size=3)
     weights = rng.dirichlet(np.ones(3))
     kappa_max = 0.8 / config.road.min_curve_radius
@@ -101,6 +108,11 @@ def make_road(config: SimConfig, length: float) -> Road:
         a * (np.sin(2 * np.pi * s / w + p) - np.sin(p))
         for a, w, p in zip(amps, wavelengths, phases, strict=True)
     )
+    return _road_along(config, s, heading)
+
+
+def _road_along(config: SimConfig, s: np.ndarray, heading: np.ndarray) -> Road:
+    """The road of a heading profile over arc lengths ``s``, through the origin at s = 0."""
     # Integrate the heading along s from s = 0 in both directions (midpoint rule).
     mid = 0.5 * (heading[1:] + heading[:-1])
     steps = np.stack([np.cos(mid), np.sin(mid)], axis=1) * ROAD_DS
@@ -113,3 +125,38 @@ def make_road(config: SimConfig, length: float) -> Road:
     return Road(s=s, xy=xy, heading=heading, half_width=half_width)
 
 
+
+
+def winding_curvature(config: SimConfig, s: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The curvature (1/m, left positive) of a winding trail at arc lengths ``s``: straights
+    and bends one after another from ``s[0]`` (the ``[road]`` keys of the winding shape,
+    config.py). A bend of radius R turning by A rises to 1/R along a transition,
+    holds it, and falls back to 0 (a trapezoid in s whose area is A); the heading never
+    swings more than ``max_heading_swing_deg`` from the first one, a bend that would is
+    turned the other way or shortened."""
+    r = config.road
+    kappa = np.zeros_like(s, dtype=np.float64)
+    max_swing = np.radians(r.max_heading_swing_deg)
+    swing = 0.0
+    sign = 1.0 if rng.uniform() < 0.5 else -1.0
+    pos = float(s[0])
+    while pos < s[-1]:
+        pos += rng.uniform(r.straight_min, r.straight_max)
+        radius = rng.uniform(r.bend_radius_min, r.bend_radius_max)
+        angle = np.radians(rng.uniform(r.bend_angle_min_deg, r.bend_angle_max_deg))
+        if rng.uniform() < r.s_bend_share:
+            sign = -sign
+        if abs(swing + sign * angle) > max_swing:
+            sign = -1.0 if swing > 0 else 1.0  # towards the first heading
+            angle = min(angle, max_swing + abs(swing))
+        k = 1.0 / radius
+        ramp = min(r.bend_transition, angle / k)  # a bend too short for its ramps: a triangle
+        hold = angle / k - ramp
+        rel = s - pos
+        up = np.clip(rel / ramp, 0.0, 1.0) if ramp > 0 else (rel >= 0).astype(np.float64)
+        down = (np.clip((pos + ramp + hold + ramp - s) / ramp, 0.0, 1.0) if ramp > 0
+                else (rel <= hold).astype(np.float64))
+        kappa += sign * k * np.minimum(up, down)
+        swing += sign * angle
+        pos += 2 * ramp + hold
+    return kappa

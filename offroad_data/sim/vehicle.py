@@ -76,6 +76,10 @@ def drive(world: World, duration: float, dt: float) -> Trajectory:
     v_noise = noise_1d(grid_s, wavelength=60.0, seed=cfg.seed * 7 + 13)
     v_target = v.speed_min + (v.speed_max - v.speed_min) * (0.5 + 0.5 * v_noise)
     v_target = np.where(near, np.minimum(v_target, v.speed_near_pits), v_target)
+    # Slow for bends: the lateral acceleration on the road's curvature at most
+    # max_lateral_accel (the road's heading differentiated along it).
+    curvature = np.abs(np.interp(grid_s, road.s, np.gradient(road._heading_unwrapped, road.s)))
+    v_target = np.minimum(v_target, np.sqrt(v.max_lateral_accel / np.maximum(curvature, 1e-9)))
     # Brake early enough for the slow zones: cap by what max_accel allows from behind.
     for k in range(len(grid_s) - 2, -1, -1):
         cap = np.sqrt(v_target[k + 1] ** 2 + 2 * v.max_accel * 0.25)
@@ -151,6 +155,7 @@ def _integrate(world: World, grid_s: np.ndarray, offsets: np.ndarray, v_target: 
     max_steer = float(np.radians(v.max_steer_deg))
     max_rate = float(np.radians(v.max_steer_rate_deg)) * h
     max_dv = v.max_accel * h
+    look_min, look_time = world.config.driver.lookahead_min, world.config.driver.lookahead_time
     x0, y0, yaw0 = (float(a) for a in road.at(np.array(0.0)))
     o0 = _interp(0.0, gs, go)
     x, y, yaw = x0 - float(np.sin(yaw0)) * o0, y0 + float(np.cos(yaw0)) * o0, yaw0
@@ -171,7 +176,7 @@ def _integrate(world: World, grid_s: np.ndarray, offsets: np.ndarray, v_target: 
         for _ in range(sub):
             i = nearest(x, y)
             s_now = rs[i] + ((x - rx[i]) * cos_h[i] + (y - ry[i]) * sin_h[i])
-            lookahead = max(4.0, 1.6 * speed)
+            lookahead = max(look_min, look_time * speed)
             s_t = s_now + lookahead
             cx, cy, ch = _interp(s_t, rs, rx), _interp(s_t, rs, ry), _interp(s_t, rs, rh)
             o = _interp(s_t, gs, go)
