@@ -1,0 +1,59 @@
+"""experiments/data_efficiency.py end to end on a tiny dataset: every run trained on its
+number of scenes and evaluated on the same test scenes, the table and the figure written,
+and a second call resumes (nothing trained again)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from irl_scenes import write_block_dataset
+
+from conftest import REPO
+
+CONFIG = """
+[study]
+flat_seeds = [1]
+negative_seeds = [2]
+seeds = [0, 1]
+jobs = 1
+[train]
+iterations = 2
+batch_size = 2
+n_iter = 40
+n_steps = 40
+hidden = 8
+samples = 4
+eval_every = 1000
+checkpoint_every = 1000
+[eval]
+samples = 3
+"""
+
+
+def test_the_runner_trains_each_size_and_resumes(tmp_path):
+    data = write_block_dataset(tmp_path / "blocks", n_train=8, n_test=3, seed=2)
+    (tmp_path / "c.toml").write_text(CONFIG)
+    cmd = [sys.executable, str(REPO / "experiments" / "data_efficiency.py"), "--config",
+           str(tmp_path / "c.toml"), "--out", str(tmp_path / "de"), "--condition",
+           f"blocks={data}", "--sizes", "4", "0"]
+    first = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert first.returncode == 0, first.stderr
+    assert "8 runs to train and evaluate, 0 done" in first.stdout
+    got = json.loads((tmp_path / "de" / "data_efficiency.json").read_text())
+    assert got["training_scenes_of_all"] == {"blocks": 8}
+    for n in ("4", "0"):
+        e = got["table"]["blocks"][n]
+        for m in ("kinematic", "wulfmeier"):
+            assert len(e[m]["by_seed"]) == 2 and e[m]["min"] <= e[m]["mean"] <= e[m]["max"]
+        assert e["ratio"] == e["kinematic"]["mean"] / e["wulfmeier"]["mean"]
+        assert e["ratio_by_seed_min"] <= e["ratio_by_seed_max"]
+    for key in ("blocks-kinematic-n4-s0", "blocks-wulfmeier-n0-s1"):
+        kept = json.loads((tmp_path / "de" / "eval" / f"{key}.json").read_text())
+        assert kept["scenes"] == 3 and kept["train_scenes"] == int(key.split("-n")[1][0])
+    assert (tmp_path / "de" / "data_efficiency.png").stat().st_size > 1000
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0 and "0 runs to train and evaluate, 8 done" in again.stdout
+    too_many = subprocess.run(cmd[:-2] + ["9"], capture_output=True, text=True, timeout=600)
+    assert too_many.returncode != 0 and "9 training scenes asked" in too_many.stderr
