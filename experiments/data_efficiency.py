@@ -19,7 +19,10 @@ scenes, as the study's). Writes ``--out``:
     python3 experiments/data_efficiency.py --config experiments/kinematics.toml --out de/ \\
         --condition winding-E2=kin/experiments/E2 --condition study-E2=results/experiments/E2
 
-``--quick`` runs the config's [quick] profile (a few steps, one seed): a smoke test.
+``--view NAME=DATASET:SHARDS`` adds a condition of another map view: DATASET's scenes, each in
+its split, from the drives' datasets under SHARDS (the online-map features of a study's
+shards-online/, a weak-feature condition). ``--quick`` runs the config's [quick] profile (a
+few steps, one seed): a smoke test.
 """
 
 from __future__ import annotations
@@ -115,8 +118,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", type=Path, required=True)
     ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--condition", action="append", required=True, metavar="NAME=DATASET",
+    ap.add_argument("--condition", action="append", default=[], metavar="NAME=DATASET",
                     help="a condition: its name and an experiment's dataset folder")
+    ap.add_argument("--view", action="append", default=[], metavar="NAME=DATASET:SHARDS",
+                    help="a condition of another map view: the scenes of DATASET, each in its "
+                         "split, taken from the drives' datasets under SHARDS (a study's "
+                         "shards-online/), written into --out/views/NAME")
     ap.add_argument("--sizes", type=int, nargs="+", default=[25, 50, 100, 200, 0])
     ap.add_argument("--quick", action="store_true", help="the config's [quick] profile")
     args = ap.parse_args()
@@ -129,7 +136,22 @@ def main() -> None:
             raise SystemExit(f"--condition {c}: give NAME=DATASET, a dataset folder")
         conditions[name] = Path(folder)
     from offroad_data.dataset.shards import read_rows
+    from offroad_data.demos.split import same_scenes
 
+    for v in args.view:
+        name, _, rest = v.partition("=")
+        dataset, _, shards = rest.partition(":")
+        drives = sorted(p.parent for p in Path(shards).glob("*/info.json"))
+        if not drives or not (Path(dataset) / "info.json").exists():
+            raise SystemExit(f"--view {v}: give NAME=DATASET:SHARDS, a dataset folder and a "
+                             "folder of the drives' datasets in the other view")
+        folder = args.out / "views" / name
+        if not (folder / "info.json").exists():
+            rows = read_rows(dataset)
+            same_scenes([r.scene_id for r in rows], drives, folder,
+                        split={r.scene_id: r.split for r in rows},
+                        provenance={"view_of": str(dataset), "from": str(shards)})
+        conditions[name] = folder
     all_sizes = {n: sum(r.split == "train" for r in read_rows(f)) for n, f in conditions.items()}
     todo, done = [], {}
     for cond, data in conditions.items():

@@ -11,6 +11,7 @@ import sys
 from irl_scenes import write_block_dataset
 
 from conftest import REPO
+from offroad_data.dataset.shards import read_rows
 
 CONFIG = """
 [study]
@@ -57,3 +58,12 @@ def test_the_runner_trains_each_size_and_resumes(tmp_path):
     assert again.returncode == 0 and "0 runs to train and evaluate, 8 done" in again.stdout
     too_many = subprocess.run(cmd[:-2] + ["9"], capture_output=True, text=True, timeout=600)
     assert too_many.returncode != 0 and "9 training scenes asked" in too_many.stderr
+    # another view of the same scenes (here the same dataset, as the one drive of SHARDS):
+    # written with each scene in its split, and trained on as a condition of its own
+    view = cmd[:6] + ["--view", f"v={data}:{tmp_path}", "--sizes", "4"]
+    third = subprocess.run(view, capture_output=True, text=True, timeout=600)
+    assert third.returncode == 0, third.stderr
+    assert "4 runs to train and evaluate, 0 done" in third.stdout
+    rows = read_rows(tmp_path / "de" / "views" / "v")
+    assert [(r.scene_id, r.split) for r in rows] == [(r.scene_id, r.split)
+                                                     for r in read_rows(data)]

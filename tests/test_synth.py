@@ -19,6 +19,7 @@ from offroad_data.demos.split import (
     SplitConfig,
     _overlap,
     footprint,
+    same_scenes,
     split_experiments,
     stretches,
 )
@@ -268,6 +269,22 @@ def test_overlap_is_judged_within_one_bag(tmp_path):
                    if t.source == r.source) for r in rest)
     any_source = sum(any(_overlap(footprint(r), footprint(t)) for t in test_rows) for r in rest)
     assert rep["dropped_overlapping_held_out"] == same < any_source
+
+
+def test_same_scenes_keeps_an_experiments_split(tmp_path):
+    """An experiment's scenes from another build of its drive, each in its own split (the
+    online-map view of E2 for training on): the same ids, splits and demonstrations."""
+    data = synth_scenes.drive(tmp_path / "drive", scenes=60)
+    split_experiments([data], tmp_path / "exp", labels="truth")
+    e1 = read_rows(tmp_path / "exp" / "E1")
+    split = {r.scene_id: r.split for r in e1}
+    assert set(split.values()) >= {"train", "test"}
+    n = same_scenes([r.scene_id for r in e1], [data], tmp_path / "view", split=split)
+    got = read_rows(tmp_path / "view")
+    assert n == len(e1) and [r.scene_id for r in got] == [r.scene_id for r in e1]
+    assert [r.split for r in got] == [r.split for r in e1]
+    for a, b in zip(got, e1, strict=True):
+        assert np.array_equal(a.lattice_path, b.lattice_path) and a.start == b.start
 
 
 def test_split_refuses_what_it_cannot_split(sample_shards, tmp_path):

@@ -239,11 +239,12 @@ def load_split_config(path: str | Path | None, **options: Any) -> SplitConfig:
 
 
 def same_scenes(ids: list[str], folders: list[str | Path], out: str | Path, *,
-                split: str = "test", overwrite: bool = False,
+                split: str | dict[str, str] = "test", overwrite: bool = False,
                 provenance: dict[str, Any] | None = None) -> int:
     """A dataset of the scenes ``ids`` taken from ``folders`` (built from the same bags with
-    another map view, say), all in ``split``; returns how many were found. Scene ids name a
-    bag and a window, so the same id in two builds of a bag is the same window."""
+    another map view, say), all in ``split`` (or each in ``split[id]``: an experiment's
+    split in another view); returns how many were found. Scene ids name a bag and a window,
+    so the same id in two builds of a bag is the same window."""
     from dataclasses import replace
 
     wanted = set(ids)
@@ -255,7 +256,8 @@ def same_scenes(ids: list[str], folders: list[str | Path], out: str | Path, *,
                 info0["channels"], info0["labels"], info0["grid"]):
             raise OffroadDataError(f"{folder}: its grid, channels or labels differ from those "
                                    f"of {folders[0]}")
-        rows += [replace(r, split=split) for r in read_rows(folder) if r.scene_id in wanted]
+        rows += [replace(r, split=split if isinstance(split, str) else split[r.scene_id])
+                 for r in read_rows(folder) if r.scene_id in wanted]
     if not rows:
         raise OffroadDataError(f"none of the {len(wanted)} scenes is in "
                                f"{', '.join(map(str, folders))}")
