@@ -143,6 +143,9 @@ def truth_costs(scenes, family: str, folder: Path, exp: str) -> np.ndarray:
 
 def run(scenes, cost: np.ndarray, lattice: Lattice, scales: list[float], samples: int,
         batch: int, seed: int) -> dict[str, float]:
+    # a reward per cell of a move's length (the study's); a lattice whose moves sweep cells
+    # counts each swept cell's reward already ("state")
+    move_reward = "state" if lattice.sweeps else "length"
     start = torch.from_numpy(start_states(scenes, lattice))
     goal = torch.from_numpy(scenes.goal)
     gen = torch.Generator().manual_seed(seed)
@@ -150,12 +153,12 @@ def run(scenes, cost: np.ndarray, lattice: Lattice, scales: list[float], samples
     for k0 in range(0, len(scenes), batch):
         sl = slice(k0, min(k0 + batch, len(scenes)))
         c = torch.from_numpy(cost[sl]).float()
-        best = best_path(-c, start[sl], goal[sl], lattice, "length")
+        best = best_path(-c, start[sl], goal[sl], lattice, move_reward)
         for j, k in enumerate(range(sl.start, sl.stop)):
             planned.append(hausdorff(scenes.paths[k], best[j]))
         for s in scales:
             _, _, logp = soft_value_iteration(-s * c, goal[sl], lattice, n_iter=150,
-                                              move_reward="length")
+                                              move_reward=move_reward)
             paths = sample_paths(logp, start[sl], goal[sl], lattice, n=samples,
                                  max_steps=120, generator=gen)
             for j, k in enumerate(range(sl.start, sl.stop)):
