@@ -1,20 +1,23 @@
-"""The kinematics question's data-efficiency axis: both methods trained on N scenes.
+"""The kinematics question's data-efficiency axis: the methods trained on N scenes.
 
 For every condition (a name and an experiment's dataset: the study's E1 or E2, the winding
-world's, an online-map view), every size N (``--sizes``; 0 is every training scene), both
-models and every seed, it trains a cost function with the study config's ``[train]`` and
-``train_scenes = N`` (the first N of a permutation drawn from the seed: nested sizes, the
+world's, an online-map view), every size N (``--sizes``; 0 is every training scene), every
+arm (method, ``--arms``) and every seed, it trains a cost function with the study config's
+``[train]`` and ``train_scenes = N`` (the first N of a permutation drawn from the seed: nested sizes, the
 seeds' subsets differ), and evaluates it with the config's ``[eval] samples`` on the
 dataset's test split, the same test scenes for every N (E1's figure on its flat-road test
 scenes, as the study's). Writes ``--out``:
 
-- ``runs/<condition>-<model>-n<N>-s<seed>/`` and ``eval/<same>.json``: each run and its
+- ``runs/<condition>-<arm>-n<N>-s<seed>/`` and ``eval/<same>.json``: each run and its
   evaluation (a finished one is not run again: the script resumes);
-- ``data_efficiency.json``: per condition and N, each model's Hausdorff distance (cells) by
-  seed, their mean, min and max, and the ratio ours / Wulfmeier of the means, with the
-  seeds' min-max of the ratio (each seed's ours over each seed's Wulfmeier: the pairs of
-  one seed share their training scenes);
-- ``data_efficiency.png``: that ratio against N, one line per condition.
+- ``data_efficiency.json``: per condition and N, each arm's Hausdorff distance (cells) by
+  seed, their mean, min and max, and each arm's ratio to Wulfmeier's means, with the seeds'
+  min-max of the ratio (each seed's arm over that seed's Wulfmeier: the runs of one seed
+  share their training scenes) and whether the two arms' seed spreads overlap;
+- ``data_efficiency.png``: those ratios against N, one line per condition and arm.
+
+``--arms`` (default ``kinematic wulfmeier``, the study's two methods) may add ``turning``:
+the kinematic model on the turning-radius lattice.
 
     python3 experiments/data_efficiency.py --config experiments/kinematics.toml --out de/ \\
         --condition winding-E2=kin/experiments/E2 --condition study-E2=results/experiments/E2
@@ -42,7 +45,18 @@ sys.path.insert(0, str(ROOT))
 from offroad_data.atomic import atomic_write  # noqa: E402
 from offroad_irl.study import _chosen, _measure, _pool, _threads, load_study  # noqa: E402
 
-MODELS = ("kinematic", "wulfmeier")
+# an arm: a model and its planning lattice. "kinematic" is the study's ours (the dataset's
+# 8 x 6 lattice), "wulfmeier" the grid baseline, "turning" the kinematic model on the
+# turning-radius lattice ([train] lattice = "turning", at turn_radius_m; a reward per swept
+# cell, as that lattice needs)
+ARMS = ("kinematic", "wulfmeier", "turning")
+
+
+def arm_config(train, arm: str, seed: int, n: int):
+    if arm == "turning":
+        return replace(train, model="kinematic", lattice="turning", move_reward="state",
+                       seed=seed, train_scenes=n)
+    return replace(train, model=arm, seed=seed, train_scenes=n)
 
 
 def _job(key: str, data: Path, run: Path, kept: Path, cfg, samples: int, jobs: int,
@@ -69,22 +83,29 @@ def _job(key: str, data: Path, run: Path, kept: Path, cfg, samples: int, jobs: i
 
 
 def summarise(done: dict[str, dict], conditions: dict[str, Path], sizes: list[int],
-              seeds: list[int]) -> dict:
+              seeds: list[int], arms: list[str]) -> dict:
+    """Per condition and N: each arm's figures by seed, and each arm's ratio to Wulfmeier's."""
     table: dict = {}
     for cond in conditions:
         for n in sizes:
-            per = {m: [done.get(f"{cond}-{m}-n{n}-s{s}", {}).get("hd_cells") for s in seeds]
-                   for m in MODELS}
+            per = {a: [done.get(f"{cond}-{a}-n{n}-s{s}", {}).get("hd_cells") for s in seeds]
+                   for a in arms}
             if any(v is None for vs in per.values() for v in vs):
                 continue
-            entry = {m: {"by_seed": vs, "mean": float(np.mean(vs)), "min": float(min(vs)),
-                         "max": float(max(vs))} for m, vs in per.items()}
-            pairs = [a / b for a, b in zip(per["kinematic"], per["wulfmeier"], strict=True)]
-            entry["ratio"] = entry["kinematic"]["mean"] / entry["wulfmeier"]["mean"]
-            entry["ratio_by_seed_min"], entry["ratio_by_seed_max"] = min(pairs), max(pairs)
-            entry["spreads_overlap"] = not (entry["kinematic"]["max"] < entry["wulfmeier"]["min"]
-                                            or entry["wulfmeier"]["max"]
-                                            < entry["kinematic"]["min"])
+            entry: dict = {a: {"by_seed": vs, "mean": float(np.mean(vs)),
+                               "min": float(min(vs)), "max": float(max(vs))}
+                           for a, vs in per.items()}
+            base = entry["wulfmeier"]
+            entry["ratios"] = {}
+            for a in arms:
+                if a == "wulfmeier":
+                    continue
+                pairs = [x / y for x, y in zip(per[a], per["wulfmeier"], strict=True)]
+                entry["ratios"][a] = {
+                    "ratio": entry[a]["mean"] / base["mean"], "by_seed_min": min(pairs),
+                    "by_seed_max": max(pairs),
+                    "spreads_overlap": not (entry[a]["max"] < base["min"]
+                                            or base["max"] < entry[a]["min"])}
             table.setdefault(cond, {})[str(n)] = entry
     return table
 
@@ -99,16 +120,17 @@ def figure(table: dict, path: Path, all_sizes: dict[str, int]) -> None:
     for cond, by_n in table.items():
         ns = sorted(by_n, key=lambda n: int(n) or all_sizes[cond])
         x = [int(n) or all_sizes[cond] for n in ns]
-        y = [by_n[n]["ratio"] for n in ns]
-        lo = [by_n[n]["ratio_by_seed_min"] for n in ns]
-        hi = [by_n[n]["ratio_by_seed_max"] for n in ns]
-        ax.errorbar(x, y, yerr=[np.subtract(y, lo), np.subtract(hi, y)], marker="o",
-                    capsize=3, label=cond)
+        for arm in by_n[ns[0]]["ratios"]:
+            r = [by_n[n]["ratios"][arm] for n in ns]
+            y = [e["ratio"] for e in r]
+            err = [np.subtract(y, [e["by_seed_min"] for e in r]),
+                   np.subtract([e["by_seed_max"] for e in r], y)]
+            ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=f"{cond}, {arm}")
     ax.axhline(1.0, color="k", lw=0.8)
     ax.axhline(0.8, color="k", lw=0.8, ls=":")
     ax.set_xscale("log")
     ax.set_xlabel("training scenes")
-    ax.set_ylabel("Hausdorff distance, ours / Wulfmeier")
+    ax.set_ylabel("Hausdorff distance, arm / Wulfmeier")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -125,9 +147,12 @@ def main() -> None:
                          "split, taken from the drives' datasets under SHARDS (a study's "
                          "shards-online/), written into --out/views/NAME")
     ap.add_argument("--sizes", type=int, nargs="+", default=[25, 50, 100, 200, 0])
+    ap.add_argument("--arms", nargs="+", default=["kinematic", "wulfmeier"], choices=ARMS,
+                    help="the methods compared (wulfmeier always among them)")
     ap.add_argument("--quick", action="store_true", help="the config's [quick] profile")
     args = ap.parse_args()
     doc = load_study(args.config, args.quick)
+    arms = list(dict.fromkeys(args.arms + ["wulfmeier"]))
     study = doc["study"]
     conditions = {}
     for c in args.condition:
@@ -159,14 +184,14 @@ def main() -> None:
             if n > all_sizes[cond]:
                 raise SystemExit(f"{cond}: {n} training scenes asked, {data} has "
                                  f"{all_sizes[cond]}")
-            for model in MODELS:
+            for arm in arms:
                 for seed in study.seeds:
-                    key = f"{cond}-{model}-n{n}-s{seed}"
+                    key = f"{cond}-{arm}-n{n}-s{seed}"
                     kept = args.out / "eval" / f"{key}.json"
                     if kept.exists():
                         done[key] = json.loads(kept.read_text())
                         continue
-                    cfg = replace(doc["train"], model=model, seed=seed, train_scenes=n)
+                    cfg = arm_config(doc["train"], arm, seed, n)
                     todo.append((key, data, args.out / "runs" / key, kept, cfg,
                                  doc["eval"].samples, study.jobs, "E1" in cond))
     (args.out / "eval").mkdir(parents=True, exist_ok=True)
@@ -186,19 +211,20 @@ def main() -> None:
                 got = f.result()
                 done[got["key"]] = got
                 print(json.dumps(got), flush=True)
-    table = summarise(done, conditions, args.sizes, study.seeds)
+    table = summarise(done, conditions, args.sizes, study.seeds, arms)
     result = {"config": str(args.config), "sizes": args.sizes, "seeds": study.seeds,
+              "arms": arms,
               "training_scenes_of_all": all_sizes,
               "conditions": {k: str(v) for k, v in conditions.items()}, "table": table}
     atomic_write(args.out / "data_efficiency.json", json.dumps(result, indent=1) + "\n")
     figure(table, args.out / "data_efficiency.png", all_sizes)
     for cond, by_n in table.items():
         for n, e in by_n.items():
-            print(f"{cond:>16} N={n:>4}: ours {e['kinematic']['mean']:.2f} "
-                  f"({e['kinematic']['min']:.2f}-{e['kinematic']['max']:.2f}), Wulfmeier "
-                  f"{e['wulfmeier']['mean']:.2f} ({e['wulfmeier']['min']:.2f}-"
-                  f"{e['wulfmeier']['max']:.2f}), ratio {e['ratio']:.2f}")
-
+            arms_text = ", ".join(f"{a} {e[a]['mean']:.2f} ({e[a]['min']:.2f}-{e[a]['max']:.2f})"
+                                  for a in arms)
+            ratios = ", ".join(f"{a} / wulfmeier {r['ratio']:.2f}"
+                               for a, r in e["ratios"].items())
+            print(f"{cond:>16} N={n:>4}: {arms_text}; {ratios}")
 
 if __name__ == "__main__":
     main()

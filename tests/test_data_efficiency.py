@@ -8,6 +8,7 @@ import json
 import subprocess
 import sys
 
+import torch
 from irl_scenes import write_block_dataset
 
 from conftest import REPO
@@ -28,6 +29,8 @@ hidden = 8
 samples = 4
 eval_every = 1000
 checkpoint_every = 1000
+# the turning arm's radius: 4 cells, what the 32-cell test scenes' paths allow
+turn_radius_m = 1.0
 [eval]
 samples = 3
 """
@@ -48,8 +51,9 @@ def test_the_runner_trains_each_size_and_resumes(tmp_path):
         e = got["table"]["blocks"][n]
         for m in ("kinematic", "wulfmeier"):
             assert len(e[m]["by_seed"]) == 2 and e[m]["min"] <= e[m]["mean"] <= e[m]["max"]
-        assert e["ratio"] == e["kinematic"]["mean"] / e["wulfmeier"]["mean"]
-        assert e["ratio_by_seed_min"] <= e["ratio_by_seed_max"]
+        r = e["ratios"]["kinematic"]
+        assert r["ratio"] == e["kinematic"]["mean"] / e["wulfmeier"]["mean"]
+        assert r["by_seed_min"] <= r["by_seed_max"]
     for key in ("blocks-kinematic-n4-s0", "blocks-wulfmeier-n0-s1"):
         kept = json.loads((tmp_path / "de" / "eval" / f"{key}.json").read_text())
         assert kept["scenes"] == 3 and kept["train_scenes"] == int(key.split("-n")[1][0])
@@ -60,10 +64,17 @@ def test_the_runner_trains_each_size_and_resumes(tmp_path):
     assert too_many.returncode != 0 and "9 training scenes asked" in too_many.stderr
     # another view of the same scenes (here the same dataset, as the one drive of SHARDS):
     # written with each scene in its split, and trained on as a condition of its own
-    view = cmd[:6] + ["--view", f"v={data}:{tmp_path}", "--sizes", "4"]
+    # (and the turning-radius lattice as an arm: trained on its own lattice)
+    view = cmd[:6] + ["--view", f"v={data}:{tmp_path}", "--sizes", "4", "--arms", "turning"]
     third = subprocess.run(view, capture_output=True, text=True, timeout=600)
     assert third.returncode == 0, third.stderr
     assert "4 runs to train and evaluate, 0 done" in third.stdout
+    got = json.loads((tmp_path / "de" / "data_efficiency.json").read_text())
+    assert got["arms"] == ["turning", "wulfmeier"] and set(got["table"]["v"]["4"]["ratios"]) \
+        == {"turning"}
+    ck = torch.load(tmp_path / "de" / "runs" / "v-turning-n4-s0" / "checkpoint.pt",
+                    weights_only=True)
+    assert ck["config"]["lattice"] == "turning"
     rows = read_rows(tmp_path / "de" / "views" / "v")
     assert [(r.scene_id, r.split) for r in rows] == [(r.scene_id, r.split)
                                                      for r in read_rows(data)]
