@@ -25,7 +25,8 @@ the kinematic model on the turning-radius lattice.
 ``--view NAME=DATASET:SHARDS`` adds a condition of another map view: DATASET's scenes, each in
 its split, from the drives' datasets under SHARDS (the online-map features of a study's
 shards-online/, a weak-feature condition). ``--quick`` runs the config's [quick] profile (a
-few steps, one seed): a smoke test.
+few steps, one seed): a smoke test; ``--summarise`` trains nothing and tabulates the runs
+already evaluated (a run stopped part-way).
 """
 
 from __future__ import annotations
@@ -150,6 +151,8 @@ def main() -> None:
     ap.add_argument("--arms", nargs="+", default=["kinematic", "wulfmeier"], choices=ARMS,
                     help="the methods compared (wulfmeier always among them)")
     ap.add_argument("--quick", action="store_true", help="the config's [quick] profile")
+    ap.add_argument("--summarise", action="store_true",
+                    help="train nothing: tabulate and draw the runs already evaluated")
     args = ap.parse_args()
     doc = load_study(args.config, args.quick)
     arms = list(dict.fromkeys(args.arms + ["wulfmeier"]))
@@ -194,6 +197,8 @@ def main() -> None:
                     cfg = arm_config(doc["train"], arm, seed, n)
                     todo.append((key, data, args.out / "runs" / key, kept, cfg,
                                  doc["eval"].samples, study.jobs, "E1" in cond))
+    if args.summarise:
+        todo = []
     (args.out / "eval").mkdir(parents=True, exist_ok=True)
     print(f"{len(todo)} runs to train and evaluate, {len(done)} done", flush=True)
     jobs = min(study.jobs, len(todo))

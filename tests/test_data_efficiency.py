@@ -60,6 +60,10 @@ def test_the_runner_trains_each_size_and_resumes(tmp_path):
     assert (tmp_path / "de" / "data_efficiency.png").stat().st_size > 1000
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0 and "0 runs to train and evaluate, 8 done" in again.stdout
+    summary = subprocess.run(cmd + ["--arms", "turning", "--summarise"], capture_output=True,
+                             text=True, timeout=600)
+    assert summary.returncode == 0 and "8 done" in summary.stdout  # nothing of turning trained
+    assert not (tmp_path / "de" / "runs" / "blocks-turning-n4-s0").exists()
     too_many = subprocess.run(cmd[:-2] + ["9"], capture_output=True, text=True, timeout=600)
     assert too_many.returncode != 0 and "9 training scenes asked" in too_many.stderr
     # another view of the same scenes (here the same dataset, as the one drive of SHARDS):
