@@ -125,8 +125,6 @@ def _road_along(config: SimConfig, s: np.ndarray, heading: np.ndarray) -> Road:
     return Road(s=s, xy=xy, heading=heading, half_width=half_width)
 
 
-
-
 def winding_curvature(config: SimConfig, s: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """The curvature (1/m, left positive) of a winding trail at arc lengths ``s``: straights
     and bends one after another from ``s[0]`` (the ``[road]`` keys of the winding shape,
