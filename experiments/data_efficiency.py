@@ -132,7 +132,8 @@ def figure(table: dict, path: Path, all_sizes: dict[str, int]) -> None:
     ax.set_xscale("log")
     ax.set_xlabel("training scenes")
     ax.set_ylabel("Hausdorff distance, arm / Wulfmeier")
-    ax.legend(fontsize=8)
+    if table:
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 

@@ -62,7 +62,8 @@ def test_the_runner_trains_each_size_and_resumes(tmp_path):
     assert again.returncode == 0 and "0 runs to train and evaluate, 8 done" in again.stdout
     summary = subprocess.run(cmd + ["--arms", "turning", "--summarise"], capture_output=True,
                              text=True, timeout=600)
-    assert summary.returncode == 0 and "8 done" in summary.stdout  # nothing of turning trained
+    # (the 4 Wulfmeier runs are done; turning's are not trained, only counted out)
+    assert summary.returncode == 0 and "0 runs to train and evaluate, 4 done" in summary.stdout
     assert not (tmp_path / "de" / "runs" / "blocks-turning-n4-s0").exists()
     too_many = subprocess.run(cmd[:-2] + ["9"], capture_output=True, text=True, timeout=600)
     assert too_many.returncode != 0 and "9 training scenes asked" in too_many.stderr
