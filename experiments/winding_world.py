@@ -56,8 +56,7 @@ def one_drive(doc: dict, scenario: str, seed: int, duration: float) -> dict:
     if dr.line_knot_spacing > 0:
         s, line = driver_line(world)
         every = int(round(dr.line_knot_spacing / LINE_DS))
-        road_kappa = np.interp(s, world.road.s,
-                               np.gradient(world.road._heading_unwrapped, world.road.s))
+        road_kappa = world.road.curvature_at(s)
         curv = np.abs(line_curvature(line, every, road_kappa))
         bound = dr.line_curvature_share * np.tan(np.radians(v.max_steer_deg)) / v.wheelbase
         knots = s[::every][1:-1]

@@ -90,6 +90,8 @@ def test_the_bounded_line_is_the_brute_force_optimum():
         rows = np.rint((got - d[0]) / 0.1).astype(int)
         assert np.abs(line_curvature(got, every, kappa)).max() <= bound + 1e-9
         assert np.abs(np.diff(got[::every]) / h).max() <= max_slope + 1e-9
+        # both totals are float64 sums of some twenty terms below 50 (rounding about 1e-14);
+        # 1e-9 only lets two lines of equal cost summed in another order count as equal
         assert _line_total(cost, d, rows, every, smooth) == pytest.approx(best, abs=1e-9)
 
 
@@ -108,7 +110,7 @@ def test_the_expert_on_the_winding_trail():
     assert np.abs(tr.steer).max() <= np.radians(cfg.vehicle.max_steer_deg) + 1e-12
     s, line = driver_line(w)
     every = int(round(cfg.driver.line_knot_spacing / LINE_DS))
-    kappa = np.interp(s, w.road.s, np.gradient(w.road._heading_unwrapped, w.road.s))
+    kappa = w.road.curvature_at(s)
     bound = (cfg.driver.line_curvature_share * np.tan(np.radians(cfg.vehicle.max_steer_deg))
              / cfg.vehicle.wheelbase)
     curv = np.abs(line_curvature(line, every, kappa))

@@ -134,7 +134,7 @@ def driver_line(world: World) -> tuple[np.ndarray, np.ndarray]:
     cost *= LINE_DS
     if dr.line_knot_spacing > 0:
         every = int(round(dr.line_knot_spacing / LINE_DS))
-        kappa = np.interp(s, road.s, np.gradient(road._heading_unwrapped, road.s))
+        kappa = road.curvature_at(s)
         bound = dr.line_curvature_share * np.tan(np.radians(cfg.vehicle.max_steer_deg)) \
             / cfg.vehicle.wheelbase
         return s, bounded_line(cost, d, every, kappa, bound, dr.max_lateral_slope,

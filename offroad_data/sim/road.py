@@ -83,6 +83,11 @@ class Road:
         h = np.interp(s, self.s, self._heading_unwrapped)
         return x, y, h
 
+    def curvature_at(self, s: np.ndarray) -> np.ndarray:
+        """Signed curvature (1/m, left positive) at arc length s: the heading differentiated
+        along the centreline samples (central differences), linearly interpolated."""
+        return np.interp(s, self.s, np.gradient(self._heading_unwrapped, self.s))
+
     def half_width_at(self, s: np.ndarray) -> np.ndarray:
         return np.interp(s, self.s, self.half_width)
 

@@ -78,7 +78,7 @@ def drive(world: World, duration: float, dt: float) -> Trajectory:
     v_target = np.where(near, np.minimum(v_target, v.speed_near_pits), v_target)
     # Slow for bends: the lateral acceleration on the road's curvature at most
     # max_lateral_accel (the road's heading differentiated along it).
-    curvature = np.abs(np.interp(grid_s, road.s, np.gradient(road._heading_unwrapped, road.s)))
+    curvature = np.abs(road.curvature_at(grid_s))
     v_target = np.minimum(v_target, np.sqrt(v.max_lateral_accel / np.maximum(curvature, 1e-9)))
     # Brake early enough for the slow zones: cap by what max_accel allows from behind.
     for k in range(len(grid_s) - 2, -1, -1):
