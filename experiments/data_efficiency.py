@@ -44,7 +44,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from offroad_data.atomic import atomic_write  # noqa: E402
-from offroad_irl.study import _chosen, _measure, _pool, _threads, load_study  # noqa: E402
+from offroad_irl.study import (  # noqa: E402
+    _chosen,
+    _measure,
+    _pool,
+    _threads,
+    load_study,
+    study_provenance,
+)
 
 # an arm: a model and its planning lattice. "kinematic" is the study's ours (the dataset's
 # 8 x 6 lattice), "wulfmeier" the grid baseline, "turning" the kinematic model on the
@@ -61,7 +68,7 @@ def arm_config(train, arm: str, seed: int, n: int):
 
 
 def _job(key: str, data: Path, run: Path, kept: Path, cfg, samples: int, jobs: int,
-         flat_only: bool) -> dict:
+         flat_only: bool, provenance: dict) -> dict:
     """Train one run (resuming a killed one) and evaluate it; returns its figures."""
     from offroad_irl.checkpoints import CHECKPOINT, load_checkpoint
     from offroad_irl.train import train
@@ -78,7 +85,7 @@ def _job(key: str, data: Path, run: Path, kept: Path, cfg, samples: int, jobs: i
     rows = [r for r in got["scenes"] if not flat_only or "flat-road" in r["tags"]]
     out = {"key": key, "hd_cells": float(np.mean([r["hd_cells"] for r in rows])),
            "scenes": len(rows), "train_s": round(took, 1),
-           "train_scenes": cfg.train_scenes}
+           "train_scenes": cfg.train_scenes, "provenance": provenance}
     atomic_write(kept, json.dumps(out) + "\n")
     return out
 
@@ -182,6 +189,7 @@ def main() -> None:
                         provenance={"view_of": str(dataset), "from": str(shards)})
         conditions[name] = folder
     all_sizes = {n: sum(r.split == "train" for r in read_rows(f)) for n, f in conditions.items()}
+    provenance = study_provenance(args.config)
     todo, done = [], {}
     for cond, data in conditions.items():
         for n in args.sizes:
@@ -197,7 +205,7 @@ def main() -> None:
                         continue
                     cfg = arm_config(doc["train"], arm, seed, n)
                     todo.append((key, data, args.out / "runs" / key, kept, cfg,
-                                 doc["eval"].samples, study.jobs, "E1" in cond))
+                                 doc["eval"].samples, study.jobs, "E1" in cond, provenance))
     if args.summarise:
         todo = []
     (args.out / "eval").mkdir(parents=True, exist_ok=True)
@@ -205,9 +213,9 @@ def main() -> None:
     jobs = min(study.jobs, len(todo))
     if jobs <= 1:
         for task in todo:
-            got = _job(*task[:6], 1, task[7])
+            got = _job(*task[:6], 1, *task[7:])
             done[got["key"]] = got
-            print(json.dumps(got), flush=True)
+            print(json.dumps({k: v for k, v in got.items() if k != "provenance"}), flush=True)
     else:
         from concurrent.futures import as_completed
 
@@ -216,10 +224,11 @@ def main() -> None:
             for f in as_completed(futures):
                 got = f.result()
                 done[got["key"]] = got
-                print(json.dumps(got), flush=True)
+                print(json.dumps({k: v for k, v in got.items() if k != "provenance"}), flush=True)
     table = summarise(done, conditions, args.sizes, study.seeds, arms)
-    result = {"config": str(args.config), "sizes": args.sizes, "seeds": study.seeds,
-              "arms": arms,
+    # each run's eval JSON keeps the provenance it ran with; this, the summary's
+    result = {"config": str(args.config), "provenance": provenance, "sizes": args.sizes,
+              "seeds": study.seeds, "arms": arms,
               "training_scenes_of_all": all_sizes,
               "conditions": {k: str(v) for k, v in conditions.items()}, "table": table}
     atomic_write(args.out / "data_efficiency.json", json.dumps(result, indent=1) + "\n")
