@@ -14,7 +14,14 @@ scenes, as the study's). Writes ``--out``:
   seed, their mean, min and max, and each arm's ratio to Wulfmeier's means, with the seeds'
   min-max of the ratio (each seed's arm over that seed's Wulfmeier: the runs of one seed
   share their training scenes) and whether the two arms' seed spreads overlap;
-- ``data_efficiency.png``: those ratios against N, one line per condition and arm.
+- ``data_efficiency.png``: those ratios against N, one line per condition and arm;
+- ``data_efficiency.md``: the table of docs/results/kinematics, a row per condition and N,
+  with the known-cost ratio beside each (``--known``).
+
+``--known NAME=JSON:EXPERIMENT`` names, for a condition, the file experiments/truth_planner.py
+wrote for its world (``--families true``) and the experiment in it: the true cost sampled as
+``[eval] samples`` paths on each arm's lattice, over the grid's, is that condition's
+known-cost ratio (what the planner alone gives, with a cost nothing had to learn).
 
 ``--arms`` (default ``kinematic wulfmeier``, the study's two methods) may add ``turning``:
 the kinematic model on the turning-radius lattice.
@@ -118,6 +125,53 @@ def summarise(done: dict[str, dict], conditions: dict[str, Path], sizes: list[in
     return table
 
 
+def _truth_figure(doc: dict, path: Path, cond: str, exp: str, lattice: str, samples: int
+                  ) -> float:
+    key, field = f"{exp} true {lattice}", f"sampled_x{samples}"
+    if field not in doc.get(key, {}):
+        raise SystemExit(f"--known {cond}: {path} has no {field!r} of {key!r} (run "
+                         "experiments/truth_planner.py --families true with that lattice)")
+    return float(doc[key][field])
+
+
+def known_ratios(known: dict[str, tuple[Path, str]], arms: list[str], samples: int
+                 ) -> dict[str, dict[str, float]]:
+    """Each condition's known-cost ratio per arm: experiments/truth_planner.py's figure of the
+    true cost sampled on the arm's lattice (the kinematic arm's is the 8 x 6 lattice) over
+    the grid's."""
+    out: dict[str, dict[str, float]] = {}
+    for cond, (path, exp) in known.items():
+        doc = json.loads(path.read_text())
+        grid = _truth_figure(doc, path, cond, exp, "grid", samples)
+        out[cond] = {a: _truth_figure(doc, path, cond, exp, a, samples) / grid for a in arms
+                     if a != "wulfmeier"}
+    return out
+
+
+def markdown(table: dict, all_sizes: dict[str, int], known: dict[str, dict[str, float]]
+             ) -> str:
+    """The table of docs/results/kinematics: a row per condition, N and arm."""
+    head = ("| condition | N | arm | arm, mean (min-max) | Wulfmeier, mean (min-max) | "
+            "arm / Wulfmeier (the seeds' min-max) | seed spreads apart | "
+            "known-cost ratio |\n| --- | --- | --- | --- | --- | --- | --- | --- |\n")
+    rows = []
+    for cond, by_n in table.items():
+        for n in sorted(by_n, key=lambda n: int(n) or all_sizes[cond]):
+            e = by_n[n]
+            size = n if int(n) else f"all ({all_sizes[cond]})"
+            base = e["wulfmeier"]
+            for arm, r in e["ratios"].items():
+                k = known.get(cond, {}).get(arm)
+                rows.append(
+                    f"| {cond} | {size} | {arm} | {e[arm]['mean']:.2f} "
+                    f"({e[arm]['min']:.2f}-{e[arm]['max']:.2f}) | {base['mean']:.2f} "
+                    f"({base['min']:.2f}-{base['max']:.2f}) | {r['ratio']:.2f} "
+                    f"({r['by_seed_min']:.2f}-{r['by_seed_max']:.2f}) | "
+                    f"{'no' if r['spreads_overlap'] else 'yes'} | "
+                    f"{'-' if k is None else f'{k:.2f}'} |")
+    return head + "\n".join(rows) + "\n"
+
+
 def figure(table: dict, path: Path, all_sizes: dict[str, int]) -> None:
     import matplotlib
 
@@ -155,6 +209,9 @@ def main() -> None:
                     help="a condition of another map view: the scenes of DATASET, each in its "
                          "split, taken from the drives' datasets under SHARDS (a study's "
                          "shards-online/), written into --out/views/NAME")
+    ap.add_argument("--known", action="append", default=[], metavar="NAME=JSON:EXPERIMENT",
+                    help="a condition's known-cost figures: experiments/truth_planner.py's "
+                         "file for its world and the experiment in it")
     ap.add_argument("--sizes", type=int, nargs="+", default=[25, 50, 100, 200, 0])
     ap.add_argument("--arms", nargs="+", default=["kinematic", "wulfmeier"], choices=ARMS,
                     help="the methods compared (wulfmeier always among them)")
@@ -188,6 +245,14 @@ def main() -> None:
                         split={r.scene_id: r.split for r in rows},
                         provenance={"view_of": str(dataset), "from": str(shards)})
         conditions[name] = folder
+    known = {}
+    for k in args.known:
+        name, _, rest = k.partition("=")
+        path, _, exp = rest.rpartition(":")
+        if name not in conditions or not path or not Path(path).is_file():
+            raise SystemExit(f"--known {k}: give NAME=JSON:EXPERIMENT for a condition given, "
+                             "JSON a file of experiments/truth_planner.py")
+        known[name] = (Path(path), exp)
     all_sizes = {n: sum(r.split == "train" for r in read_rows(f)) for n, f in conditions.items()}
     provenance = study_provenance(args.config)
     todo, done = [], {}
@@ -226,13 +291,16 @@ def main() -> None:
                 done[got["key"]] = got
                 print(json.dumps({k: v for k, v in got.items() if k != "provenance"}), flush=True)
     table = summarise(done, conditions, args.sizes, study.seeds, arms)
+    known_cost = known_ratios(known, arms, doc["eval"].samples)
     # each run's eval JSON keeps the provenance it ran with; this, the summary's
     result = {"config": str(args.config), "provenance": provenance, "sizes": args.sizes,
               "seeds": study.seeds, "arms": arms,
               "training_scenes_of_all": all_sizes,
-              "conditions": {k: str(v) for k, v in conditions.items()}, "table": table}
+              "conditions": {k: str(v) for k, v in conditions.items()},
+              "known_cost_ratio": known_cost, "table": table}
     atomic_write(args.out / "data_efficiency.json", json.dumps(result, indent=1) + "\n")
     figure(table, args.out / "data_efficiency.png", all_sizes)
+    atomic_write(args.out / "data_efficiency.md", markdown(table, all_sizes, known_cost))
     for cond, by_n in table.items():
         for n, e in by_n.items():
             arms_text = ", ".join(f"{a} {e[a]['mean']:.2f} ({e[a]['min']:.2f}-{e[a]['max']:.2f})"

@@ -65,6 +65,29 @@ def test_the_runner_trains_each_size_and_resumes(tmp_path):
     # (the 4 Wulfmeier runs are done; turning's are not trained, only counted out)
     assert summary.returncode == 0 and "0 runs to train and evaluate, 4 done" in summary.stdout
     assert not (tmp_path / "de" / "runs" / "blocks-turning-n4-s0").exists()
+    # the table, with the known-cost ratio of a truth_planner file ([eval] samples = 3: its
+    # sampled_x3 figures, the arm's lattice over the grid's)
+    truth = tmp_path / "truth.json"
+    truth.write_text(json.dumps({"E9 true kinematic": {"sampled_x3": 3.0, "sampled_x30": 9.0},
+                                 "E9 true grid": {"sampled_x3": 2.0, "sampled_x30": 1.0}}))
+    table = subprocess.run(cmd + ["--summarise", "--known", f"blocks={truth}:E9"],
+                           capture_output=True, text=True, timeout=600)
+    assert table.returncode == 0, table.stderr
+    got = json.loads((tmp_path / "de" / "data_efficiency.json").read_text())
+    assert got["known_cost_ratio"] == {"blocks": {"kinematic": 1.5}}
+    assert got["provenance"]["config_sha256"] and "torch" in got["provenance"]["versions"]
+    md = (tmp_path / "de" / "data_efficiency.md").read_text().splitlines()
+    e = got["table"]["blocks"]["0"]
+    assert len(md) == 2 + 2 and md[-1].startswith("| blocks | all (8) | kinematic | ")
+    assert md[-1].endswith(f"| {e['kinematic']['mean'] / e['wulfmeier']['mean']:.2f} "
+                           f"({e['ratios']['kinematic']['by_seed_min']:.2f}-"
+                           f"{e['ratios']['kinematic']['by_seed_max']:.2f}) | "
+                           f"{'no' if e['ratios']['kinematic']['spreads_overlap'] else 'yes'}"
+                           " | 1.50 |")
+    lacking = subprocess.run(cmd + ["--summarise", "--arms", "turning", "--known",
+                                    f"blocks={truth}:E9"],
+                             capture_output=True, text=True, timeout=600)
+    assert lacking.returncode != 0 and "'E9 true turning'" in lacking.stderr
     too_many = subprocess.run(cmd[:-2] + ["9"], capture_output=True, text=True, timeout=600)
     assert too_many.returncode != 0 and "9 training scenes asked" in too_many.stderr
     # another view of the same scenes (here the same dataset, as the one drive of SHARDS):
