@@ -145,7 +145,8 @@ def build(bags: tuple[Path, ...], drives: tuple[Path, ...], out: str, map_mode: 
           no_register: bool, jobs: int | None, executor: str, ray_address: str | None,
           overwrite: bool, quiet: bool) -> None:
     """Scene windows with the expert's demonstrations, as Parquet shards."""
-    from offroad_data.dataset.build import build_dataset, load_build_config
+    from offroad_data.dataset.build import build_dataset
+    from offroad_data.dataset.buildconfig import load_build_config
     from offroad_data.ingest.bags import expand_bags
 
     if not bags and not drives:

@@ -52,8 +52,8 @@ def train(data: tuple[Path, ...], out: Path, config_file: Path | None, model: st
           distributed: bool, dist_timeout: float, quiet: bool) -> None:
     """Train a cost function on the 'train' scenes of DATA (one or more datasets)."""
     from offroad_irl.checkpoints import resume_config
-    from offroad_irl.distributed import train_distributed
     from offroad_irl.train import train as run
+    from offroad_irl.train import train_distributed
     from offroad_irl.trainconfig import load_train_config
 
     if resume and overwrite:
@@ -188,7 +188,7 @@ def costmap(model: Path, bags: tuple[Path, ...], kitti: Path | None, out: Path,
     """The traversability map of a whole drive by a learned cost function (MODEL: a run, an
     exported cost function or an ONNX export): a GeoTIFF in the datum's UTM zone, a PNG and
     an npz; with --online, the drive replayed sweep by sweep into a bag (docs/irl.md)."""
-    from offroad_data.dataset.build import load_build_config
+    from offroad_data.dataset.buildconfig import load_build_config
     from offroad_irl.costmap import TILE
     from offroad_irl.costmap import costmap as run
 

@@ -10,6 +10,11 @@ MODELS = ("kinematic", "wulfmeier")
 DEVICES = ("auto", "cpu", "cuda")
 PLANNING_LATTICES = ("dataset", "turning")  # the kinematic model's lattice ([train] lattice)
 ENGINES = ("torch", "onnxruntime")  # what runs the network of offroad-irl costmap
+# the study's experiments (the paper's Table I) and the cost function each trains, and the
+# experiment dataset of the shared test scenes as an online planner sees them
+EXPERIMENTS = {"E1": "F_onroad", "E2": "F_avoid-obs", "E3": "F_cross-obs1",
+               "E4": "F_cross-obs2"}
+ONLINE_TEST = "E2-online"
 
 
 def check_choice(name: str, value: object, choices: Sequence[str]) -> None:

@@ -1,7 +1,7 @@
 """Distributed training with ``torch.distributed``: one process per rank, launched by torchrun.
 
 The ranks share each step's batch (the single-process run's batch, in its order): rank r
-plans its contiguous part of it (``World.part``), DDP all-reduces the gradient, and the
+plans its contiguous part of it (``Ranks.part``), DDP all-reduces the gradient, and the
 scale of the backward pass (``train_step``) makes the all-reduced gradient that of the whole
 batch, so every rank takes the single-process run's update. Rank 0 alone reads and writes
 the run folder (checkpoints, metrics.jsonl, config.json, best.pt) and validates; the others
@@ -10,7 +10,7 @@ receive what it read (config, checkpoint) by broadcast, so only rank 0 needs the
 Every point where the ranks meet carries errors: a rank that fails (a scene it cannot plan,
 a checkpoint rank 0 cannot write) tells the others, which raise too, instead of waiting in a
 collective; a rank that dies is caught by torchrun or, at the latest, by the process group's
-timeout. ``SOLO`` is the one-process world: it does no communication.
+timeout. ``SOLO`` is the one-process ranks: it does no communication.
 """
 
 from __future__ import annotations
@@ -20,17 +20,13 @@ import inspect
 import os
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
 
 from offroad_data.errors import OffroadDataError
 from offroad_irl.errors import DivergedError, OffroadIrlError, PlanningError
-
-if TYPE_CHECKING:
-    from offroad_irl.trainconfig import TrainConfig
 
 T = TypeVar("T")
 ENV = ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT")  # set by torchrun
@@ -40,7 +36,7 @@ _ERRORS = {cls.__name__: cls for cls in (OffroadIrlError, PlanningError, Diverge
                                         OffroadDataError)}
 
 
-class World:
+class Ranks:
     """The processes that train one run: this one's ``rank`` of ``size``, its ``device``."""
 
     def __init__(self, rank: int = 0, size: int = 1, device: torch.device | None = None
@@ -159,7 +155,7 @@ class World:
         return self.device if self.device.type == "cuda" else None
 
 
-SOLO = World()
+SOLO = Ranks()
 
 
 def _raise_first(told: list[Any]) -> None:
@@ -172,7 +168,7 @@ def _raise_first(told: list[Any]) -> None:
 
 
 def environment() -> tuple[int, int, int]:
-    """(rank, world size, local rank) from the variables torchrun sets; a clear error when
+    """(rank, ranks size, local rank) from the variables torchrun sets; a clear error when
     they are missing (the command was not launched by torchrun)."""
     missing = [k for k in ENV if not os.environ.get(k)]
     if missing:
@@ -206,7 +202,7 @@ def rank_device(device: str, local_rank: int) -> torch.device:
 
 
 @contextmanager
-def process_group(device: str = "auto", *, timeout_s: float = TIMEOUT_S) -> Iterator[World]:
+def process_group(device: str = "auto", *, timeout_s: float = TIMEOUT_S) -> Iterator[Ranks]:
     """The process group of torchrun's environment (gloo on CPU, nccl on CUDA), destroyed on
     leaving; every collective (and the joining) gives up after ``timeout_s``."""
     import torch.distributed as dist
@@ -223,29 +219,6 @@ def process_group(device: str = "auto", *, timeout_s: float = TIMEOUT_S) -> Iter
                               f"{os.environ['MASTER_ADDR']}:{os.environ['MASTER_PORT']} within "
                               f"{timeout_s:g} s: {err}") from err
     try:
-        yield World(rank, size, dev)
+        yield Ranks(rank, size, dev)
     finally:
         dist.destroy_process_group()
-
-
-def train_distributed(data: list[str | Path], out: str | Path,
-                      config: Callable[[], TrainConfig] | TrainConfig, *, device: str = "auto",
-                      resume: bool = False, overwrite: bool = False, progress: bool = True,
-                      timeout_s: float = TIMEOUT_S) -> dict[str, Any] | None:
-    """``train`` as one rank of a torchrun job: ``config`` (a TrainConfig, or a function that
-    makes one: it runs on rank 0 only, so a ``--resume`` may read the checkpoint there) is
-    rank 0's for every rank. Returns the last step's figures on rank 0, None on the others."""
-    from offroad_irl.train import train
-    from offroad_irl.trainconfig import TrainConfig
-
-    with process_group(device, timeout_s=timeout_s) as world:
-        cfg = TrainConfig.from_dict(world.on_main(
-            lambda: (config() if callable(config) else config).to_dict()))
-        if cfg.batch_size < world.size:
-            raise OffroadIrlError(f"batch_size {cfg.batch_size} is smaller than the "
-                                  f"{world.size} ranks: some would never have a scene; raise "
-                                  "train.batch_size or start fewer processes")
-        last = train(data, out, cfg, device=device, resume=resume, overwrite=overwrite,
-                     progress=progress, world=world)
-        world.barrier()  # no rank leaves while another still reads its last message
-        return last if world.main else None

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
+from offroad_irl.choices import EXPERIMENTS
 from offroad_irl.errors import OffroadIrlError
 from offroad_irl.evaluate import scene_products
 from offroad_irl.metrics import hausdorff
-from offroad_irl.study import EXPERIMENTS
 
 
 def _heat(values: np.ndarray, colormap: int, log: bool = False,

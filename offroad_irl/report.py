@@ -11,8 +11,8 @@ from typing import Any
 import numpy as np
 
 from offroad_data.atomic import atomic_write
+from offroad_irl.choices import EXPERIMENTS
 from offroad_irl.figures import scene_figure, training_curves
-from offroad_irl.study import EXPERIMENTS
 
 PAPER_HD = {"E1": (6.8803, 4.2696), "E2": (7.2213, 4.2000), "E3": (5.1404, 4.6698),
             "E4": (9.3647, 2.2606)}  # (Wulfmeier et al., ours), cells

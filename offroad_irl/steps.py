@@ -22,7 +22,7 @@ import torch
 
 from offroad_data.lattice import Lattice
 from offroad_irl.data import SceneSet
-from offroad_irl.distributed import SOLO, World
+from offroad_irl.distributed import SOLO, Ranks
 from offroad_irl.errors import DivergedError, OffroadIrlError
 from offroad_irl.metrics import expert_visitation, hausdorff, path_reward
 from offroad_irl.model import CostNet
@@ -144,7 +144,7 @@ FIGURES = ("loss", "expert_reward", "policy_reward", "mu_mass_expert", "mu_mass_
 
 def train_step(net: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: Batch,
                lattice: Lattice, cfg: TrainConfig, generator: torch.Generator, *,
-               world: World = SOLO) -> dict[str, float]:
+               ranks: Ranks = SOLO) -> dict[str, float]:
     """One MaxEnt gradient step on a batch; returns the step's figures (means over its scenes).
 
     In a distributed run ``batch`` is this rank's part of the step's batch (maybe empty) and
@@ -160,9 +160,9 @@ def train_step(net: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: Ba
         mine["cost"], mine["mu_e"], sums = _step_figures(net, batch, lattice, cfg, generator)
         return sums
 
-    total = world.sum(world.together(local))
+    total = ranks.sum(ranks.together(local))
     optimizer.zero_grad(set_to_none=True)
-    mine["cost"].backward((batch.mu_d - mine["mu_e"]) / (total["scenes"] / world.size))
+    mine["cost"].backward((batch.mu_d - mine["mu_e"]) / (total["scenes"] / ranks.size))
     optimizer.step()
     return {k: total[k] / total["scenes"] for k in FIGURES}
 

@@ -27,12 +27,8 @@ from offroad_data.choices import LABEL_SOURCES, MAP_MODES
 from offroad_data.config import check_sections, from_dict, read_toml, to_dict
 from offroad_data.errors import OffroadDataError
 from offroad_irl import __version__
-from offroad_irl.choices import DEVICES, MODELS, check_choice
+from offroad_irl.choices import DEVICES, EXPERIMENTS, MODELS, ONLINE_TEST, check_choice
 from offroad_irl.errors import OffroadIrlError
-
-EXPERIMENTS = {"E1": "F_onroad", "E2": "F_avoid-obs", "E3": "F_cross-obs1",
-               "E4": "F_cross-obs2"}
-ONLINE_TEST = "E2-online"  # the shared test scenes as an online planner sees them
 
 
 @dataclass(frozen=True)

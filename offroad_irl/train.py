@@ -1,4 +1,5 @@
-"""Deep MaxEnt IRL training: the loop (``train``).
+"""Deep MaxEnt IRL training: the loop (``train``), in one process or as one rank of a
+torchrun job (``train_distributed``; the ranks' primitives are ``distributed``).
 
 Batches are drawn in a seeded order (a permutation an epoch, ``_pick``), each step is
 ``steps.train_step``, the validation Hausdorff distance picks ``best.pt``, metrics.jsonl gets
@@ -12,6 +13,7 @@ import hashlib
 import json
 import math
 import sys
+from collections.abc import Callable
 from contextlib import ExitStack, nullcontext
 from dataclasses import replace
 from pathlib import Path
@@ -37,7 +39,7 @@ from offroad_irl.checkpoints import (
     save_checkpoint,
 )
 from offroad_irl.data import SceneSet, load_scenes
-from offroad_irl.distributed import SOLO, World
+from offroad_irl.distributed import SOLO, TIMEOUT_S, Ranks, process_group
 from offroad_irl.errors import DivergedError, OffroadIrlError, PlanningError
 from offroad_irl.lazy import reading_ahead
 from offroad_irl.steps import hausdorff_of, make_batch, planning_demos, train_step
@@ -66,13 +68,13 @@ def _validation(scenes: SceneSet, cfg: TrainConfig) -> SceneSet | None:
 
 def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: str = "auto",
           resume: bool = False, overwrite: bool = False, progress: bool = True,
-          world: World = SOLO) -> dict[str, Any]:
+          ranks: Ranks = SOLO) -> dict[str, Any]:
     """Train a cost network on the datasets; writes checkpoint, metrics and config to ``out``.
 
     ``resume`` continues the run in ``out`` from its checkpoint (the same steps, batches and
     samples as an uninterrupted run); ``overwrite`` replaces a run there: the new run is
     trained in a folder beside it and swapped in when it is complete, so a run that fails
-    leaves the old one as it was. ``out`` is locked while training runs. With ``world`` (one
+    leaves the old one as it was. ``out`` is locked while training runs. With ``ranks`` (one
     rank of a distributed run, ``offroad_irl.distributed``) rank 0 alone locks, reads and
     writes ``out``.
     """
@@ -85,10 +87,10 @@ def train(data: list[str | Path], out: str | Path, cfg: TrainConfig, *, device: 
                 return new, False
             return out, overwrite
 
-        into, wipe = world.on_main(claim)
+        into, wipe = ranks.on_main(claim)
         try:
             return _train(data, into, cfg, device=device, resume=resume, overwrite=wipe,
-                          progress=progress, world=world)
+                          progress=progress, ranks=ranks)
         except (OffroadIrlError, OffroadDataError) as err:
             if into == out or str(into) not in str(err):
                 raise
@@ -131,7 +133,7 @@ def _training_scenes(data: list[str | Path], cfg: TrainConfig
 
 def _open_run(out: Path, cfg: TrainConfig, scenes: SceneSet, data: list[str | Path],
               dev: torch.device, resume: bool, overwrite: bool, left_out: list[str],
-              world: World) -> tuple[dict[str, Any] | None, float]:
+              ranks: Ranks) -> tuple[dict[str, Any] | None, float]:
     """Check and prepare the run folder (rank 0's work): the checkpoint's model, optimizer
     and step to resume from (None for a new run), and the best validation figure so far."""
     state = None
@@ -155,11 +157,11 @@ def _open_run(out: Path, cfg: TrainConfig, scenes: SceneSet, data: list[str | Pa
         for name in (CHECKPOINT, BEST, METRICS, CONFIG):
             (out / name).unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
-    ranks = {"ranks": world.size, "backend": "nccl" if dev.type == "cuda" else "gloo"}
+    spread = {"ranks": ranks.size, "backend": "nccl" if dev.type == "cuda" else "gloo"}
     atomic_write(out / CONFIG, json.dumps({"train": cfg.to_dict(), "data": [str(d) for d in data],
                                            "device": str(dev), "tool": f"offroad-irl {__version__}",
                                            "left_out": left_out,
-                                           **({"distributed": ranks} if world.size > 1 else {})},
+                                           **({"distributed": spread} if ranks.size > 1 else {})},
                                           indent=2) + "\n")
     best_hd = min((json.loads(ln).get("val_hd_cells", math.inf)  # a resumed run's best so far
                    for ln in (out / METRICS).read_text().splitlines() if ln.strip()),
@@ -168,18 +170,18 @@ def _open_run(out: Path, cfg: TrainConfig, scenes: SceneSet, data: list[str | Pa
 
 
 def _train(data: list[str | Path], out: Path, cfg: TrainConfig, *, device: str, resume: bool,
-           overwrite: bool, progress: bool, world: World) -> dict[str, Any]:
+           overwrite: bool, progress: bool, ranks: Ranks) -> dict[str, Any]:
     from tqdm import tqdm
 
-    dev = resolve_device(device) if world.size == 1 else world.device
-    scenes, train_idx, lattice, demos, left_out = world.together(_training_scenes, data, cfg)
-    if left_out and world.main:
+    dev = resolve_device(device) if ranks.size == 1 else ranks.device
+    scenes, train_idx, lattice, demos, left_out = ranks.together(_training_scenes, data, cfg)
+    if left_out and ranks.main:
         print(f"train: {len(left_out)} training scenes have no path on the {lattice.name} "
               f"lattice and are left out (first: {left_out[0]})", file=sys.stderr)
-    world.same(hashlib.sha256("\n".join(scenes.ids[k] for k in train_idx).encode()).hexdigest(),
+    ranks.same(hashlib.sha256("\n".join(scenes.ids[k] for k in train_idx).encode()).hexdigest(),
                f"{', '.join(map(str, data))}: the training scenes")
-    state, best_hd = world.on_main(_open_run, out, cfg, scenes, data, dev, resume, overwrite,
-                                   left_out, world)
+    state, best_hd = ranks.on_main(_open_run, out, cfg, scenes, data, dev, resume, overwrite,
+                                   left_out, ranks)
     torch.manual_seed(cfg.seed)
     net = build_net(cfg, len(scenes.channels), scenes.stats).to(dev)
     optimizer = torch.optim.Adam(net.parameters(), lr=cfg.lr)
@@ -188,8 +190,8 @@ def _train(data: list[str | Path], out: Path, cfg: TrainConfig, *, device: str, 
         net.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         step = int(state["step"])
-    model = world.wrap(net)  # DDP in a distributed run (rank 0's weights, then averaged grads)
-    val = _validation(scenes, cfg) if world.main else None
+    model = ranks.wrap(net)  # DDP in a distributed run (rank 0's weights, then averaged grads)
+    val = _validation(scenes, cfg) if ranks.main else None
     per_epoch = math.ceil(len(train_idx) / cfg.batch_size)
 
     def checkpoint(path: Path | None = None) -> None:
@@ -201,10 +203,10 @@ def _train(data: list[str | Path], out: Path, cfg: TrainConfig, *, device: str, 
             "schema": scenes.schema, "stats": scenes.stats, "step": step,
             "resolution": scenes.resolution})
 
-    bar = tqdm(total=cfg.iterations, initial=step, disable=not (progress and world.main),
+    bar = tqdm(total=cfg.iterations, initial=step, disable=not (progress and ranks.main),
                unit="step", desc="train")
     last: dict[str, Any] = {}
-    with open(out / METRICS, "a") if world.main else nullcontext() as log:
+    with open(out / METRICS, "a") if ranks.main else nullcontext() as log:
         def record(rec: dict[str, Any]) -> dict[str, Any]:  # rank 0: validate, log, save
             nonlocal best_hd
             if val is not None and (step % cfg.eval_every == 0 or step == cfg.iterations):
@@ -226,15 +228,15 @@ def _train(data: list[str | Path], out: Path, cfg: TrainConfig, *, device: str, 
             epoch = step // per_epoch
             for group in optimizer.param_groups:  # the learning rate decays once per epoch
                 group["lr"] = cfg.lr * cfg.lr_decay ** epoch
-            gen = torch.Generator().manual_seed(world.seed(cfg.seed * 1_000_003 + step))
-            batch = world.together(make_batch, scenes, world.part(_pick(train_idx, cfg, step)),
+            gen = torch.Generator().manual_seed(ranks.seed(cfg.seed * 1_000_003 + step))
+            batch = ranks.together(make_batch, scenes, ranks.part(_pick(train_idx, cfg, step)),
                                    lattice, dev, cfg.move_reward, demos)
-            coming = world.part(_pick(train_idx, cfg, step + 1)) \
+            coming = ranks.part(_pick(train_idx, cfg, step + 1)) \
                 if step + 1 < cfg.iterations else []
             try:  # the next batch's scenes are decoded while this step computes
                 with reading_ahead(scenes.subset(coming).features):
                     rec: dict[str, Any] = train_step(model, optimizer, batch, lattice, cfg,
-                                                     gen, world=world)
+                                                     gen, ranks=ranks)
             except DivergedError as err:
                 raise DivergedError(f"{out}: training diverged at step {step + 1}: {err}; lower "
                                     f"train.lr (now {cfg.lr:g})") from err
@@ -245,14 +247,14 @@ def _train(data: list[str | Path], out: Path, cfg: TrainConfig, *, device: str, 
                                     f"{rec['loss']}; lower train.lr (now {cfg.lr:g})")
             step += 1
             rec = {"step": step, "epoch": epoch, "lr": optimizer.param_groups[0]["lr"], **rec}
-            last = world.on_main(record, rec)
+            last = ranks.on_main(record, rec)
             bar.update(1)
             bar.set_postfix(loss=f"{rec['loss']:.2f}",
                             **({"val_hd": f"{last['val_hd_cells']:.2f}"}
                                if "val_hd_cells" in last else {}))
     bar.close()
     if not last:  # resumed a finished run
-        world.on_main(checkpoint)
+        ranks.on_main(checkpoint)
     return last
 
 
@@ -269,3 +271,23 @@ def _truncate_metrics(path: Path, step: int) -> None:
         except json.JSONDecodeError:  # an empty line, or one cut short by the kill
             continue
     atomic_write(path, "".join(ln + "\n" for ln in keep))
+
+
+def train_distributed(data: list[str | Path], out: str | Path,
+                      config: Callable[[], TrainConfig] | TrainConfig, *, device: str = "auto",
+                      resume: bool = False, overwrite: bool = False, progress: bool = True,
+                      timeout_s: float = TIMEOUT_S) -> dict[str, Any] | None:
+    """``train`` as one rank of a torchrun job: ``config`` (a TrainConfig, or a function that
+    makes one: it runs on rank 0 only, so a ``--resume`` may read the checkpoint there) is
+    rank 0's for every rank. Returns the last step's figures on rank 0, None on the others."""
+    with process_group(device, timeout_s=timeout_s) as ranks:
+        cfg = TrainConfig.from_dict(ranks.on_main(
+            lambda: (config() if callable(config) else config).to_dict()))
+        if cfg.batch_size < ranks.size:
+            raise OffroadIrlError(f"batch_size {cfg.batch_size} is smaller than the "
+                                  f"{ranks.size} ranks: some would never have a scene; raise "
+                                  "train.batch_size or start fewer processes")
+        last = train(data, out, cfg, device=device, resume=resume, overwrite=overwrite,
+                     progress=progress, ranks=ranks)
+        ranks.barrier()  # no rank leaves while another still reads its last message
+        return last if ranks.main else None

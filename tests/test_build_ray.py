@@ -24,7 +24,8 @@ from conftest import REPO
 from offroad_data.dataset import build as build_mod
 from offroad_data.dataset import rows as rows_mod
 from offroad_data.dataset import shards as shards_mod
-from offroad_data.dataset.build import CACHE, build_dataset, load_build_config
+from offroad_data.dataset.build import CACHE, build_dataset
+from offroad_data.dataset.buildconfig import load_build_config
 from offroad_data.dataset.shards import read_info, read_scenes
 from offroad_data.dataset.tensors import tensor_numpy
 from offroad_data.sim.config import SimConfig

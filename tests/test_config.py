@@ -112,7 +112,7 @@ def _sim(path):
 
 
 def _build(path):
-    from offroad_data.dataset.build import load_build_config
+    from offroad_data.dataset.buildconfig import load_build_config
 
     return load_build_config(path)
 
@@ -178,7 +178,7 @@ def test_every_section_refuses_a_wrong_key(tmp_path, loader, text, message):
 def test_the_documented_build_config_loads(tmp_path):
     """docs/dataset.md's [build] example is a valid config with the values it shows."""
     from conftest import REPO
-    from offroad_data.dataset.build import load_build_config
+    from offroad_data.dataset.buildconfig import load_build_config
 
     doc = (REPO / "docs" / "dataset.md").read_text()
     lines = []

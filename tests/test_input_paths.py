@@ -19,7 +19,8 @@ from cli.data import main as data_cli
 from cli.irl import main as irl_cli
 from conftest import REPO
 from offroad_data.dataset import build as build_mod
-from offroad_data.dataset.build import CACHE, build_dataset, load_build_config
+from offroad_data.dataset.build import CACHE, build_dataset
+from offroad_data.dataset.buildconfig import load_build_config
 from offroad_data.dataset.inspect import validate_dataset
 from offroad_data.dataset.shards import DATA, read_info, read_scenes
 from offroad_data.errors import OffroadDataError

@@ -2,7 +2,9 @@
 the learning package, which uses the data package; the data package never imports torch;
 inside it the stages depend one way (ingest -> mapping -> dataset -> demos); the pipeline
 imports of the simulator only its truth-file module, and the simulator imports nothing of
-the dataset, the demonstrations or the learning side."""
+the dataset, the demonstrations or the learning side. No modules import each other in a
+circle, through any chain and whatever the import's place (the top of the file, inside a
+function, under ``TYPE_CHECKING``)."""
 
 from __future__ import annotations
 
@@ -85,3 +87,74 @@ def test_module_follows_the_dependency_rule(name):
         for stage in later:
             assert not _hits(imports, f"offroad_data.{stage}"), \
                 f"{name} imports the later stage {stage}"
+
+
+def _graph() -> dict[str, set[str]]:
+    """module -> the modules of the packages it imports (a name imported from a module counts
+    as that module)."""
+    def module_of(name: str) -> str | None:
+        parts = name.split(".")
+        for k in range(len(parts), 0, -1):
+            if ".".join(parts[:k]) in MODULES:
+                return ".".join(parts[:k])
+        return None
+
+    return {m: {t for i in imps if (t := module_of(i)) is not None and t != m}
+            for m, imps in MODULES.items()}
+
+
+def _circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan's algorithm, without
+    recursion): each is a set of modules that import each other in a circle."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+    for root in sorted(graph):
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            node, edges = work[-1]
+            nxt = next(edges, None)
+            if nxt is not None:
+                if nxt not in index:
+                    index[nxt] = low[nxt] = len(index)
+                    stack.append(nxt)
+                    on_stack.add(nxt)
+                    work.append((nxt, iter(sorted(graph.get(nxt, ())))))
+                elif nxt in on_stack:
+                    low[node] = min(low[node], index[nxt])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[node])
+            if low[node] == index[node]:
+                comp = []
+                while True:
+                    m = stack.pop()
+                    on_stack.discard(m)
+                    comp.append(m)
+                    if m == node:
+                        break
+                if len(comp) > 1:
+                    found.append(sorted(comp))
+    return found
+
+
+def test_the_circle_finder_finds_circles():
+    # a -> b -> c -> a is one circle, d -> e -> d another; f hangs off both; g is alone
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a", "f"}, "d": {"e", "f"}, "e": {"d"}, "f": set(),
+             "g": {"g"}}
+    assert sorted(_circles(graph)) == [["a", "b", "c"], ["d", "e"]]
+    assert _circles({"a": {"b"}, "b": set()}) == []
+    # the graph holds the imports made inside functions and under TYPE_CHECKING too
+    assert "offroad_irl.train" in _graph()["cli.irl"]  # a function-level import
+
+
+def test_no_modules_import_each_other_in_a_circle():
+    assert _circles(_graph()) == []

@@ -15,7 +15,8 @@ import pytest
 from conftest import REPO
 from offroad_data.atomic import locked
 from offroad_data.dataset import build as build_mod
-from offroad_data.dataset.build import CACHE, BuildConfig, build_dataset, load_build_config, sha256_of
+from offroad_data.dataset.build import CACHE, build_dataset, sha256_of
+from offroad_data.dataset.buildconfig import BuildConfig, load_build_config
 from offroad_data.dataset.shards import read_info
 from offroad_data.errors import OffroadDataError
 

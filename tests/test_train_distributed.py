@@ -24,7 +24,7 @@ from cli.irl import main as irl_cli
 from conftest import REPO
 from offroad_data.dataset.scenes import CHANNELS
 from offroad_irl.checkpoints import load_checkpoint
-from offroad_irl.distributed import ENV, World
+from offroad_irl.distributed import ENV, Ranks
 from offroad_irl.train import train
 from offroad_irl.trainconfig import TrainConfig
 
@@ -195,17 +195,17 @@ def test_an_error_on_one_rank_reaches_every_rank(tmp_path):
         def write_checkpoint():
             raise OSError("disk full")
 
-        with process_group("cpu", timeout_s=60) as world:
+        with process_group("cpu", timeout_s=60) as ranks:
             said = []
-            for name, run in (("together", lambda: world.together(plan_my_scenes, world.rank)),
-                              ("on_main", lambda: world.on_main(write_checkpoint))):
+            for name, run in (("together", lambda: ranks.together(plan_my_scenes, ranks.rank)),
+                              ("on_main", lambda: ranks.on_main(write_checkpoint))):
                 try:
                     run()
                     said.append(f"{name}: no error")
                 except (OffroadIrlError, OSError) as err:
                     said.append(f"{name}: {type(err).__name__}: {err}")
-            said.append(f"sum: {world.sum({'scenes': world.rank + 1})}")
-            Path(sys.argv[1], f"rank{world.rank}.txt").write_text("\\n".join(said))
+            said.append(f"sum: {ranks.sum({'scenes': ranks.rank + 1})}")
+            Path(sys.argv[1], f"rank{ranks.rank}.txt").write_text("\\n".join(said))
     """))
     res = subprocess.run(_launch([str(script), str(tmp_path)]), env=_env(), cwd=REPO,
                          capture_output=True, text=True, timeout=50)  # < the group's timeout
@@ -220,7 +220,7 @@ def test_an_error_on_one_rank_reaches_every_rank(tmp_path):
 
 @pytest.mark.parametrize("n", [1, 2, 3, 5])
 def test_a_batch_splits_into_contiguous_parts_in_order(n):
-    parts = [World(rank, 2).part(list(range(10, 10 + n))) for rank in range(2)]
+    parts = [Ranks(rank, 2).part(list(range(10, 10 + n))) for rank in range(2)]
     assert parts[0] + parts[1] == list(range(10, 10 + n))
     assert len(parts[0]) - len(parts[1]) in (0, 1)
 

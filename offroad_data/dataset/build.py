@@ -33,8 +33,8 @@ import numpy as np
 
 from offroad_data import __version__
 from offroad_data.atomic import locked
-from offroad_data.config import load_section
 from offroad_data.dataset import remote
+from offroad_data.dataset.buildconfig import BuildConfig
 from offroad_data.dataset.labels import (
     DETECTED_LABELS,
     TRUTH_LABELS,
@@ -43,9 +43,10 @@ from offroad_data.dataset.labels import (
     truth_datum,
     truth_offset,
 )
+from offroad_data.dataset.rayexec import build_on_ray, check_executor
 from offroad_data.dataset.remote import RemoteStore, open_output
 from offroad_data.dataset.rows import SceneRow
-from offroad_data.dataset.scenes import CHANNELS, Scene, SceneConfig, WindowCutter, assemble_scenes
+from offroad_data.dataset.scenes import CHANNELS, Scene, WindowCutter, assemble_scenes
 from offroad_data.dataset.shards import check_output
 from offroad_data.dataset.writer import (
     CACHE,
@@ -60,60 +61,12 @@ from offroad_data.hashing import hash_file
 from offroad_data.ingest.bags import bag_paths
 from offroad_data.ingest.kitti import KittiDrive, drive_digest, open_drive
 from offroad_data.lattice import Lattice
-from offroad_data.mapping.chain import MAP_FILES, MapConfig, build_map, check_map_files
-from offroad_data.mapping.negobs import DetectorConfig, detect_negative_obstacles
-from offroad_data.mapping.road import RoadDetectorConfig, detect_road, pits_on_road
+from offroad_data.mapping.chain import build_map
+from offroad_data.mapping.mapconfig import MAP_FILES, MapConfig, check_map_files
+from offroad_data.mapping.negobs import detect_negative_obstacles
+from offroad_data.mapping.road import detect_road, pits_on_road
 from offroad_data.mapping.sources import BAG_ONLY
 from offroad_data.sim.truthfile import has_truth
-
-
-@dataclass(frozen=True)
-class BuildConfig:
-    """The ``[build]`` section: ``[build.map]`` (with ``[build.map.register]`` and
-    ``[build.map.heightmap]``), ``[build.scenes]`` (with ``[build.scenes.windows]``) and
-    ``[build.detector]`` (the negative-obstacle detector of the ``negative_obstacle`` label)
-    and ``[build.road]`` (the road detector of the ``road`` label, which also decides which
-    negative obstacles are on the road)."""
-
-    map: MapConfig = field(default_factory=MapConfig)
-    scenes: SceneConfig = field(default_factory=SceneConfig)
-    detector: DetectorConfig = field(default_factory=DetectorConfig)
-    road: RoadDetectorConfig = field(default_factory=RoadDetectorConfig)
-    shard_size: int = 64  # scenes per Parquet shard
-
-    def __post_init__(self) -> None:
-        if self.shard_size < 1:
-            raise OffroadDataError(f"shard_size must be at least 1, got {self.shard_size}")
-
-
-def load_build_config(path: str | Path | None, *, map_mode: str | None = None,
-                      spacing: float | None = None, register: bool | None = None,
-                      map_options: dict[str, Any] | None = None) -> BuildConfig:
-    """Defaults, then the ``[build]`` section of a TOML file, then the command line's
-    ``--map``, ``--spacing``, ``--no-register`` and ``map_options`` (fields of ``MapConfig``:
-    ``--lidar-topic``, ``--calib``, ``--datum``, ``--no-deskew`` ...); None: not given.
-
-    A relative file name in the TOML file (``calib``, ``lidar_calib``) is relative to the
-    file's folder; on the command line, to the working folder. A file named in the TOML file
-    and not overridden must exist (the error names the file, section and key)."""
-    cfg = load_section(path, "build", BuildConfig)
-    given = {k: v for k, v in (map_options or {}).items() if v is not None}
-    map_cfg = cfg.map
-    if path is not None:
-        files = {key: str(Path(path).parent / getattr(map_cfg, key)) for key in MAP_FILES
-                 if getattr(map_cfg, key) is not None and key not in given}
-        map_cfg = replace(map_cfg, **files)
-        check_map_files(replace(map_cfg, **dict.fromkeys(given.keys() & MAP_FILES.keys())),
-                        where=f"{path} [build.map]")
-    scenes = cfg.scenes
-    if map_mode is not None:
-        scenes = replace(scenes, map_mode=map_mode)
-    if spacing is not None:
-        scenes = replace(scenes, windows=replace(scenes.windows, spacing=spacing))
-    map_cfg = replace(map_cfg, **given)
-    if register is not None:
-        map_cfg = replace(map_cfg, register=replace(map_cfg.register, enabled=register))
-    return replace(cfg, map=map_cfg, scenes=scenes)
 
 
 def map_file_digests(cfg: MapConfig) -> dict[str, str]:
@@ -164,8 +117,6 @@ def build_dataset(bags: Sequence[str | Path], out: str | Path, config: BuildConf
     of ``jobs`` CPUs (default: all). The dataset is the same. The output folder is locked while
     the build runs (``atomic.locked``).
     """
-    from offroad_data.dataset.rayexec import check_executor
-
     check_executor(executor, ray_address, jobs)
     options = {"overwrite": overwrite, "progress": progress, "jobs": jobs, "kitti": kitti,
                "executor": executor, "ray_address": ray_address}
@@ -294,9 +245,8 @@ def _build_bags(todo: list[tuple[Any, str, str]], cfg: BuildConfig, labels: list
     """Build the bags (or drives) of ``todo`` (bag, digest, cache key), each writing its
     entry into the cache ``work``: in this process, a process pool or on Ray."""
     if executor == "ray":
-        from offroad_data.dataset.rayexec import build_on_ray
-
-        build_on_ray(todo, cfg, labels, work, address=ray_address, cpus=jobs, progress=progress)
+        build_on_ray(todo, cfg, labels, work, build_one=build_bag, name_of=input_name,
+                     address=ray_address, cpus=jobs, progress=progress)
     elif (jobs or 1) > 1 and len(todo) > 1:
         from concurrent.futures import ProcessPoolExecutor
 

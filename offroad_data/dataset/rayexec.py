@@ -1,14 +1,15 @@
 """``offroad-data build --executor ray``: each bag (or KITTI drive) one Ray task.
 
-A task runs ``build.build_bag`` (mapping, windows, demonstrations, labels) and writes the
-bag's shards into the output folder's resume cache (``writer``), so the output folder, the
-bags and the files the config names must be seen at the same path by every worker: local
-disk for a local Ray, a shared mount (NFS, ...) for a cluster; paths are made absolute before
-they are sent. The output may instead be a URI (``s3://...``: ``remote``), which each worker
-opens itself. The driver waits for the tasks, then writes the dataset as every executor
-does. A worker that dies (killed, out of memory, its node lost) is retried up to ``RETRIES``
-times by Ray; an error of the toolkit (a bad bag) is not retried and reaches the user naming
-the bag, the other tasks cancelled. Ray is an optional extra: ``pip install -e ".[ray]"``.
+A task runs ``build.build_bag`` (mapping, windows, demonstrations, labels; the build gives
+it to ``build_on_ray``, which imports nothing of the build) and writes the bag's shards into
+the output folder's resume cache (``writer``), so the output folder, the bags and the files
+the config names must be seen at the same path by every worker: local disk for a local Ray,
+a shared mount (NFS, ...) for a cluster; paths are made absolute before they are sent. The
+output may instead be a URI (``s3://...``: ``remote``), which each worker opens itself. The
+driver waits for the tasks, then writes the dataset as every executor does. A worker that
+dies (killed, out of memory, its node lost) is retried up to ``RETRIES`` times by Ray; an
+error of the toolkit (a bad bag) is not retried and reaches the user naming the bag, the
+other tasks cancelled. Ray is an optional extra: ``pip install -e ".[ray]"``.
 """
 
 from __future__ import annotations
@@ -16,16 +17,17 @@ from __future__ import annotations
 import logging
 import os
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from offroad_data.choices import EXECUTORS
+from offroad_data.dataset.buildconfig import BuildConfig
 from offroad_data.errors import OffroadDataError
 from offroad_data.ingest.kitti import KittiDrive
-from offroad_data.mapping.chain import MAP_FILES
+from offroad_data.mapping.mapconfig import MAP_FILES
 
 INSTALL = 'pip install -e ".[ray]"'
 RETRIES = 3  # attempts after the first of a task whose worker died
@@ -86,22 +88,22 @@ def connected(address: str | None, cpus: int | None) -> Iterator[Any]:
         ray.shutdown()
 
 
-def build_on_ray(todo: Sequence[tuple[Path | KittiDrive, str, str]], cfg: Any,
-                 labels: list[str], cache: Path | str, *, address: str | None,
+def build_on_ray(todo: Sequence[tuple[Path | KittiDrive, str, str]], cfg: BuildConfig,
+                 labels: list[str], cache: Path | str, *, build_one: Callable[..., Any],
+                 name_of: Callable[[Path | KittiDrive], str], address: str | None,
                  cpus: int | None, progress: bool) -> None:
-    """Build the bags of ``todo`` ((bag, sha256, cache key) each) as Ray tasks, one CPU each;
-    returns when every bag's entry is in ``cache`` (a folder, or a URI: ``remote``), raises
-    the first failure naming its bag."""
-    from offroad_data.dataset.build import build_bag, input_name
-
+    """Build the bags of ``todo`` ((bag, sha256, cache key) each) as Ray tasks, one CPU each,
+    each task ``build_one`` (``build.build_bag``) of one bag; returns when every bag's entry
+    is in ``cache`` (a folder, or a URI: ``remote``), raises the first failure naming its bag
+    (``name_of`` it)."""
     if not todo:
         return
     with connected(address, cpus) as ray:
-        task = ray.remote(num_cpus=1, max_retries=RETRIES, retry_exceptions=False)(build_bag)
+        task = ray.remote(num_cpus=1, max_retries=RETRIES, retry_exceptions=False)(build_one)
         work_cfg = portable_config(cfg)
         work_cache = cache if isinstance(cache, str) else cache.absolute()
         refs = {task.remote(portable(bag), digest, work_cfg, labels, work_cache, False, key):
-                (input_name(bag), key) for bag, digest, key in todo}
+                (name_of(bag), key) for bag, digest, key in todo}
         pending = list(refs)
         from tqdm import tqdm
 
@@ -133,7 +135,7 @@ def portable(bag: Path | KittiDrive) -> Path | KittiDrive:
                    calib=None if bag.calib is None else bag.calib.absolute())
 
 
-def portable_config(cfg: Any) -> Any:
+def portable_config(cfg: BuildConfig) -> BuildConfig:
     """The build config with the files it names (``MAP_FILES``) as absolute paths: the
     same files, so the same cache key and scenes (the key is computed from the original)."""
     files = {k: str(Path(getattr(cfg.map, k)).absolute()) for k in MAP_FILES

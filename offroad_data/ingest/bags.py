@@ -31,6 +31,7 @@ from offroad_data.errors import OffroadDataError
 from offroad_data.files import check_input
 from offroad_data.ingest.pointcloud import cloud_to_array
 from offroad_data.ingest.rostypes import typestore
+from offroad_data.ingest.scan import Scan, stamp_ns
 from offroad_data.ingest.velodyne import VELODYNESCAN, PacketDecoder
 
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
@@ -69,19 +70,6 @@ class Topics:
     imu: str | None
     odom: str | None
     tf_static: str | None
-
-
-@dataclass(frozen=True)
-class Scan:
-    """One LiDAR sweep in the sensor frame. Times in seconds after ``stamp_ns``."""
-
-    index: int  # position among the lidar topic's messages
-    stamp_ns: int  # header stamp
-    xyz: np.ndarray  # (N, 3) float64 metres
-    intensity: np.ndarray | None  # (N,) float32
-    ring: np.ndarray | None  # (N,) uint16
-    time: np.ndarray | None  # (N,) float64 seconds after the stamp; None: not in the cloud
-    dropped: int  # NaN or infinite points left out
 
 
 @dataclass
@@ -248,10 +236,6 @@ def messages_of(reader: AnyReader, topics: Sequence[str]
 def _names(reader: AnyReader) -> str:
     """The bag file(s) a reader reads, for error messages."""
     return ", ".join(str(p) for p in getattr(reader, "paths", [])) or "the bag"
-
-
-def stamp_ns(msg: Any) -> int:
-    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
 def read_tf_static(msgs: Iterable[Any]) -> dict[str, tuple[str, np.ndarray, np.ndarray]]:

@@ -32,8 +32,8 @@ from scipy.spatial.transform import Rotation
 from offroad_data.errors import OffroadDataError
 from offroad_data.files import check_input
 from offroad_data.hashing import hash_file
-from offroad_data.ingest.bags import Scan
 from offroad_data.ingest.extrinsics import Extrinsic
+from offroad_data.ingest.scan import Scan
 
 VELO, OXTS, DATA = "velodyne_points", "oxts", "data"
 CALIB_NAME = "calib_imu_to_velo.txt"

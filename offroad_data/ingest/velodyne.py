@@ -21,6 +21,7 @@ import numpy as np
 from ruamel.yaml import YAML, YAMLError
 
 from offroad_data.errors import OffroadDataError
+from offroad_data.ingest.scan import Scan, stamp_ns
 
 VELODYNESCAN = "velodyne_msgs/msg/VelodyneScan"
 PACKET_SIZE = 1206
@@ -161,10 +162,8 @@ class PacketDecoder:
                                    f"the calibration {self.calib.path} has "
                                    f"{self.calib.n_lasers}; give the sensor's with --lidar-calib")
 
-    def decode(self, msg: Any, index: int, topic: str) -> Any:
+    def decode(self, msg: Any, index: int, topic: str) -> Scan:
         """A VelodyneScan message as a Scan (sensor frame; times after the header stamp)."""
-        from offroad_data.ingest.bags import Scan, stamp_ns
-
         vd = self._vd
         where = f"{topic} message {index}"
         raw = [np.asarray(packet.data, dtype=np.uint8) for packet in msg.packets]

@@ -18,8 +18,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from offroad_data.errors import OffroadDataError
-from offroad_data.ingest.bags import IngestReport, stamp_ns
+from offroad_data.ingest.bags import IngestReport
 from offroad_data.ingest.extrinsics import Extrinsic
+from offroad_data.ingest.scan import stamp_ns
 from offroad_data.mapping.geodesy import geodetic_to_enu
 
 MAX_SPEED = 40.0  # m/s; a fix implying more than this since the last good one is a jump

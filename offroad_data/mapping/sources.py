@@ -13,7 +13,7 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -32,6 +32,7 @@ from offroad_data.ingest.bags import (
 )
 from offroad_data.ingest.extrinsics import Extrinsic, resolve_extrinsic
 from offroad_data.mapping.deskew import azimuth_times
+from offroad_data.mapping.mapconfig import MapConfig
 from offroad_data.mapping.poses import (
     Datum,
     OrientationTrack,
@@ -41,9 +42,6 @@ from offroad_data.mapping.poses import (
     read_imu,
     read_odometry,
 )
-
-if TYPE_CHECKING:
-    from offroad_data.mapping.chain import MapConfig
 
 # What the chain maps: the file(s) of one ROS bag, or a KITTI raw drive.
 MapInput = Sequence[str | Path] | kitti.KittiDrive

@@ -4,16 +4,13 @@ drawn deterministically from the seed."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from offroad_data.sim.config import SimConfig
 from offroad_data.sim.road import Road
-
-if TYPE_CHECKING:
-    from offroad_data.sim.world import World
 
 
 @dataclass(frozen=True)
@@ -198,9 +195,13 @@ def pass_offsets(config: SimConfig, half_road: float, d: float, across: float) -
     return [o for o in (d + gap, d - gap) if abs(o) <= reach]
 
 
-def make_obstacles(world: World, ix: int, iy: int, tile: float) -> list[Obstacle]:
-    cfg = world.config.obstacles
-    rng = np.random.default_rng([world.seed, 303, ix + 2**30, iy + 2**30])
+def make_obstacles(config: SimConfig, seed: int, road: Road,
+                   ground: Callable[[np.ndarray, np.ndarray], np.ndarray], ix: int, iy: int,
+                   tile: float) -> list[Obstacle]:
+    """The obstacles of tile (ix, iy) of side ``tile`` m, drawn from the world's seed and the
+    tile, none nearer the road than the clearance; ``ground(xs, ys)`` is their base height."""
+    cfg = config.obstacles
+    rng = np.random.default_rng([seed, 303, ix + 2**30, iy + 2**30])
     area = tile * tile
     drafts = []
     for kind, density in (("tree", cfg.tree_density), ("bush", cfg.bush_density),
@@ -226,8 +227,8 @@ def make_obstacles(world: World, ix: int, iy: int, tile: float) -> list[Obstacle
         return []
     xs = np.array([d[1] for d in drafts])
     ys = np.array([d[2] for d in drafts])
-    _, dist, hw = world.road.locate(xs, ys)
-    z = world.smooth_height(xs, ys)
+    _, dist, hw = road.locate(xs, ys)
+    z = ground(xs, ys)
     out = []
     for k, (kind, x, y, radius, height, crown, shape_seed) in enumerate(drafts):
         if abs(dist[k]) - hw[k] < cfg.clearance + radius:

@@ -120,7 +120,8 @@ class World:
         if key not in self._obstacle_cache:
             if len(self._obstacle_cache) > 4096:
                 self._obstacle_cache.clear()
-            self._obstacle_cache[key] = make_obstacles(self, ix, iy, tile)
+            self._obstacle_cache[key] = make_obstacles(
+                self.config, self.seed, self.road, self.smooth_height, ix, iy, tile)
         return self._obstacle_cache[key]
 
     def obstacles_in_box(self, x0: float, y0: float, x1: float, y1: float,
