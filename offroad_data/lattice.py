@@ -1,6 +1,6 @@
 """The kinematic lattice: orientations, actions, g(kappa, a) and the cell offset of each.
 
-The single source of truth for the state space of planning (DESIGN.md). Default: 8
+The single source of truth for the state space of planning (docs/architecture.md). Default: 8
 orientations 45 degrees apart; orientation k points along (drow, dcol) = k * 45 degrees
 counter-clockwise from (0, +1) as seen on the picture (row 0 at the top, so k = 2 points up,
 drow = -1). Six actions: steer {-45, 0, +45} degrees x {forward, backward}. Action (steer s,
