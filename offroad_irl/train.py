@@ -14,7 +14,7 @@ import json
 import math
 import sys
 from collections.abc import Callable
-from contextlib import ExitStack, nullcontext
+from contextlib import ExitStack, closing, nullcontext
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -41,6 +41,7 @@ from offroad_irl.checkpoints import (
 from offroad_irl.data import SceneSet, load_scenes
 from offroad_irl.distributed import SOLO, TIMEOUT_S, Ranks, process_group
 from offroad_irl.errors import DivergedError, OffroadIrlError, PlanningError
+from offroad_irl.events import EventLog, remove_events
 from offroad_irl.lazy import reading_ahead
 from offroad_irl.steps import hausdorff_of, make_batch, planning_demos, train_step
 from offroad_irl.trainconfig import TrainConfig, planning_lattice, resolve_device
@@ -156,6 +157,7 @@ def _open_run(out: Path, cfg: TrainConfig, scenes: SceneSet, data: list[str | Pa
     elif overwrite:
         for name in (CHECKPOINT, BEST, METRICS, CONFIG):
             (out / name).unlink(missing_ok=True)
+        remove_events(out)
     out.mkdir(parents=True, exist_ok=True)
     spread = {"ranks": ranks.size, "backend": "nccl" if dev.type == "cuda" else "gloo"}
     atomic_write(out / CONFIG, json.dumps({"train": cfg.to_dict(), "data": [str(d) for d in data],
@@ -206,7 +208,9 @@ def _train(data: list[str | Path], out: Path, cfg: TrainConfig, *, device: str, 
     bar = tqdm(total=cfg.iterations, initial=step, disable=not (progress and ranks.main),
                unit="step", desc="train")
     last: dict[str, Any] = {}
-    with open(out / METRICS, "a") if ranks.main else nullcontext() as log:
+    events = EventLog(out, step) if ranks.main else None
+    with open(out / METRICS, "a") if ranks.main else nullcontext() as log, \
+            closing(events) if events is not None else nullcontext():
         def record(rec: dict[str, Any]) -> dict[str, Any]:  # rank 0: validate, log, save
             nonlocal best_hd
             if val is not None and (step % cfg.eval_every == 0 or step == cfg.iterations):
@@ -220,6 +224,7 @@ def _train(data: list[str | Path], out: Path, cfg: TrainConfig, *, device: str, 
                     checkpoint(out / BEST)
             log.write(json.dumps(rec) + "\n")
             log.flush()
+            events.add(rec)
             if step % cfg.checkpoint_every == 0 or step == cfg.iterations:
                 checkpoint()
             return rec

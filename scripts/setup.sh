@@ -24,5 +24,5 @@ if ! "$PY" -c "import torch" 2>/dev/null; then
 fi
 # ray: offroad-data build --executor ray; deploy: offroad-irl export --format onnx and
 # costmap (onnxruntime, rasterio)
-"$PY" -m pip install -q -e ".[dev,ray,deploy]"
+"$PY" -m pip install -q -e ".[dev,ray,deploy,tensorboard]"
 "$PY" -c "import open3d, torch, rosbags; print('set-up done: open3d', open3d.__version__, '| torch', torch.__version__)"
