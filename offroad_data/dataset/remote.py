@@ -39,6 +39,7 @@ import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 
 from offroad_data.dataset import shards
+from offroad_data.dataset.card import CARD
 from offroad_data.errors import OffroadDataError
 from offroad_data.files import is_own_file
 from offroad_data.hashing import sha256_file
@@ -217,7 +218,8 @@ def check_output(out: RemoteStore, overwrite: bool) -> None:
             raise OffroadDataError(f"{out} already holds a dataset; pass --overwrite to "
                                    "replace it")
         return
-    other = [n for n in out.names() if n not in (shards.DATA, shards.STATS, ".build-cache")]
+    other = [n for n in out.names()
+             if n not in (shards.DATA, shards.STATS, CARD, ".build-cache")]
     if other:
         raise OffroadDataError(f"{out} is not empty and is not a dataset (it holds "
                                f"{', '.join(other[:3])}); choose another URI")
@@ -239,6 +241,7 @@ def write_built(out: RemoteStore, cache: str, listed: list[tuple[str, str]],
     cache is removed after. Returns the info."""
     out.delete(shards.INFO)  # first: from here until the new one, no dataset is read here
     out.delete(shards.STATS)
+    out.delete(CARD)
     out.delete_dir(shards.DATA)
     data = out.child(shards.DATA)
     data.mkdir()
@@ -247,6 +250,7 @@ def write_built(out: RemoteStore, cache: str, listed: list[tuple[str, str]],
     with tempfile.TemporaryDirectory(prefix="offroad-data-") as tmp:
         info = write_rest(Path(tmp))
         out.upload(Path(tmp) / shards.STATS, shards.STATS)
+        out.upload(Path(tmp) / CARD, CARD)
         out.upload(Path(tmp) / shards.INFO, shards.INFO)
     out.delete_dir(cache)
     return info

@@ -37,6 +37,7 @@ import pyarrow.parquet as pq
 import schemas
 from offroad_data import __version__
 from offroad_data.atomic import atomic_path, atomic_write, staged
+from offroad_data.dataset.card import CARD, dataset_card
 from offroad_data.dataset.rows import SceneRow, arrow_schema, rows_of_table
 from offroad_data.dataset.rows import rows_table as _table  # (a name tests patch)
 from offroad_data.dataset.tensors import same_schema, tensor_numpy
@@ -124,7 +125,8 @@ def write_info(out: Path, *, size: int, resolution: float, channels: list[str],
                shards: list[dict[str, Any]], provenance: dict[str, Any],
                where: Path) -> dict[str, Any]:
     """info.json into ``out`` (a dataset's shards and stats.json already there), checked
-    against the schema as ``where``'s; returns it."""
+    against the schema as ``where``'s, after the dataset card made from it (``card``);
+    returns it."""
     info = {
         "format": FORMAT, "version": VERSION, "tool": f"offroad-data {__version__}",
         "grid": {"height": size, "width": size, "resolution": resolution},
@@ -132,6 +134,7 @@ def write_info(out: Path, *, size: int, resolution: float, channels: list[str],
         "counts": counts, "shards": shards, "provenance": provenance,
     }
     schemas.check("dataset", info, str(where / INFO))
+    atomic_write(out / CARD, dataset_card(info))
     atomic_write(out / INFO, json.dumps(info, indent=2) + "\n")
     return info
 

@@ -19,6 +19,7 @@ import pyarrow as pa
 import schemas
 from offroad_data import __version__
 from offroad_data.atomic import atomic_write, locked, staged
+from offroad_data.dataset.card import CARD, dataset_card
 from offroad_data.dataset.rows import arrow_schema
 from offroad_data.dataset.shards import (
     INFO,
@@ -80,6 +81,7 @@ def upgrade_dataset(src: Path, out: Path, *, overwrite: bool = False) -> dict[st
                     "provenance": {**info["provenance"], "upgraded": {
                         "from_version": info["version"], "tool": info["tool"]}}}
         schemas.check("dataset", upgraded, str(out / INFO))
+        atomic_write(new / CARD, dataset_card(upgraded))
         atomic_write(new / INFO, json.dumps(upgraded, indent=2) + "\n")
     return {"src": str(src), "out": str(out), "from_version": info["version"],
             "version": VERSION, "scenes": info["counts"]["scenes"], "shards": len(shards)}
