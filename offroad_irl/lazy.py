@@ -30,7 +30,13 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from offroad_data.dataset.rows import arrow_schema
-from offroad_data.dataset.shards import INFO, check_shard_file
+from offroad_data.dataset.shards import (
+    check_shard_digest,
+    check_shard_file,
+    check_shard_rows,
+    check_shard_schema,
+    unreadable_shard,
+)
 from offroad_data.dataset.tensors import same_schema, tensor_chunks
 from offroad_data.errors import OffroadDataError
 from offroad_data.hashing import sha256_file
@@ -62,21 +68,15 @@ def open_shards(folder: Path, info: dict[str, Any], first: int = 0
 
     def one(shard: dict[str, Any]) -> tuple[pa.Table, pq.FileMetaData, Path]:
         path = check_shard_file(folder / shard["file"])
-        if sha256_file(path) != shard["sha256"]:
-            raise OffroadDataError(f"{path}: sha256 differs from {INFO}: the shard changed "
-                                   "or belongs to another dataset (offroad-data validate)")
+        check_shard_digest(path, sha256_file(path), shard)
         try:
             with pq.ParquetFile(path) as f:
                 meta, schema = f.metadata, f.schema_arrow
                 table = f.read(columns=META_COLUMNS) if same_schema(schema, expected) else None
         except (OSError, pa.ArrowException) as err:
-            raise OffroadDataError(f"{path}: not a readable Parquet shard ({err})") from err
-        if meta.num_rows != shard["rows"]:
-            raise OffroadDataError(f"{path}: {meta.num_rows} rows, {INFO} says {shard['rows']}")
-        if table is None:
-            raise OffroadDataError(f"{path}: its schema differs from the dataset's "
-                                   f"({len(info['channels'])} channels, {len(info['labels'])} "
-                                   "labels); the shard was written by another build")
+            raise unreadable_shard(path, err) from err
+        check_shard_rows(path, meta.num_rows, shard)
+        check_shard_schema(path, schema, expected, info)
         return table, meta, path
 
     workers = min(len(info["shards"]), os.cpu_count() or 1)

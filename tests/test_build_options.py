@@ -14,14 +14,8 @@ from click.testing import CliRunner
 from cli.data import main
 from offroad_data.config import from_dict
 from offroad_data.dataset import build as build_mod
-from offroad_data.dataset.build import (
-    CACHE,
-    BuildConfig,
-    build_dataset,
-    cache_key,
-    load_build_config,
-    map_file_digests,
-)
+from offroad_data.dataset.build import CACHE, build_dataset, cache_key, map_file_digests
+from offroad_data.dataset.buildconfig import BuildConfig, load_build_config
 from offroad_data.dataset.shards import read_info, read_scenes, tensor_numpy
 from offroad_data.errors import OffroadDataError
 from offroad_data.mapping.negobs import DetectorConfig

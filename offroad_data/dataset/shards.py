@@ -270,20 +270,39 @@ def read_shard(folder: Path, shard: dict[str, Any], expected: pa.Schema,
     """One shard of info.json's list, its checksum, row count and schema checked."""
     path = check_shard_file(Path(folder) / shard["file"])
     data = read_arrow_buffer(path)
-    if hashlib.sha256(data).hexdigest() != shard["sha256"]:
-        raise OffroadDataError(f"{path}: sha256 differs from {INFO}: the shard changed "
-                               "or belongs to another dataset (offroad-data validate)")
+    check_shard_digest(path, hashlib.sha256(data).hexdigest(), shard)
     try:
         table = pq.read_table(pa.BufferReader(data))
     except (OSError, pa.ArrowException) as err:
-        raise OffroadDataError(f"{path}: not a readable Parquet shard ({err})") from err
-    if table.num_rows != shard["rows"]:
-        raise OffroadDataError(f"{path}: {table.num_rows} rows, {INFO} says {shard['rows']}")
-    if not same_schema(table.schema, expected):
+        raise unreadable_shard(path, err) from err
+    check_shard_rows(path, table.num_rows, shard)
+    check_shard_schema(path, table.schema, expected, info)
+    return table
+
+
+# The checks of a shard against its entry in info.json, for every reader of the shards
+# (``read_shard``, and ``offroad_irl.lazy``, which reads a shard's footer and row groups)
+def check_shard_digest(path: Path, sha256: str, shard: dict[str, Any]) -> None:
+    if sha256 != shard["sha256"]:
+        raise OffroadDataError(f"{path}: sha256 differs from {INFO}: the shard changed "
+                               "or belongs to another dataset (offroad-data validate)")
+
+
+def unreadable_shard(path: Path, err: Exception) -> OffroadDataError:
+    return OffroadDataError(f"{path}: not a readable Parquet shard ({err})")
+
+
+def check_shard_rows(path: Path, rows: int, shard: dict[str, Any]) -> None:
+    if rows != shard["rows"]:
+        raise OffroadDataError(f"{path}: {rows} rows, {INFO} says {shard['rows']}")
+
+
+def check_shard_schema(path: Path, schema: pa.Schema, expected: pa.Schema,
+                       info: dict[str, Any]) -> None:
+    if not same_schema(schema, expected):
         raise OffroadDataError(f"{path}: its schema differs from the dataset's "
                                f"({len(info['channels'])} channels, {len(info['labels'])} "
                                "labels); the shard was written by another build")
-    return table
 
 
 def check_shard_file(path: Path) -> Path:
