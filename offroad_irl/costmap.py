@@ -334,11 +334,11 @@ def costmap(model: str | Path, inputs: Any, out: str | Path, build_cfg: Any, *,
         "epsg": epsg, "files": [f for f in FILES if (out / f).exists() or f == "costmap.json"],
         "cost": _percentiles(cost), "timings_s": times, "tool": f"offroad-irl {__version__}"}
     if not isinstance(inputs, KittiDrive):
-        from offroad_data.sim.truthfile import has_truth
+        from offroad_data.groundtruth import Truth
 
-        bag = Path(inputs[0])
-        if has_truth(bag):
-            report["truth"] = truth_figures(cost, truth_on_map(bag, result, m), m)
+        truth = Truth.of_bag(Path(inputs[0]))
+        if truth is not None:
+            report["truth"] = truth_figures(cost, truth_on_map(truth, result, m), m)
     if epsg is None:
         report["note"] = ("no cost.tif: the drive has no datum (no GNSS fix); give --datum "
                           "LAT,LON,ALT to georeference it")

@@ -45,6 +45,7 @@ from offroad_data.atomic import atomic_write
 from offroad_data.dataset.labels import DETECTED_LABELS, LABEL_PREFIX, read_grid
 from offroad_data.dataset.scenes import CHANNELS, GROUND_WINDOW_M, channels_of_samples
 from offroad_data.dataset.windows import cell_centers_world, window_transform, world_to_grid
+from offroad_data.groundtruth import Truth
 from offroad_data.lattice import Lattice
 from offroad_irl import __version__
 from offroad_irl.costmap import CostModel, load_model
@@ -246,22 +247,22 @@ def plan_paths(sweeps: list[Sweep], result: Any, lattice: Lattice, move_reward: 
         sw.times["path_s"] = time.perf_counter() - t0
 
 
-def pit_entries(bag: Path, result: Any, sweeps: list[Sweep], size: int) -> dict[str, Any]:
+def pit_entries(truth: Truth, result: Any, sweeps: list[Sweep], size: int) -> dict[str, Any]:
     """For every true pit on the road within 2 m of the driven trajectory: whether the path
     planned ``BEFORE_M`` metres before the vehicle reached it (the sweep nearest that point
     of the trajectory, before it) enters the pit (the truth moved onto the map by the offset
     between the true and the estimated pose, as the scenes' truth labels are)."""
     from scipy import ndimage
 
-    from offroad_data.dataset.labels import load_truth_grid, truth_offset
+    from offroad_data.dataset.labels import TruthLabels
 
-    T_truth, grids = load_truth_grid(bag)
+    labels = TruthLabels.of(truth, result)
+    T_truth, grids, offset = labels.T_grid, labels.grids, labels.offset
     negative, road = grids[0] > 0, grids[2] > 0
     groups, n = ndimage.label(negative & ndimage.binary_dilation(road, iterations=2),
                               structure=np.ones((3, 3)))
     if n == 0:
         return {"pits": 0}
-    offset = truth_offset(bag, result)
     t_ns, p = result.dense_trajectory(0.02)
     s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(p[:, :2], axis=0).T))])
     stamps = np.array([sw.stamp_ns for sw in sweeps])
@@ -486,7 +487,6 @@ def replay(model: str | Path, inputs: Any, out: str | Path, build_cfg: Any, *,
     from offroad_data.dataset.build import map_drive
     from offroad_data.ingest.bags import bag_paths
     from offroad_data.ingest.kitti import KittiDrive
-    from offroad_data.sim.truthfile import has_truth
 
     if isinstance(inputs, KittiDrive):
         files, fmt, src, where = inputs, "ros2", None, inputs.folder
@@ -552,8 +552,9 @@ def replay(model: str | Path, inputs: Any, out: str | Path, build_cfg: Any, *,
         "video": None if video is None else {"file": str(video), "frames": frames},
         "timings_ms": _timing_table(sweeps, online.loop_s), "pipelined": pipelined,
         "tool": f"offroad-irl {__version__}"}
-    if src is not None and has_truth(src):
-        report["pits"] = pit_entries(src, result, sweeps, size)
+    truth = None if src is None else Truth.of_bag(src)
+    if truth is not None:
+        report["pits"] = pit_entries(truth, result, sweeps, size)
     atomic_write(out / "replay.json", json.dumps(report, indent=2) + "\n")
     return report
 

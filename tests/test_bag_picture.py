@@ -13,7 +13,7 @@ from click.testing import CliRunner
 
 from cli.data import main
 from offroad_data.dataset.bagpicture import crop_observed, height_image, render_bag
-from offroad_data.dataset.labels import truth_datum
+from offroad_data.groundtruth import Truth
 from offroad_data.mapping.chain import MapConfig
 from offroad_data.mapping.heightmap import HeightMap, HeightMapConfig
 
@@ -75,7 +75,7 @@ def test_the_map_of_a_bag_without_truth_lies_where_the_world_is(bag_without_trut
     """In the truth's frame (its datum given), the map's high cells lie on the true trees,
     bushes and rocks; flipped or mirrored, they do not."""
     pic = render_bag(bag_without_truth, tmp_path / "d.png",
-                     MapConfig(datum=truth_datum(drive_ros1.bag)))
+                     MapConfig(datum=Truth.of_bag(drive_ros1.bag).datum))
     assert len(pic.panels) == 1 and pic.panels[0].startswith("LiDAR max height")
     img = cv2.imread(str(pic.png))
     assert img.shape[:2] == pic.size[::-1]

@@ -1,10 +1,11 @@
 """The intended dependency rule, read from the imports of every module (ast): the CLI uses
 the learning package, which uses the data package; the data package never imports torch;
 inside it the stages depend one way (ingest -> mapping -> dataset -> demos); the pipeline
-imports of the simulator only its truth-file module, and the simulator imports nothing of
-the dataset, the demonstrations or the learning side. No modules import each other in a
-circle, through any chain and whatever the import's place (the top of the file, inside a
-function, under ``TYPE_CHECKING``)."""
+imports nothing of the simulator (the truth files' format and reader are
+``offroad_data.groundtruth``, which the simulator's writer imports too), and the simulator
+imports nothing of the dataset, the demonstrations or the learning side. No modules import
+each other in a circle, through any chain and whatever the import's place (the top of the
+file, inside a function, under ``TYPE_CHECKING``)."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from conftest import REPO
 
 PACKAGES = ("offroad_data", "offroad_irl", "cli")
 STAGES = ("ingest", "mapping", "dataset", "demos")  # in the order of the pipeline
-TRUTH_FORMAT = "offroad_data.sim.truthfile"
+TRUTH_FORMAT = "offroad_data.groundtruth"
 
 
 def _module_name(path: Path) -> str:
@@ -73,14 +74,14 @@ def test_module_follows_the_dependency_rule(name):
     if name.startswith("offroad_irl"):
         assert not _hits(imports, "cli"), f"{name} imports the CLI"
     if name.startswith("offroad_data.") and not name.startswith("offroad_data.sim"):
-        sim = [m for m in _hits(imports, "offroad_data.sim") if not m.startswith(TRUTH_FORMAT)]
-        assert not sim, f"{name} imports the simulator beyond its truth format: {sim}"
+        sim = _hits(imports, "offroad_data.sim")
+        assert not sim, f"{name} imports the simulator: {sim}"
     if name.startswith("offroad_data.sim"):
         for other in ("offroad_data.dataset", "offroad_data.demos", "offroad_irl", "cli"):
             assert not _hits(imports, other), f"{name} imports {other}"
     if name == TRUTH_FORMAT:
         assert not _hits(imports, "open3d"), f"{name} imports open3d"
-        assert [m for m in _hits(imports, "offroad_data.sim") if m != TRUTH_FORMAT] == []
+        assert _hits(imports, "offroad_data.sim") == []
     parts = name.split(".")
     if len(parts) > 1 and parts[0] == "offroad_data" and parts[1] in STAGES:
         later = STAGES[STAGES.index(parts[1]) + 1:]

@@ -155,12 +155,13 @@ def test_the_truth_pits_lie_under_dearer_cells(depth_replay):
     the scenes' truth labels are): over every sweep, seen pit cells must hold a higher
     occupancy than seen road cells. A grid flipped or turned wrong reads other cells."""
     from offroad_data.dataset.build import map_drive
-    from offroad_data.dataset.labels import load_truth_grid, read_grid, truth_offset
+    from offroad_data.dataset.labels import TruthLabels, read_grid
+    from offroad_data.groundtruth import Truth
     from offroad_data.mapping.chain import MapConfig
 
     result = map_drive([SAMPLE], MapConfig())
-    offset = truth_offset(SAMPLE, result)
-    T_truth, grids = load_truth_grid(SAMPLE)
+    labels = TruthLabels.of(Truth.of_bag(SAMPLE), result)
+    offset, T_truth, grids = labels.offset, labels.T_grid, labels.grids
     neg, road = grids[0], grids[2]
     got = _by_topic(depth_replay / "replay.bag", "ros1")
     pit_vals, road_vals, flipped = [], [], []

@@ -17,17 +17,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from offroad_data.dataset.labels import truth_datum
 from offroad_data.drawing import colorize, scale_bar, write_png
 from offroad_data.errors import OffroadDataError
+from offroad_data.groundtruth import Truth
 from offroad_data.mapping.chain import MapConfig, build_map
-from offroad_data.sim.truthfile import (
-    has_truth,
-    read_truth_grids,
-    read_truth_info,
-    read_truth_poses,
-    truth_dir_for,
-)
 
 MAX_SIDE = 1400  # pixels
 MIN_SIDE = 700  # small maps are drawn larger (nearest cell), so the titles fit
@@ -84,12 +77,10 @@ def to_px(T: np.ndarray, scale: float, xy: np.ndarray) -> np.ndarray:
     return (gc[:, :2] * scale).round().astype(np.int32)
 
 
-def truth_image(bag: Path, world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def truth_image(truth: Truth, world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The true terrain at the pixels' world points (road edge grey, obstacles white, pits
     red; black outside the truth grid), and the true path (N, 2) in world x, y."""
-    folder = truth_dir_for(bag)
-    info, grids = read_truth_info(folder), read_truth_grids(folder)
-    tt = np.asarray(info["grid"]["T_world_grid"])
+    grids, tt = truth.grids, truth.T_world_grid
     terrain = grids["terrain"]
     gc = np.linalg.solve(tt, np.concatenate([world, np.ones(world.shape[:2] + (1,))], -1)
                          .reshape(-1, 3).T).T
@@ -110,8 +101,7 @@ def truth_image(bag: Path, world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     img[edge] = (200, 200, 200)
     img[(at(grids["positive_obstacles"]) > 0) & inside] = (255, 255, 255)
     img[(at(grids["negative_obstacles"]) > 0) & inside] = (40, 40, 230)
-    poses = read_truth_poses(folder)
-    return img, poses[["x", "y"]].to_numpy()
+    return img, truth.poses[["x", "y"]].to_numpy()
 
 
 def _annotate(img: np.ndarray, path_px: np.ndarray, metres_per_px: float, title: str) -> None:
@@ -138,9 +128,9 @@ def render_bag(bag: str | Path, png: str | Path, config: MapConfig | None = None
     """Map the bag and draw its max-height map (and, with truth, the true terrain) to ``png``."""
     bag = Path(bag)
     cfg = config or MapConfig()
-    truth = has_truth(bag)
-    if truth and cfg.datum is None:
-        cfg = replace(cfg, datum=truth_datum(bag))
+    truth = Truth.of_bag(bag)
+    if truth is not None and cfg.datum is None:
+        cfg = replace(cfg, datum=truth.datum)
     result = build_map([bag], cfg, progress=progress)
     grids, T = crop_observed(*result.heightmap.to_grid())
     h, w = grids["max"].shape
@@ -154,8 +144,8 @@ def render_bag(bag: str | Path, png: str | Path, config: MapConfig | None = None
               f"{len(result.records)} scans"]
     _annotate(lidar, to_px(T, scale, path), metres_per_px, titles[0])
     panels = [lidar]
-    if truth:
-        img, true_path = truth_image(bag, pixel_world(T, scale, size))
+    if truth is not None:
+        img, true_path = truth_image(truth, pixel_world(T, scale, size))
         titles.append("ground truth: terrain, road edge, pits (red), obstacles")
         _annotate(img, to_px(T, scale, true_path[::10]), metres_per_px, titles[1])
         panels.append(img)

@@ -38,10 +38,8 @@ from offroad_data.dataset.buildconfig import BuildConfig
 from offroad_data.dataset.labels import (
     DETECTED_LABELS,
     TRUTH_LABELS,
-    load_truth_grid,
+    TruthLabels,
     scene_labels,
-    truth_datum,
-    truth_offset,
 )
 from offroad_data.dataset.rayexec import build_on_ray, check_executor
 from offroad_data.dataset.remote import RemoteStore, open_output
@@ -57,6 +55,7 @@ from offroad_data.dataset.writer import (
     write_entry,
 )
 from offroad_data.errors import OffroadDataError
+from offroad_data.groundtruth import Truth, has_truth, truth_dir_for
 from offroad_data.hashing import hash_file
 from offroad_data.ingest.bags import bag_paths
 from offroad_data.ingest.kitti import KittiDrive, drive_digest, open_drive
@@ -66,7 +65,6 @@ from offroad_data.mapping.mapconfig import MAP_FILES, MapConfig, check_map_files
 from offroad_data.mapping.negobs import detect_negative_obstacles
 from offroad_data.mapping.road import detect_road, pits_on_road
 from offroad_data.mapping.sources import BAG_ONLY
-from offroad_data.sim.truthfile import has_truth
 
 
 def map_file_digests(cfg: MapConfig) -> dict[str, str]:
@@ -299,28 +297,39 @@ def build_bag(bag: Path | KittiDrive, digest: str, cfg: BuildConfig, labels: lis
             remote.upload_entry(RemoteStore.open(cache), key, Path(tmp))
         return
     cutter = WindowCutter(cfg.scenes)
-    result = _map_bag(bag, cfg.map, progress, cutter)
-    _write_bag(bag, digest, cfg, labels, cache, key, result, cutter)
+    truth = _truth_of(bag)
+    result = _map_bag(bag, cfg.map, progress, cutter, truth)
+    _write_bag(bag, digest, cfg, labels, cache, key, result, cutter, truth)
 
 
-def _map_bag(bag: Path | KittiDrive, map_cfg: MapConfig, progress: bool, on_scan: Any) -> Any:
+def _truth_of(bag: Path | KittiDrive) -> Truth | None:
+    """A simulated bag's truth (read once for all its uses); None for a KITTI drive or a
+    bag without."""
+    return None if isinstance(bag, KittiDrive) else Truth.of_bag(bag)
+
+
+def _map_bag(bag: Path | KittiDrive, map_cfg: MapConfig, progress: bool, on_scan: Any,
+             truth: Truth | None) -> Any:
     """Map one bag (or KITTI drive), the simulator's datum applied where it has one."""
-    return map_drive(bag if isinstance(bag, KittiDrive) else [bag], map_cfg, progress, on_scan)
+    return map_drive(bag if isinstance(bag, KittiDrive) else [bag], map_cfg, progress, on_scan,
+                     truth=truth)
 
 
 def map_drive(inputs: list[str | Path] | KittiDrive, map_cfg: MapConfig, progress: bool = False,
-              on_scan: Any = None) -> Any:
+              on_scan: Any = None, *, truth: Truth | None = None) -> Any:
     """Map a drive as the build maps it: the files of one bag, or a KITTI drive; a simulated
-    bag's datum (from its truth) applied where the config gives none."""
-    kitti = isinstance(inputs, KittiDrive)
-    datum = None if kitti else truth_datum(Path(inputs[0]))
-    if datum is not None and map_cfg.datum is None:
-        map_cfg = replace(map_cfg, datum=datum)
+    bag's datum (from its truth: ``truth`` where the caller holds it, else the one beside the
+    bag) applied where the config gives none."""
+    if truth is None and not isinstance(inputs, KittiDrive):
+        truth = Truth.of_bag(Path(inputs[0]))
+    if truth is not None and map_cfg.datum is None:
+        map_cfg = replace(map_cfg, datum=truth.datum)
     return build_map(inputs, map_cfg, progress=progress, on_scan=on_scan)
 
 
 def _write_bag(bag: Path | KittiDrive, digest: str, cfg: BuildConfig, labels: list[str],
-               cache: Path, key: str, result: Any, cutter: WindowCutter) -> None:
+               cache: Path, key: str, result: Any, cutter: WindowCutter,
+               truth: Truth | None) -> None:
     """Cut and assemble one mapped bag's scenes and write them into the build cache."""
     lattice = Lattice.kinematic()
     skipped: dict[str, int] = {}
@@ -333,9 +342,13 @@ def _write_bag(bag: Path | KittiDrive, digest: str, cfg: BuildConfig, labels: li
     stem = bag.name.removesuffix(".bag")
     grids, t_map = result.heightmap.to_grid()
     detected = (detected_masks(grids, t_map, result.dense_trajectory(0.2)[1][:, :2], cfg), t_map)
-    truth = ((load_truth_grid(bag), truth_offset(bag, result))
-             if TRUTH_LABELS[0] in labels else None)
-    rows = [_row(sc, bag, stem, digest, rmse, detected, truth) for sc in scenes]
+    with_truth = None
+    if TRUTH_LABELS[0] in labels:
+        if truth is None:
+            raise OffroadDataError(f"no ground truth: {truth_dir_for(Path(bag)) / 'truth.json'} "
+                                   "does not exist")
+        with_truth = TruthLabels.of(truth, result)
+    rows = [_row(sc, bag, stem, digest, rmse, detected, with_truth) for sc in scenes]
     write_entry(cache, key, rows, channels=len(CHANNELS), labels=len(labels),
                 size=cfg.scenes.windows.size, shard_size=cfg.shard_size, skipped=skipped,
                 ingest=result.report.counts, about={"bag": input_name(bag), "sha256": digest})
@@ -377,7 +390,8 @@ def build_views(bag: str | Path, views: Sequence[tuple[str | Path, BuildConfig]]
     bag_paths([bag])
     files = map_file_digests(views[0][1].map)
     digest = sha256_of(bag)
-    labels = list(DETECTED_LABELS) + (list(TRUTH_LABELS) if has_truth(bag) else [])
+    truth = Truth.of_bag(bag)
+    labels = list(DETECTED_LABELS) + (list(TRUTH_LABELS) if truth is not None else [])
     todo = []
     for out, cfg in zip(outs, (c for _, c in views), strict=True):
         check_output(out, overwrite)
@@ -393,14 +407,14 @@ def build_views(bag: str | Path, views: Sequence[tuple[str | Path, BuildConfig]]
             for c in cutters:
                 c(rec, hm)
 
-        result = _named(bag, lambda: _map_bag(bag, views[0][1].map, False, every))
+        result = _named(bag, lambda: _map_bag(bag, views[0][1].map, False, every, truth))
         for out, cfg, key, cutter in todo:
             with locked(out):
                 made = [p for p in (out, out / CACHE) if not p.exists()]
                 (out / CACHE).mkdir(parents=True, exist_ok=True)
                 try:
                     _named(bag, lambda o=out, c=cfg, k=key, cu=cutter: _write_bag(
-                        bag, digest, c, labels, o / CACHE, k, result, cu))
+                        bag, digest, c, labels, o / CACHE, k, result, cu, truth))
                 except BaseException:
                     for folder in reversed(made):  # a failure leaves no empty folder
                         if folder.is_dir() and not any(folder.iterdir()):
@@ -409,8 +423,8 @@ def build_views(bag: str | Path, views: Sequence[tuple[str | Path, BuildConfig]]
     return [build_dataset([bag], out, cfg, overwrite=overwrite) for out, (_, cfg)
             in zip(outs, views, strict=True)]
 
-def _row(sc: Scene, bag: Path | KittiDrive, stem: str, digest: str, rmse: np.ndarray, detected: Any,
-         truth: Any) -> SceneRow:
+def _row(sc: Scene, bag: Path | KittiDrive, stem: str, digest: str, rmse: np.ndarray,
+         detected: Any, truth: TruthLabels | None) -> SceneRow:
     lab = scene_labels(sc.T_world_grid, sc.features.shape[-1], sc.t_enter_ns, detected, truth)
     tags = ["negative-obstacles" if lab[0].any() else "flat-road"]
     finite = rmse[np.isfinite(rmse)]

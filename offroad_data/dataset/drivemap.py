@@ -21,19 +21,14 @@ The detected labels are the build's own (``build.detected_masks``), on the same 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from offroad_data.dataset.labels import (
-    DETECTED_LABELS,
-    LABEL_PREFIX,
-    load_truth_grid,
-    read_grid,
-)
+from offroad_data.dataset.labels import DETECTED_LABELS, LABEL_PREFIX, TruthLabels, read_grid
 from offroad_data.dataset.scenes import CHANNELS, GROUND_WINDOW_M, channels_of_samples
+from offroad_data.groundtruth import Truth
 
 if TYPE_CHECKING:
     from offroad_data.dataset.build import BuildConfig
@@ -101,17 +96,15 @@ def _nearest(points: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndar
     return d.reshape(cells.shape[:2]), i.reshape(cells.shape[:2])
 
 
-def truth_on_map(bag: Path, result: MapResult, map_: DriveMap) -> dict[str, np.ndarray]:
-    """The simulator's true masks of a bag with truth on the drive map's grid: ``negative``,
+def truth_on_map(truth: Truth, result: MapResult, map_: DriveMap) -> dict[str, np.ndarray]:
+    """The simulator's true masks of a bag's truth on the drive map's grid: ``negative``,
     ``positive`` and ``road`` (H, W) bool, each cell moved by the offset between the true
     and the estimated pose at the time of its nearest trajectory sample (as a scene's truth
-    labels are: ``labels.truth_offset``)."""
-    from offroad_data.dataset.labels import truth_offset
-
-    T_truth, grids = load_truth_grid(bag)
-    offset = truth_offset(bag, result)
+    labels are: ``labels.TruthLabels``)."""
+    labels = TruthLabels.of(truth, result)
+    T_truth, grids = labels.T_grid, labels.grids
     # the offset drifts slowly: at the trajectory's samples, then per cell by its nearest
-    at = np.array([offset(float(t)) for t in map_.t_ns])
+    at = np.array([labels.offset(float(t)) for t in map_.t_ns])
     xy = map_.cell_centres() + at[map_.nearest]
     h, w = map_.shape
     out = {}

@@ -15,19 +15,13 @@ up to 255; ``decode_cost`` gives c back to within 1.3 %.
 
 from __future__ import annotations
 
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from offroad_data.dataset.windows import cell_centers_world
-from offroad_data.sim.truthfile import (
-    has_truth,
-    read_truth_grids,
-    read_truth_info,
-    read_truth_poses,
-    truth_dir_for,
-)
+from offroad_data.groundtruth import Truth
 
 DETECTED_LABEL = "negative_obstacle"  # from the LiDAR (offroad_data.mapping.negobs, .road)
 ROAD_LABEL = "road"  # the road the LiDAR shows (offroad_data.mapping.road)
@@ -51,49 +45,43 @@ def decode_cost(code: np.ndarray) -> np.ndarray:
     return np.where(q > 0, np.exp((q - 1) / _COST_SCALE), np.nan)
 
 
-def truth_offset(bag: Path, result: Any):
-    """t_ns -> (dx, dy): true minus estimated base_link position, interpolated in time.
+@dataclass(frozen=True)
+class TruthLabels:
+    """A bag's truth as label grids (the TRUTH_LABELS': negative, positive and road masks,
+    the encoded true cost) on the truth's grid ``T_grid``, and the offset that moves them
+    onto the bag's map: true minus estimated base_link position (``diff``) at the sweeps'
+    stamps ``t_ns``. The estimated map sits where GNSS put it, a slowly drifting bias away
+    from the truth; truth labels are moved by this offset so that they land on the mapped
+    features."""
 
-    The estimated map sits where GNSS put it, a slowly drifting bias away from the truth;
-    truth labels are moved by this offset so that they land on the mapped features.
-    """
-    poses = read_truth_poses(truth_dir_for(bag))
-    t = np.array([r.stamp_ns for r in result.records], dtype=np.float64)
-    est = np.array([r.pose[:2, 3] for r in result.records])
-    tt = poses["t_ns"].to_numpy(dtype=np.float64)
-    true = np.stack([np.interp(t, tt, poses["x"]), np.interp(t, tt, poses["y"])], 1)
-    diff = true - est
+    T_grid: np.ndarray
+    grids: list[np.ndarray]
+    t_ns: np.ndarray
+    diff: np.ndarray  # (N, 2) metres
 
-    def at(t_ns: float) -> np.ndarray:
-        return np.array([np.interp(t_ns, t, diff[:, 0]), np.interp(t_ns, t, diff[:, 1])])
+    @classmethod
+    def of(cls, truth: Truth, result: Any) -> TruthLabels:
+        """From a bag's truth and its mapping result (``MapResult``: the estimated poses)."""
+        poses = truth.poses
+        t = np.array([r.stamp_ns for r in result.records], dtype=np.float64)
+        est = np.array([r.pose[:2, 3] for r in result.records])
+        tt = poses["t_ns"].to_numpy(dtype=np.float64)
+        true = np.stack([np.interp(t, tt, poses["x"]), np.interp(t, tt, poses["y"])], 1)
+        g = truth.grids
+        grids = [g["negative_obstacles"], g["positive_obstacles"], g["road"],
+                 encode_cost(g["true_cost"])]
+        return cls(truth.T_world_grid, grids, t, true - est)
 
-    return at
+    def offset(self, t_ns: float) -> np.ndarray:
+        """(dx, dy) at time ``t_ns``, interpolated between the sweeps."""
+        return np.array([np.interp(t_ns, self.t_ns, self.diff[:, 0]),
+                         np.interp(t_ns, self.t_ns, self.diff[:, 1])])
 
-
-def load_truth_grid(bag: Path) -> tuple[np.ndarray, list[np.ndarray]]:
-    """T_world_grid and the label grids (negative, positive, road masks, the encoded true
-    cost) of a bag's truth, once."""
-    folder = truth_dir_for(bag)
-    info = read_truth_info(folder)
-    g = read_truth_grids(folder)
-    grids = [g["negative_obstacles"], g["positive_obstacles"], g["road"],
-             encode_cost(g["true_cost"])]
-    return np.asarray(info["grid"]["T_world_grid"]), grids
-
-
-def truth_labels(truth: tuple[np.ndarray, list[np.ndarray]], T: np.ndarray, size: int,
-                 offset: np.ndarray) -> np.ndarray:
-    """The truth grids sampled at the window's cell centres (moved by ``offset``)."""
-    tt, grids = truth
-    return np.stack([sample_mask(g, tt, T, size, offset) for g in grids])
-
-
-def truth_datum(bag: Path) -> tuple[float, float, float] | None:
-    """The simulator's datum (lat, lon, alt) of a bag with truth, else None."""
-    if not has_truth(bag):
-        return None
-    d = read_truth_info(truth_dir_for(bag))["datum"]
-    return d["lat"], d["lon"], d["alt"]
+    def sample(self, T: np.ndarray, size: int, t_ns: float) -> np.ndarray:
+        """The grids read at a window's cell centres (``T``: its T_world_grid), moved by the
+        offset at ``t_ns``: (L, size, size) uint8."""
+        off = self.offset(t_ns)
+        return np.stack([sample_mask(g, self.T_grid, T, size, off) for g in self.grids])
 
 
 def sample_mask(mask: np.ndarray, T_mask: np.ndarray, T: np.ndarray, size: int,
@@ -120,13 +108,12 @@ def read_grid(grid: np.ndarray, T_grid: np.ndarray, xy: np.ndarray) -> np.ndarra
 
 
 def scene_labels(T: np.ndarray, size: int, t_enter_ns: int,
-                 detected: tuple[list[np.ndarray], np.ndarray], truth: Any) -> np.ndarray:
+                 detected: tuple[list[np.ndarray], np.ndarray],
+                 truth: TruthLabels | None) -> np.ndarray:
     """The label masks (L, size, size) uint8 of a scene: the detected masks (``detected``:
-    the DETECTED_LABELS' grids and their T_world_grid), then the truth's (``truth`` is
-    ``(load_truth_grid(bag), truth_offset(bag, result))`` or None)."""
+    the DETECTED_LABELS' grids and their T_world_grid), then the truth's where given."""
     masks, t_mask = detected
     layers = [sample_mask(m, t_mask, T, size) for m in masks]
     if truth is not None:
-        grid, offset = truth
-        layers += list(truth_labels(grid, T, size, offset(t_enter_ns)))
+        layers += list(truth.sample(T, size, t_enter_ns))
     return np.stack(layers).astype(np.uint8)

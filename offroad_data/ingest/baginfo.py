@@ -10,10 +10,10 @@ import numpy as np
 from rosbags.highlevel import AnyReader
 
 from offroad_data.errors import OffroadDataError
+from offroad_data.groundtruth import Truth
 from offroad_data.ingest.bags import BAG_ERRORS, bag_paths, one_line
 from offroad_data.ingest.rostypes import typestore
 from offroad_data.ingest.velodyne import PACKET_SIZE, VELODYNESCAN, block_ids
-from offroad_data.sim.truthfile import read_truth_info, truth_dir_for
 
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
 
@@ -118,10 +118,10 @@ def _packet_layout(reader: AnyReader, conn: Any) -> dict[str, Any]:
 
 
 def _truth_summary(path: Path) -> dict[str, Any] | None:
-    folder = truth_dir_for(path)
-    if not (folder / "truth.json").exists():
+    truth = Truth.of_bag(path)
+    if truth is None:
         return None
-    return {"folder": str(folder), **read_truth_info(folder)["summary"]}
+    return {"folder": str(truth.folder), **truth.info["summary"]}
 
 
 def format_bag_info(info: BagInfo) -> str:

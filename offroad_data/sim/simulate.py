@@ -20,14 +20,14 @@ from tqdm import tqdm
 from offroad_data import __version__
 from offroad_data.atomic import staged
 from offroad_data.errors import OffroadDataError
+from offroad_data.groundtruth import truth_dir_for
 from offroad_data.ingest.velodyne import VELODYNESCAN
 from offroad_data.sim.bagwrite import BagSink
 from offroad_data.sim.config import SimConfig
 from offroad_data.sim.lidar import Hdl64e
 from offroad_data.sim.mesh import SceneCache
 from offroad_data.sim.sensors import gnss_fixes, imu_samples
-from offroad_data.sim.truth import write_truth
-from offroad_data.sim.truthfile import truth_dir_for
+from offroad_data.sim.truthwriter import write_truth
 from offroad_data.sim.vehicle import drive
 from offroad_data.sim.world import World
 

@@ -1,6 +1,6 @@
 """Ground truth of a simulated drive, written beside the bag in open formats.
 
-The layout, the names and the readers are in ``offroad_data.sim.truthfile``.
+The layout, the names and the reader are in ``offroad_data.groundtruth``.
 """
 
 from __future__ import annotations
@@ -13,11 +13,11 @@ import numpy as np
 import pandas as pd
 
 import schemas
+from offroad_data.groundtruth import GRID, TRUTH_FORMAT, TRUTH_VERSION
 from offroad_data.mapping.poses import format_tum
 from offroad_data.sim.cost import true_cost
 from offroad_data.sim.mesh import TILE
 from offroad_data.sim.sensors import GnssFixes
-from offroad_data.sim.truthfile import GRID, TRUTH_FORMAT, TRUTH_VERSION
 from offroad_data.sim.vehicle import Trajectory
 from offroad_data.sim.world import World
 
