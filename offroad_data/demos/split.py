@@ -3,7 +3,9 @@ stretch of drive, E3 and E4 re-demonstrated (``demos.synthio``)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+from collections.abc import Iterable
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -90,11 +92,41 @@ def split_experiments(folders: list[str | Path], out: str | Path, *,
     training where at least two are left (else the datasets have no val split, and training
     reports no validation figures). Train scenes whose window overlaps a test or val scene's
     are dropped, so no ground is on both sides. Writes out/E1 .. out/E4 and out/split.json.
-    """
-    import json
 
+    The steps: read the expert's scenes, hold out stretches for test and val, assign the
+    scenes to the experiments (E3 and E4 synthesized), write them.
+    """
     split = split or SplitConfig()
     out = Path(out)
+    rows, info0 = _read_experts(folders, labels)
+    check_output_folder(out)
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        raise OffroadDataError(f"{out} is not empty; pass --overwrite to replace its E1-E4")
+    for name in ("E1", "E2", "E3", "E4"):
+        check_output(out / name, overwrite)
+    held = _hold_out(rows, split)
+    made, shared = _assign(rows, held)
+    summaries = {}
+    for name, behavior in (("E3", "cross-blocking"), ("E4", "cross-all")):
+        made[name], s = synth_rows(made["E2"], info0, behavior, labels=labels, cfg=synth,
+                                   progress=progress)
+        summaries[behavior] = s.to_dict()
+    report: dict[str, Any] = {
+        "seed": split.seed, "test_fraction": split.test_fraction,
+        "val_fraction": split.val_fraction, "stretch_m": split.stretch_m,
+        "labels": labels, "sources": [str(f) for f in folders], "stretches": len(held.groups),
+        "test_stretches": sum(1 for g in held.groups if g[0] in held.test),
+        "val_stretches": sum(1 for g in held.groups if g[0] in held.val),
+        "flat_test_scenes": len(held.flat_test), "shared_test_scenes": len(shared),
+        "dropped_overlapping_held_out": held.dropped, "synth": summaries, "datasets": {}}
+    _write_experiments(out, made, info0, report, synth)
+    return report
+
+
+def _read_experts(folders: list[str | Path], labels: str
+                  ) -> tuple[list[SceneRow], dict[str, Any]]:
+    """The expert's scenes of every dataset, and the first one's info.json (the others must
+    have its grid, channels, labels and lattice)."""
     if not folders:
         raise OffroadDataError("no dataset given")
     rows: list[SceneRow] = []
@@ -113,11 +145,27 @@ def split_experiments(folders: list[str | Path], out: str | Path, *,
     assert info0 is not None
     if len({r.scene_id for r in rows}) != len(rows):
         raise OffroadDataError("scene ids repeat across the datasets given")
-    check_output_folder(out)
-    if out.exists() and any(out.iterdir()) and not overwrite:
-        raise OffroadDataError(f"{out} is not empty; pass --overwrite to replace its E1-E4")
-    for name in ("E1", "E2", "E3", "E4"):
-        check_output(out / name, overwrite)
+    return rows, info0
+
+
+@dataclass(frozen=True)
+class HeldOut:
+    """Which scenes (indices into the rows) go where: whole stretches (``groups``) held out
+    for test (``flat_test`` the flat-road ones among them) and val, the training scenes left
+    (``train``) and how many were dropped for overlapping a held-out scene's window."""
+
+    negative: list[bool]
+    groups: list[list[int]]
+    test: set[int]
+    flat_test: set[int]
+    val: set[int]
+    train: list[int]
+    dropped: int
+
+
+def _hold_out(rows: list[SceneRow], split: SplitConfig) -> HeldOut:
+    """Stretches held out for test and val, in the seed's order, and the training scenes
+    whose windows overlap none of theirs."""
     negative = ["negative-obstacles" in r.tags for r in rows]
     groups = stretches(rows, split.stretch_m)
     neg_groups = [g for g in groups if any(negative[k] for k in g)]
@@ -168,35 +216,32 @@ def split_experiments(folders: list[str | Path], out: str | Path, *,
             dropped += 1
             continue
         train.append(k)
+    return HeldOut(negative, groups, test, flat_test, val, train, dropped)
 
-    def with_split(idx: list[int], name: str) -> list[SceneRow]:
-        from dataclasses import replace
 
+def _assign(rows: list[SceneRow], held: HeldOut
+            ) -> tuple[dict[str, list[SceneRow]], list[SceneRow]]:
+    """E1 and E2 (each scene with its split), and the shared test scenes."""
+    def with_split(idx: Iterable[int], name: str) -> list[SceneRow]:
         return [replace(rows[k], split=name) for k in idx]
 
-    shared = with_split([k for k in sorted(test) if negative[k]], "test")
-    e1 = (with_split([k for k in train if not negative[k]], "train")
-          + with_split([k for k in sorted(val) if not negative[k]], "val")
-          + with_split([k for k in sorted(test) if not negative[k]], "test") + shared)
-    e2 = (with_split([k for k in train if negative[k]], "train")
-          + with_split([k for k in sorted(val) if negative[k]], "val") + shared)
-    made: dict[str, list[SceneRow]] = {"E1": e1, "E2": e2}
-    summaries = {}
-    for name, behavior in (("E3", "cross-blocking"), ("E4", "cross-all")):
-        made[name], s = synth_rows(e2, info0, behavior, labels=labels, cfg=synth,
-                                   progress=progress)
-        summaries[behavior] = s.to_dict()
-    report: dict[str, Any] = {
-        "seed": split.seed, "test_fraction": split.test_fraction,
-        "val_fraction": split.val_fraction, "stretch_m": split.stretch_m,
-        "labels": labels, "sources": [str(f) for f in folders], "stretches": len(groups),
-        "test_stretches": sum(1 for g in groups if g[0] in test),
-        "val_stretches": sum(1 for g in groups if g[0] in val),
-        "flat_test_scenes": len(flat_test), "shared_test_scenes": len(shared),
-        "dropped_overlapping_held_out": dropped, "synth": summaries, "datasets": {}}
+    neg = held.negative
+    test, val = sorted(held.test), sorted(held.val)
+    shared = with_split([k for k in test if neg[k]], "test")
+    e1 = (with_split([k for k in held.train if not neg[k]], "train")
+          + with_split([k for k in val if not neg[k]], "val")
+          + with_split([k for k in test if not neg[k]], "test") + shared)
+    e2 = (with_split([k for k in held.train if neg[k]], "train")
+          + with_split([k for k in val if neg[k]], "val") + shared)
+    return {"E1": e1, "E2": e2}, shared
+
+
+def _write_experiments(out: Path, made: dict[str, list[SceneRow]], info0: dict[str, Any],
+                       report: dict[str, Any], synth: SynthConfig | None) -> None:
+    """E1-E4 (each with a training scene) and split.json, written beside ``out`` and swapped
+    in together: a split that fails half-way leaves the old E1-E4 as they were, never a mix
+    of old and new. Adds each dataset's counts to ``report``."""
     lattice = Lattice.from_dict(info0["lattice"])
-    # E1-E4 and split.json are written beside --out and swapped in together: a split that
-    # fails half-way leaves the old E1-E4 as they were, never a mix of old and new
     with locked(out), staged([out]) as (new,):
         new.mkdir()
         for name, dataset_rows in made.items():
@@ -213,7 +258,6 @@ def split_experiments(folders: list[str | Path], out: str | Path, *,
                                       "synth_config": (synth or SynthConfig()).to_dict()})
             report["datasets"][name]["written"] = True
         atomic_write(new / "split.json", json.dumps(report, indent=2) + "\n")
-    return report
 
 
 def format_split_report(rep: dict[str, Any], out: Path) -> str:
