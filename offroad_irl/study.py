@@ -145,9 +145,9 @@ def _one_drive(sim: dict[str, Any], study: StudyConfig, work: Path, name: str,
     """Simulate one drive and build its views; the bag and its truth are deleted after."""
     from offroad_data.dataset.build import BuildConfig, build_views
     from offroad_data.dataset.scenes import SceneConfig
+    from offroad_data.groundtruth import truth_dir_for
     from offroad_data.sim.config import SimConfig
     from offroad_data.sim.simulate import simulate
-    from offroad_data.sim.truthfile import truth_dir_for
 
     _log(f"drive {name}: simulate {study.duration:g} s ({scenario}, seed {seed})")
     cfg = SimConfig.from_dict(_merge(sim, {
@@ -325,98 +325,145 @@ def _measure_kept(kind: str, ck: Path, data: Path, samples: int, device: str, ke
     return None
 
 
+@dataclass(frozen=True)
+class _Measurement:
+    """One measurement of the evaluation: a run's checkpoint on a dataset (``kind``
+    "evaluate" or "costs"), kept in the eval cache as ``kept`` for ``stamp`` (the
+    checkpoint's, the data's and the toolkit's: what was measured)."""
+
+    kind: str
+    ck: Path
+    data: Path
+    kept: Path
+    stamp: list
+
+
+def _measurement(kind: str, run: Path, data: Path, cache: Path, what: str) -> _Measurement:
+    ck = _chosen(run)
+    ck_file = ck if ck.is_file() else ck / "checkpoint.pt"
+    stamp = [ck_file.stat().st_mtime_ns if ck_file.exists() else None,
+             (data / "info.json").stat().st_mtime_ns if (data / "info.json").exists() else None,
+             __version__]
+    return _Measurement(kind, ck, data, cache / (what.replace(" ", "_") + ".json"), stamp)
+
+
+def _eval_list(doc: dict[str, Any], exp: Path, runs: dict[str, Path], cache: Path
+               ) -> tuple[dict[str, _Measurement], list[tuple[str, str, str, tuple[str, ...]]]]:
+    """What the evaluation measures (by name, in the order it measures them) and where each
+    result goes: (seed, section, key, the measurements it is made of). A section "own"
+    entry is one run's evaluation on its own test split; a "shared" or "shared_online" one
+    is a kinematic run's evaluation and its costs on the shared test scenes (on E2's own
+    test split, the evaluation is the one of the run's own test: the same checkpoint,
+    scenes and sampling seed)."""
+    todo: dict[str, _Measurement] = {}
+    slots: list[tuple[str, str, str, tuple[str, ...]]] = []
+
+    def need(what: str, kind: str, run: Path, data: Path) -> str:
+        todo.setdefault(what, _measurement(kind, run, data, cache, what))
+        return what
+
+    for seed in doc["study"].seeds:
+        for name in EXPERIMENTS:
+            for model in doc["study"].models:
+                key = run_key(name, model, seed)
+                if key in runs:
+                    slots.append((str(seed), "own", f"{name}-{model}",
+                                  (need(key, "evaluate", runs[key], exp / name),)))
+            key = run_key(name, "kinematic", seed)
+            if key not in runs or not (exp / "E2" / "info.json").exists():
+                continue
+            online = exp / ONLINE_TEST
+            views = [("shared", exp / "E2")]
+            if name in ("E2", "E4") and (online / "info.json").exists():
+                views.append(("shared_online", online))
+            run = runs[key]
+            for section, data in views:
+                ev = (key if section == "shared" and name == "E2" else
+                      need(f"shared {run.name} on {data.name}", "evaluate", run, data))
+                costs = need(f"costs {run.name} on {data.name}", "costs", run, data)
+                slots.append((str(seed), section, f"{name}-kinematic", (ev, costs)))
+    return todo, slots
+
+
+def _kept(m: _Measurement) -> dict[str, Any] | None:
+    """A measurement's result from the eval cache, where it was made of what is there now."""
+    if m.kept.exists():
+        old = json.loads(m.kept.read_text())
+        if old.get("measured") == m.stamp:
+            return old["result"]
+    return None
+
+
+def _run_measurements(todo: dict[str, _Measurement], samples: int, device: str, jobs: int
+                      ) -> tuple[dict[str, Any], dict[str, str]]:
+    """Every measurement's result (from the cache, else made and kept), and the errors of
+    those that could not be made. With ``jobs`` > 1 the ones not kept yet are made that many
+    at a time in worker processes first; whatever is still missing then (a worker's error)
+    is made here, one at a time, and said."""
+    missing = {what: m for what, m in todo.items() if _kept(m) is None}
+    if jobs > 1 and missing:
+        from concurrent.futures import as_completed
+
+        n = min(jobs, len(missing))
+        _log(f"evaluating {len(missing)} measurements, {n} at a time")
+        with _pool(n) as pool:
+            futures = {pool.submit(_measure_kept, m.kind, m.ck, m.data, samples, device,
+                                   m.kept, m.stamp, n): what for what, m in missing.items()}
+            for f in as_completed(futures):
+                err = f.result()
+                _log(f"  {futures[f]}" + (f": not measured: {err}" if err else ""))
+    results: dict[str, Any] = {}
+    errors: dict[str, str] = {}
+    for what, m in todo.items():
+        got = _kept(m)
+        if got is None:
+            _log(f"eval {what}")
+            try:
+                got = _measure(m.kind, m.ck, m.data, samples, device)
+            except OffroadIrlError as err:  # say what could not be measured, and go on
+                _log(f"  {what}: not measured: {err}")
+                errors[what] = str(err)
+                continue
+            atomic_write(m.kept, json.dumps({"measured": m.stamp, "result": got}) + "\n")
+        results[what] = got
+    return results, errors
+
+
+def _assemble(doc: dict[str, Any], slots: list[tuple[str, str, str, tuple[str, ...]]],
+              results: dict[str, Any], errors: dict[str, str]) -> dict[str, Any]:
+    """eval.json's content: by seed, each section's entries whose measurements were made."""
+    res: dict[str, Any] = {"by_seed": {str(seed): {"own": {}, "shared": {},
+                                                   "shared_online": {}}
+                                       for seed in doc["study"].seeds}}
+    for seed, section, key, parts in slots:
+        got = [results.get(what) for what in parts]
+        if any(g is None for g in got):
+            continue
+        res["by_seed"][seed][section][key] = (got[0] if section == "own" else
+                                              {"summary": got[0]["summary"],
+                                               "costs": got[1]})
+    if errors:
+        res["not_measured"] = errors
+    return res
+
+
 def stage_eval(doc: dict[str, Any], exp: Path, runs: dict[str, Path], work: Path
                ) -> dict[str, Any]:
     """Every run on its experiment's test split; the kinematic runs also on the shared
     negative-obstacle test scenes (both map views); by seed (``by_seed``). Each measurement
     is kept in ``work/eval/`` as it is made, for the checkpoint it measured, so that a study
-    killed while evaluating goes on from the next one. With ``[study] jobs`` > 1 the
-    measurements not kept yet are made that many at a time first, then collected."""
+    killed while evaluating goes on from the next one. The steps: list the measurements
+    (``_eval_list``), make those not kept yet (``_run_measurements``: ``[study] jobs`` at a
+    time), assemble eval.json (``_assemble``)."""
     path = work / "eval.json"
     if path.exists():
         return json.loads(path.read_text())
-    samples, device = doc["eval"].samples, doc["study"].device
     cache = work / "eval"
     cache.mkdir(exist_ok=True)
-
-    def collect(todo: list | None) -> dict[str, Any]:
-        """The results; with ``todo`` a list, only the measurements not kept yet, into it."""
-        res: dict[str, Any] = {"by_seed": {}}
-
-        def attempt(what: str, run: Path, kind: str, data: Path):
-            ck = _chosen(run)
-            ck_file = ck if ck.is_file() else ck / "checkpoint.pt"
-            # what was measured: the checkpoint, the data and the toolkit that measured
-            stamp = [ck_file.stat().st_mtime_ns if ck_file.exists() else None,
-                     (data / "info.json").stat().st_mtime_ns
-                     if (data / "info.json").exists() else None, __version__]
-            kept = cache / (what.replace(" ", "_") + ".json")
-            if kept.exists():
-                old = json.loads(kept.read_text())
-                if old.get("measured") == stamp:
-                    return old["result"]
-            if todo is not None:
-                todo.append((what, (kind, ck, data, samples, device, kept, stamp)))
-                return None
-            _log(f"eval {what}")
-            try:
-                got = _measure(kind, ck, data, samples, device)
-            except OffroadIrlError as err:  # say what could not be measured, and go on
-                _log(f"  {what}: not measured: {err}")
-                res.setdefault("not_measured", {})[what] = str(err)
-                return None
-            atomic_write(kept, json.dumps({"measured": stamp, "result": got}) + "\n")
-            return got
-
-        def shared(run: Path, data: Path, own: bool, one: dict[str, Any]
-                   ) -> dict[str, Any] | None:
-            # on E2's own test split, the evaluation is the one of the run's own test (the
-            # same checkpoint, scenes and sampling seed)
-            ev = (one["own"].get("E2-kinematic") if own
-                  else attempt(f"shared {run.name} on {data.name}", run, "evaluate", data))
-            costs = attempt(f"costs {run.name} on {data.name}", run, "costs", data)
-            return None if ev is None or costs is None else {"summary": ev["summary"],
-                                                              "costs": costs}
-
-        for seed in doc["study"].seeds:
-            one: dict[str, Any] = {"own": {}, "shared": {}, "shared_online": {}}
-            res["by_seed"][str(seed)] = one
-            for name in EXPERIMENTS:
-                for model in doc["study"].models:
-                    key = run_key(name, model, seed)
-                    if key not in runs:
-                        continue
-                    got = attempt(key, runs[key], "evaluate", exp / name)
-                    if got is not None:
-                        one["own"][f"{name}-{model}"] = got
-                key = run_key(name, "kinematic", seed)
-                if key not in runs or not (exp / "E2" / "info.json").exists():
-                    continue
-                got = shared(runs[key], exp / "E2", name == "E2", one)
-                if got is not None:
-                    one["shared"][f"{name}-kinematic"] = got
-                online = exp / ONLINE_TEST
-                if name in ("E2", "E4") and (online / "info.json").exists():
-                    got = shared(runs[key], online, False, one)
-                    if got is not None:
-                        one["shared_online"][f"{name}-kinematic"] = got
-        return res
-
-    jobs = doc["study"].jobs
-    if jobs > 1:
-        todo: list = []
-        collect(todo)
-        if todo:
-            from concurrent.futures import as_completed
-
-            _log(f"evaluating {len(todo)} measurements, {min(jobs, len(todo))} at a time")
-            with _pool(min(jobs, len(todo))) as pool:
-                futures = {pool.submit(_measure_kept, *task, min(jobs, len(todo))): what
-                           for what, task in todo}
-                for f in as_completed(futures):
-                    err = f.result()
-                    _log(f"  {futures[f]}" + (f": not measured: {err}" if err else ""))
-    res = collect(None)  # what could not be measured is tried again here, and said
+    todo, slots = _eval_list(doc, exp, runs, cache)
+    results, errors = _run_measurements(todo, doc["eval"].samples, doc["study"].device,
+                                        doc["study"].jobs)
+    res = _assemble(doc, slots, results, errors)
     atomic_write(path, json.dumps(res, indent=2) + "\n")
     return res
 
