@@ -176,8 +176,8 @@ def training_step_ms(lattice: Lattice, h: int, w: int, k: int, t: int, dev, gen,
                      repeat: int) -> float:
     import numpy as np
 
+    from offroad_irl.maxentstep import Batch, train_step
     from offroad_irl.model import CostNet
-    from offroad_irl.steps import Batch, train_step
     from offroad_irl.trainconfig import TrainConfig
 
     torch.manual_seed(0)

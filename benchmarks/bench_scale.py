@@ -45,8 +45,8 @@ def write_copies(base: Path, out: Path, n: int) -> None:
     """A dataset of ``n`` scenes: the rows of ``base`` again and again under new ids, written
     shard by shard (memory holds one shard's rows), statistics merged as the build does."""
     from offroad_data.dataset import shards
+    from offroad_data.dataset.buildcache import Moments, count_rows
     from offroad_data.dataset.rows import arrow_schema
-    from offroad_data.dataset.writer import Moments, count_rows
     from offroad_data.lattice import Lattice
 
     info = shards.read_info(base)

@@ -64,10 +64,10 @@ from offroad_data.demos.synth import (  # noqa: E402
 )
 from offroad_data.lattice import Lattice  # noqa: E402
 from offroad_irl.data import load_scenes  # noqa: E402
+from offroad_irl.latticepaths import best_path, sample_paths  # noqa: E402
+from offroad_irl.maxentstep import start_states  # noqa: E402
 from offroad_irl.metrics import hausdorff  # noqa: E402
-from offroad_irl.paths import best_path, sample_paths  # noqa: E402
 from offroad_irl.planning import soft_value_iteration  # noqa: E402
-from offroad_irl.steps import start_states  # noqa: E402
 
 # the cost families each experiment is planned with (E1 has no pits; E2's expert steers by
 # the true cost; E3 and E4 are synthesized, crossing some or all of the pits)

@@ -45,8 +45,8 @@ def scenes_of_a_drive(work: Path) -> Path:
 def main() -> None:
     from offroad_irl.checkpoints import load_checkpoint, net_from_checkpoint
     from offroad_irl.data import load_scenes
+    from offroad_irl.maxentstep import make_batch
     from offroad_irl.planning import soft_value_iteration
-    from offroad_irl.steps import make_batch
     from offroad_irl.trainconfig import TrainConfig
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

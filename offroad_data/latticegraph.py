@@ -3,7 +3,7 @@
 States are numbered (orientation * H + row) * W + col. One graph serves every search of the
 toolkit: the projection of a trajectory onto the lattice (``offroad_data.projection``), the
 synthesized demonstrations (``demos.synth``) and the IRL side's planned paths
-(``offroad_irl.paths``). A lattice may have two actions that join the same pair of states
+(``offroad_irl.latticepaths``). A lattice may have two actions that join the same pair of states
 (``Lattice`` accepts any table); the search keeps the cheaper of such parallel edges, since
 a sparse matrix built from them would add their costs.
 """
@@ -187,7 +187,7 @@ def cheapest_paths(cost: np.ndarray, start: np.ndarray, goal: np.ndarray, lattic
 
     A move costs the cost of the cell it leaves, times its length in cells with
     ``by_length``, plus that of each cell it sweeps. This is the plan of the IRL side
-    (``offroad_irl.paths.best_path``, on the cost -R) and of synthesized demonstrations
+    (``offroad_irl.latticepaths.best_path``, on the cost -R) and of synthesized demonstrations
     planned with ``[synth] planner = "irl"``: one function, so that a demonstration planned
     on a cost is the path the IRL side plans on that cost."""
     cost = np.asarray(cost, np.float64)

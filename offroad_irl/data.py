@@ -1,7 +1,7 @@
 """Scenes of one or more datasets for training, evaluation and planning.
 
 A ``SceneSet`` holds the scenes' small metadata in memory (ids, paths, starts, goals, splits,
-behaviours, tags) and their tensors as ``lazy.SceneArray``s: ``features`` and ``labels`` read
+behaviours, tags) and their tensors as ``shardreader.SceneArray``s: ``features`` and ``labels`` read
 the scenes a batch asks for from the shards' row groups, never the whole dataset.
 """
 
@@ -18,7 +18,7 @@ from offroad_data.dataset.shards import CONTENT_VERSION, FORMAT, VERSION, read_i
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
 from offroad_irl.errors import OffroadIrlError
-from offroad_irl.lazy import CACHE_BYTES, SceneArray, ShardReader, open_shards
+from offroad_irl.shardreader import CACHE_BYTES, SceneArray, ShardReader, open_shards
 
 Tensors = SceneArray | np.ndarray  # read on demand, or (tests, small sets) in memory
 
@@ -148,7 +148,7 @@ def pooled_stats(parts: list[tuple[int, dict[str, dict[str, float]]]]) -> dict[s
 def load_scenes(folders: list[str | Path], *, cache_bytes: int = CACHE_BYTES) -> SceneSet:
     """Every scene of the datasets; they must share grid, channels, labels and lattice.
 
-    The scenes' metadata is read here, their tensors when indexed (``lazy``), through a
+    The scenes' metadata is read here, their tensors when indexed (``shardreader``), through a
     cache of decoded row groups of at most ``cache_bytes``. The statistics are the datasets'
     stats.json, pooled (``pooled_stats``)."""
     if not folders:

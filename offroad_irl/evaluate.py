@@ -14,9 +14,9 @@ from offroad_data.dataset.separability import auc
 from offroad_irl.checkpoints import check_compatible, load_checkpoint, net_from_checkpoint
 from offroad_irl.data import SceneSet, load_scenes
 from offroad_irl.errors import OffroadIrlError
+from offroad_irl.latticepaths import best_path, sample_paths
+from offroad_irl.maxentstep import make_batch, plan
 from offroad_irl.metrics import crosses, hausdorff, path_reward, spearman, turns_per_metre
-from offroad_irl.paths import best_path, sample_paths
-from offroad_irl.steps import make_batch, plan
 from offroad_irl.trainconfig import TrainConfig, resolve_device
 from offroad_irl.visitation import state_visitation
 

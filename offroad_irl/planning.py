@@ -19,7 +19,7 @@ any lattice (the holonomic baseline has one orientation and eight shifted maps).
 Unreachable values use a large finite sentinel inside the loop (``-inf`` there costs two to
 three times more and risks NaN); the results carry ``-inf`` where the sentinel stands.
 State visitation (Algorithm 4) is in ``offroad_irl.visitation``; sampling paths from the
-policy and the path of highest reward are in ``offroad_irl.paths``.
+policy and the path of highest reward are in ``offroad_irl.latticepaths``.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ import torch.nn.functional as F
 
 from offroad_data.lattice import Lattice
 from offroad_irl.errors import PlanningError
-from offroad_irl.tables import RowMajor, Tables, lattice_tables
+from offroad_irl.latticeindex import RowMajor, Tables, lattice_tables
 
 MOVE_REWARDS = ("state", "length")
 NEG = -1e30  # sentinel for "cannot reach the goal" inside the loops
@@ -425,7 +425,7 @@ def _value_iteration_grid8(reward, goal, n_iter: int, discount: float, length: b
     instead of seven. With ``length`` the diagonals earn sqrt(2) R(s): V = R(s) +
     logaddexp(straight, diagonal + (sqrt(2) - 1) R(s)).
 
-    The maps are laid out row by row, the scenes side by side (``tables.RowMajor``), so a
+    The maps are laid out row by row, the scenes side by side (``latticeindex.RowMajor``), so a
     neighbour is a fixed offset and every operation one contiguous run of whole padded rows,
     border cells included: R is padded with the sentinel, so a border cell's V stays at or
     below NEG whatever its neighbours hold. Iteration k computes only the rows within k + 1

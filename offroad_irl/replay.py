@@ -12,7 +12,7 @@ and after each sweep, from the map as it is then (only what was seen so far):
    whole drive's path, which an online planner does not know yet), read at the window's
    cells;
 3. the cost map: the network on the window;
-4. the path: the lattice path of highest reward (``paths.best_path``, the plan of ``eval``)
+4. the path: the lattice path of highest reward (``latticepaths.best_path``, the plan of ``eval``)
    from the vehicle to the point ``goal_ahead`` metres further along the driven trajectory
    (the farthest point of it still inside the window where that one is not).
 
@@ -229,7 +229,7 @@ def plan_paths(sweeps: list[Sweep], result: Any, lattice: Lattice, move_reward: 
     """Step 4: each sweep's path to its goal on its cost map, timed."""
     import torch
 
-    from offroad_irl.paths import best_path
+    from offroad_irl.latticepaths import best_path
 
     t_ns, p = result.dense_trajectory(0.02)
     xy = p[:, :2]

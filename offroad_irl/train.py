@@ -2,7 +2,7 @@
 torchrun job (``train_distributed``; the ranks' primitives are ``distributed``).
 
 Batches are drawn in a seeded order (a permutation an epoch, ``_pick``), each step is
-``steps.train_step``, the validation Hausdorff distance picks ``best.pt``, metrics.jsonl gets
+``maxentstep.train_step``, the validation Hausdorff distance picks ``best.pt``, metrics.jsonl gets
 a line a step, and checkpoints (``checkpoints``) make a run resumable to the same steps,
 batches and samples as an uninterrupted one. The config is ``trainconfig.TrainConfig``.
 """
@@ -42,8 +42,8 @@ from offroad_irl.data import SceneSet, load_scenes
 from offroad_irl.distributed import SOLO, TIMEOUT_S, Ranks, process_group
 from offroad_irl.errors import DivergedError, OffroadIrlError, PlanningError
 from offroad_irl.events import EventLog, remove_events
-from offroad_irl.lazy import reading_ahead
-from offroad_irl.steps import hausdorff_of, make_batch, planning_demos, train_step
+from offroad_irl.maxentstep import hausdorff_of, make_batch, planning_demos, train_step
+from offroad_irl.shardreader import reading_ahead
 from offroad_irl.trainconfig import TrainConfig, planning_lattice, resolve_device
 
 

@@ -16,8 +16,8 @@ import torch
 
 from offroad_data.lattice import Lattice
 from offroad_irl.errors import PlanningError
+from offroad_irl.latticeindex import RowMajor, Tables, circulant, lattice_tables
 from offroad_irl.planning import check_cells, scene_name, swept_reach
-from offroad_irl.tables import RowMajor, Tables, circulant, lattice_tables
 
 
 def state_visitation(log_policy: torch.Tensor, start: torch.Tensor, goal: torch.Tensor,
@@ -91,7 +91,7 @@ def _visitation_structured(log_policy, start, goal, t: Tables, n_steps: int) -> 
     multiply-add per (slot, offset, orientation, cell), then D x M shifted reads.
 
     Maps are padded by the lattice's reach and laid out row by row, the batch's scenes side
-    by side in each row (``tables.RowMajor``): a shift is then a fixed offset and every
+    by side in each row (``latticeindex.RowMajor``): a shift is then a fixed offset and every
     operation one contiguous 1-D run, and step k covers only the rows k + 1 moves can
     reach from a start (elsewhere the mass is 0, as the step would leave it). The policy is
     0 on the padding and out of the goal (absorbed: counted on arrival, not pushed on), so
@@ -189,7 +189,7 @@ def _visitation_one_orientation(log_policy, start, goal, lattice: Lattice, n_ste
     """One orientation (the grid): each move's probability is shifted once, before the
     steps, onto the cell the move lands on, P_i(s) = pi(s - offset_i, i), with 0 for moves
     out of the goal (absorbed: counted on arrival, not pushed on). Each step is then one
-    multiply-add a move over one contiguous 1-D run (``tables.RowMajor``), d'(s) = sum_i P_i(s)
+    multiply-add a move over one contiguous 1-D run (``latticeindex.RowMajor``), d'(s) = sum_i P_i(s)
     d(s - offset_i), over the rows k + 1 moves reach from a start; P is 0 on the padding,
     so what lands there is never pushed on."""
     b, m, n, h, w = log_policy.shape

@@ -9,6 +9,7 @@ from __future__ import annotations
 import torch
 
 from offroad_data.lattice import Lattice
+from offroad_irl.latticeindex import Tables, circulant, lattice_tables
 from offroad_irl.planning import (
     _UNREACHED,
     NEG,
@@ -17,7 +18,6 @@ from offroad_irl.planning import (
     _value_iteration_swept_inplace,
     length_rewards,
 )
-from offroad_irl.tables import Tables, circulant, lattice_tables
 from offroad_irl.visitation import _visitation_general
 
 

@@ -8,7 +8,7 @@ import torch
 
 from offroad_data.lattice import Lattice
 from offroad_irl.errors import PlanningError
-from offroad_irl.paths import best_path, sample_paths
+from offroad_irl.latticepaths import best_path, sample_paths
 from offroad_irl.planning import check_reachable, soft_value_iteration
 from offroad_irl.visitation import state_visitation
 
@@ -182,7 +182,8 @@ def test_value_iteration_and_visitation_match_brute_force(name, n_iter, n_steps,
 
 def test_every_code_path_agrees():
     """The in-place and autograd value iterations; the structured and general visitation."""
-    from offroad_irl import tables, visitation
+    from offroad_irl import latticeindex as tables
+    from offroad_irl import visitation
 
     assert tables.lattice_tables(LATTICES["kinematic"]).push_src is not None
     assert tables.lattice_tables(LATTICES["odd"]).push_src is None
@@ -206,7 +207,7 @@ def test_every_code_path_agrees():
 def test_structured_lattice_whose_sources_do_not_wrap_round():
     """Each orientation turns into a fixed other one (not k + c mod M): visitation takes the
     general push and still matches the brute force."""
-    from offroad_irl import tables
+    from offroad_irl import latticeindex as tables
 
     offsets = np.array([[[1, 0], [0, 1]], [[-1, 0], [1, 1]], [[0, -1], [-1, -1]]])
     lattice = Lattice("swap", offsets, np.array([[1, 1], [0, 0], [2, 2]]), ("a", "b"))
@@ -489,7 +490,7 @@ def test_length_weighted_visitation_is_the_gradient_of_the_soft_value(name):
     """The MaxEnt identity with rewards per cell of length: dV(start)/dR(s) is the expected
     number of visits of s times the expected length of the move made from it, which is what
     training's policy_visitation returns."""
-    from offroad_irl.steps import Batch, policy_visitation
+    from offroad_irl.maxentstep import Batch, policy_visitation
     from offroad_irl.trainconfig import TrainConfig
 
     lattice = LATTICES[name]

@@ -105,7 +105,7 @@ def test_a_failed_overwrite_leaves_the_old_dataset(spaced, tmp_path, monkeypatch
     shutil.copytree(spaced, out)
     before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
     calls = []
-    real = shards_mod._table
+    real = shards_mod.rows_table
 
     def fail_second(*args, **kwargs):  # the first shard is written, then the write fails
         calls.append(1)
@@ -113,7 +113,7 @@ def test_a_failed_overwrite_leaves_the_old_dataset(spaced, tmp_path, monkeypatch
             raise OSError("disk full")
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(shards_mod, "_table", fail_second)
+    monkeypatch.setattr(shards_mod, "rows_table", fail_second)
     cfg = load_build_config(None, spacing=5.0)
     cfg = BuildConfig(map=cfg.map, scenes=cfg.scenes, shard_size=1)
     with pytest.raises(OSError, match="disk full"):

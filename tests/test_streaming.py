@@ -1,4 +1,4 @@
-"""Training and evaluation read scenes from the shards a batch at a time (offroad_irl.lazy):
+"""Training and evaluation read scenes from the shards a batch at a time (offroad_irl.shardreader):
 the same values as the whole read, only the row groups a batch needs, the same weights and
 figures as the scenes held in memory."""
 
@@ -162,7 +162,7 @@ def test_the_cache_is_bounded_in_bytes(data, monkeypatch):
 
 
 def test_reading_ahead_fills_the_cache_for_the_next_read(data):
-    from offroad_irl.lazy import reading_ahead
+    from offroad_irl.shardreader import reading_ahead
 
     scenes = load_scenes([data])
     reader = scenes.features.reader

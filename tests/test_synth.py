@@ -475,7 +475,7 @@ def test_the_irl_side_plans_each_irl_demonstration_from_a_cost_of_the_shards(
     import torch
 
     from offroad_data.demos.synth import synth_costs
-    from offroad_irl.paths import best_path
+    from offroad_irl.latticepaths import best_path
 
     out = tmp_path / behavior
     synth_dataset(sample_shards, out, behavior, cfg=IRL_SYNTH)

@@ -11,7 +11,7 @@ from test_planning import brute_best_cost
 
 from offroad_data.lattice import Lattice, hermite
 from offroad_data.latticegraph import state_moves
-from offroad_irl.paths import best_path, sample_paths
+from offroad_irl.latticepaths import best_path, sample_paths
 from offroad_irl.planning import soft_value_iteration
 from offroad_irl.visitation import state_visitation
 
@@ -137,8 +137,8 @@ def test_demonstrations_are_projected_onto_the_turning_lattice(tmp_path):
     from irl_scenes import write_block_dataset
 
     from offroad_irl.data import load_scenes
+    from offroad_irl.maxentstep import planning_demos, start_states
     from offroad_irl.metrics import path_reward
-    from offroad_irl.steps import planning_demos, start_states
 
     scenes = load_scenes([write_block_dataset(tmp_path / "b", n_train=8, n_test=0, seed=2)])
     lat = Lattice.turning(4.0)

@@ -6,6 +6,6 @@ its lattice path), their labels (``labels``: detected and true obstacle masks), 
 dataset folder (``shards``: ``info.json``, ``stats.json``, ``data/shard-*.parquet``; a row and
 its Arrow schema: ``rows``; the tensor columns, stored as HF datasets' Array3D: ``tensors``;
 older format versions rewritten: ``upgrade``) by
-``build`` (each bag's shards written as it finishes: ``writer``; bags as Ray tasks:
+``build`` (each bag's shards written as it finishes: ``buildcache``; bags as Ray tasks:
 ``rayexec``); ``inspect`` summarises and validates a dataset; ``pictures`` draws its scenes.
 """

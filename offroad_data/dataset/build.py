@@ -7,7 +7,7 @@ demonstrations -> shards.
 
 Each bag is built by one worker (in this process, a process pool or a Ray task: ``rayexec``),
 which writes its scenes as its own shards into the resume cache as soon as it finishes
-(``writer``); the driver then links them into the dataset and writes stats.json and info.json
+(``buildcache``); the driver then links them into the dataset and writes stats.json and info.json
 last. A build that is interrupted leaves no info.json (the folder is not a dataset), or the old
 dataset untouched where it overwrites one, and a cache of the bags it finished; run the same
 command again and it resumes from there. A cache entry is named by a key over the bag's sha256
@@ -34,6 +34,14 @@ import numpy as np
 from offroad_data import __version__
 from offroad_data.atomic import locked
 from offroad_data.dataset import remote
+from offroad_data.dataset.buildcache import (
+    CACHE,
+    CACHE_VERSION,
+    BagEntry,
+    read_entry,
+    write_built,
+    write_entry,
+)
 from offroad_data.dataset.buildconfig import BuildConfig
 from offroad_data.dataset.labels import (
     DETECTED_LABELS,
@@ -46,14 +54,6 @@ from offroad_data.dataset.remote import RemoteStore, open_output
 from offroad_data.dataset.rows import SceneRow
 from offroad_data.dataset.scenes import CHANNELS, Scene, WindowCutter, assemble_scenes
 from offroad_data.dataset.shards import check_output
-from offroad_data.dataset.writer import (
-    CACHE,
-    CACHE_VERSION,
-    BagEntry,
-    read_entry,
-    write_built,
-    write_entry,
-)
 from offroad_data.errors import OffroadDataError
 from offroad_data.groundtruth import Truth, has_truth, truth_dir_for
 from offroad_data.hashing import hash_file
@@ -289,7 +289,7 @@ def _named(bag: Path | KittiDrive, call: Any) -> Any:
 def build_bag(bag: Path | KittiDrive, digest: str, cfg: BuildConfig, labels: list[str],
               cache: Path | str, progress: bool, key: str) -> None:
     """Map one bag (or KITTI drive), cut and assemble its scenes, and write them as its
-    shards into the build cache (``writer.write_entry``): a folder, or a URI (``str``) to
+    shards into the build cache (``buildcache.write_entry``): a folder, or a URI (``str``) to
     which they are copied from a local temporary folder (``remote.upload_entry``)."""
     if isinstance(cache, str):
         with tempfile.TemporaryDirectory(prefix="offroad-data-bag-") as tmp:

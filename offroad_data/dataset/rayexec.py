@@ -2,7 +2,7 @@
 
 A task runs ``build.build_bag`` (mapping, windows, demonstrations, labels; the build gives
 it to ``build_on_ray``, which imports nothing of the build) and writes the bag's shards into
-the output folder's resume cache (``writer``), so the output folder, the bags and the files
+the output folder's resume cache (``buildcache``), so the output folder, the bags and the files
 the config names must be seen at the same path by every worker: local disk for a local Ray,
 a shared mount (NFS, ...) for a cluster; paths are made absolute before they are sent. The
 output may instead be a URI (``s3://...``: ``remote``), which each worker opens itself. The

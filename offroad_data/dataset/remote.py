@@ -6,7 +6,7 @@ Storage), ``hdfs://host:port/path``, ``file:///path``; credentials as pyarrow fi
 environment, the cloud's configuration files). Each worker builds its bag's shards in a local
 temporary folder, as every build does, then copies them into ``URI/.build-cache/`` and its
 summary last (``upload_entry``); the driver checks each summary as it does on disk (the
-shards' sha256, rows and schema, read back from the store: ``writer.read_entry``), then copies
+shards' sha256, rows and schema, read back from the store: ``buildcache.read_entry``), then copies
 the shards into ``URI/data/``, writes stats.json, and info.json last (``write_built``).
 
 An object store has no rename, so the dataset is not swapped in as a folder is:

@@ -8,7 +8,7 @@ Layout (names fixed here once):
     data/shard-00000-00000.parquet ...  written by build: shard-<source>-<part>, the scenes of
                                         the bag (or KITTI drive) provenance.sources[source]
                                         (a shard never holds two bags'), in parts of
-                                        shard_size scenes (``writer``)
+                                        shard_size scenes (``buildcache``)
 
 info.json lists the shards in the order of their scenes (upgrade keeps their names);
 readers follow that list.
@@ -38,8 +38,7 @@ import schemas
 from offroad_data import __version__
 from offroad_data.atomic import atomic_path, atomic_write, staged
 from offroad_data.dataset.card import CARD, dataset_card
-from offroad_data.dataset.rows import SceneRow, arrow_schema, rows_of_table
-from offroad_data.dataset.rows import rows_table as _table  # (a name tests patch)
+from offroad_data.dataset.rows import SceneRow, arrow_schema, rows_of_table, rows_table
 from offroad_data.dataset.tensors import same_schema, tensor_numpy
 from offroad_data.errors import OffroadDataError
 from offroad_data.files import check_output_folder, check_own_file
@@ -99,7 +98,7 @@ def _write_into(out: Path, rows: list[SceneRow], *, channels: list[str], labels:
     (out / DATA).mkdir(parents=True, exist_ok=True)
     shards = []
     for k in range(0, len(rows), shard_size):
-        table = _table(rows[k:k + shard_size], schema)
+        table = rows_table(rows[k:k + shard_size], schema)
         shards.append(write_shard(out, f"{DATA}/{SHARD.format(k // shard_size)}", table))
     train = [r for r in rows if r.split == "train"] or rows
     feats = np.stack([r.features for r in train]).astype(np.float64)
@@ -145,7 +144,7 @@ def write_shard(folder: Path, file: str, table: pa.Table) -> dict[str, Any]:
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
         # row groups of 8 scenes: a reader of a few scenes decodes 8, not the shard's 64
-        # (offroad_irl.lazy); no dictionary: without it the sample bag's shard is 30 % smaller
+        # (offroad_irl.shardreader); no dictionary: without it the sample bag's shard is 30 % smaller
         pq.write_table(table, tmp, compression="zstd", row_group_size=8, use_dictionary=False)
     return {"file": file, "rows": table.num_rows,
             "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
@@ -281,7 +280,7 @@ def read_shard(folder: Path, shard: dict[str, Any], expected: pa.Schema,
 
 
 # The checks of a shard against its entry in info.json, for every reader of the shards
-# (``read_shard``, and ``offroad_irl.lazy``, which reads a shard's footer and row groups)
+# (``read_shard``, and ``offroad_irl.shardreader``, which reads a shard's footer and row groups)
 def check_shard_digest(path: Path, sha256: str, shard: dict[str, Any]) -> None:
     if sha256 != shard["sha256"]:
         raise OffroadDataError(f"{path}: sha256 differs from {INFO}: the shard changed "

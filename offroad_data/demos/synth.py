@@ -68,7 +68,7 @@ The planner (``planner``):
 - ``lattice`` (the default): the search above, with its steering and backward costs, its
   tie-breaks and its stages (a path condition: enter this pit, then that one).
 - ``irl``: the path the IRL side plans on the same per-cell cost
-  (``latticegraph.cheapest_paths``, what ``offroad_irl.paths.best_path`` plans on the cost
+  (``latticegraph.cheapest_paths``, what ``offroad_irl.latticepaths.best_path`` plans on the cost
   -R): a move costs the cell it leaves times its length, nothing for steering, and no
   stages, so that a cost function that has learned synth's cost plans the demonstration
   itself. Then ``cross-blocking``, where the obstacles block the way, is the cheapest path

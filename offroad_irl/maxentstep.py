@@ -24,9 +24,9 @@ from offroad_data.lattice import Lattice
 from offroad_irl.data import SceneSet
 from offroad_irl.distributed import SOLO, Ranks
 from offroad_irl.errors import DivergedError, OffroadIrlError
+from offroad_irl.latticepaths import sample_paths
 from offroad_irl.metrics import expert_visitation, hausdorff, path_reward
 from offroad_irl.model import CostNet
-from offroad_irl.paths import sample_paths
 from offroad_irl.planning import check_reachable, expected_move_length, soft_value_iteration
 from offroad_irl.trainconfig import TrainConfig
 from offroad_irl.visitation import state_visitation
