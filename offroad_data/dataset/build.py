@@ -147,9 +147,52 @@ def _build(bags: Sequence[str | Path], out: Path | RemoteStore, cfg: BuildConfig
            overwrite: bool,
            progress: bool, jobs: int | None, kitti: Sequence[str | Path], executor: str,
            ray_address: str | None) -> BuildSummary:
-    lattice = Lattice.kinematic()
-    summary = BuildSummary()
+    """The steps of a build: the inputs and their labels, each bag's cache entry (listed,
+    then built where the cache has none), the entries read back in the order given, then
+    the dataset written from them."""
     files = map_file_digests(cfg.map)  # before hashing the bags: a wrong name fails at once
+    inputs, labels = _inputs(bags, kitti, cfg)
+    if isinstance(out, RemoteStore):
+        remote.check_output(out, overwrite)
+        cache: Path | RemoteStore = out.child(CACHE)
+        work: Path | str = cache.uri  # what workers write to: they open the URI themselves
+    else:
+        check_output(out, overwrite)
+        cache = work = out / CACHE
+    shape = {"channels": len(CHANNELS), "labels": len(labels), "size": cfg.scenes.windows.size}
+    summary = BuildSummary()
+    sources, keys, todo = _list_entries(inputs, cfg, labels, files, cache, shape, summary)
+    if isinstance(cache, RemoteStore):
+        cache.mkdir()
+        _build_bags(todo, cfg, labels, work, executor, ray_address, jobs, progress)
+    else:
+        made = [p for p in (out, cache) if not p.exists()]
+        cache.mkdir(parents=True, exist_ok=True)
+        try:
+            _build_bags(todo, cfg, labels, work, executor, ray_address, jobs, progress)
+        except BaseException:
+            for folder in reversed(made):  # a failure leaves no empty cache, nor output
+                if folder.is_dir() and not any(folder.iterdir()):
+                    folder.rmdir()
+            raise
+    entries = _read_entries(sources, keys, cache, shape, summary)
+    # the old folder, resume cache included, is removed once the new one is in place
+    write_built(out, entries, channels=list(CHANNELS), labels=labels,
+                lattice=Lattice.kinematic(), size=shape["size"],
+                resolution=cfg.scenes.windows.resolution,
+                provenance={"sources": sources, "config": _jsonable(asdict(cfg)),
+                            "map_files": {k: {"path": getattr(cfg.map, k), "sha256": d}
+                                          for k, d in files.items()},
+                            "skipped": summary.skipped, "ingest": summary.ingest,
+                            "label_source": {name: "detected" if name in DETECTED_LABELS
+                                             else "truth" for name in labels}})
+    return summary
+
+
+def _inputs(bags: Sequence[str | Path], kitti: Sequence[str | Path], cfg: BuildConfig
+            ) -> tuple[list[Path | KittiDrive], list[str]]:
+    """The bags and KITTI drives, and the labels they give: the detected ones, and the
+    truth's where every bag has simulator truth."""
     drives = open_drives(kitti, cfg.map, with_bags=bool(bags))
     if not bags and not drives:
         raise OffroadDataError("no bag or KITTI drive given")
@@ -159,20 +202,21 @@ def _build(bags: Sequence[str | Path], out: Path | RemoteStore, cfg: BuildConfig
         raise OffroadDataError("some bags have simulator ground truth and some do not (KITTI "
                                "drives never have it); build them into separate datasets")
     labels = list(DETECTED_LABELS) + (list(TRUTH_LABELS) if truth and all(truth) else [])
-    if isinstance(out, RemoteStore):
-        remote.check_output(out, overwrite)
-        cache: Path | RemoteStore = out.child(CACHE)
-        work: Path | str = cache.uri  # what workers write to: they open the URI themselves
-    else:
-        check_output(out, overwrite)
-        cache = work = out / CACHE
-    shape = {"channels": len(CHANNELS), "labels": len(labels), "size": cfg.scenes.windows.size}
-    seen: dict[str, str] = {}
-    sources, todo, keys = [], [], []
-    inputs: list[Path | KittiDrive] = [*map(Path, bags), *drives]
+    return [*map(Path, bags), *drives], labels
+
+
+def _list_entries(inputs: list[Path | KittiDrive], cfg: BuildConfig, labels: list[str],
+                  files: dict[str, str], cache: Path | RemoteStore, shape: dict[str, int],
+                  summary: BuildSummary
+                  ) -> tuple[list[dict[str, str]], list[str], list[tuple[Any, str, str]]]:
+    """Each input's source record and cache key, and those the cache has no entry of yet
+    (bag, digest, key: to build); the inputs' names into ``summary``. An input given twice
+    (the same sha256) is an error."""
     for bag in inputs:  # every bag checked (a regular file or a bag folder) before any is read
         if not isinstance(bag, KittiDrive):
             bag_paths([bag])
+    seen: dict[str, str] = {}
+    sources, keys, todo = [], [], []
     for bag in inputs:
         drive = isinstance(bag, KittiDrive)
         digest = drive_digest(bag) if drive else sha256_of(bag)
@@ -191,21 +235,15 @@ def _build(bags: Sequence[str | Path], out: Path | RemoteStore, cfg: BuildConfig
         keys.append(key)
         if read_entry(cache, key, **shape) is None:  # else: finished by an interrupted build
             todo.append((bag, digest, key))
-    if isinstance(cache, RemoteStore):
-        cache.mkdir()
-        _build_bags(todo, cfg, labels, work, executor, ray_address, jobs, progress)
-    else:
-        made = [p for p in (out, cache) if not p.exists()]
-        cache.mkdir(parents=True, exist_ok=True)
-        try:
-            _build_bags(todo, cfg, labels, work, executor, ray_address, jobs, progress)
-        except BaseException:
-            for folder in reversed(made):  # a failure leaves no empty cache, nor output
-                if folder.is_dir() and not any(folder.iterdir()):
-                    folder.rmdir()
-            raise
+    return sources, keys, todo
+
+
+def _read_entries(sources: list[dict[str, str]], keys: list[str], cache: Path | RemoteStore,
+                  shape: dict[str, int], summary: BuildSummary) -> list[BagEntry]:
+    """Every input's entry from the cache, in the order the inputs were given, their counts
+    into ``summary``; a build that cut no scene at all is an error saying why."""
     entries: list[BagEntry] = []
-    for src, key in zip(sources, keys, strict=True):  # in the order the bags were given
+    for src, key in zip(sources, keys, strict=True):
         name = src.get("bag") or src["kitti"]
         entry = read_entry(cache, key, **shape)
         if entry is None:
@@ -225,16 +263,7 @@ def _build(bags: Sequence[str | Path], out: Path | RemoteStore, cfg: BuildConfig
                                f"{', '.join(summary.bags + summary.drives)} "
                                f"(windows skipped: {summary.skipped or 'none'}; mapping "
                                f"skipped or fixed: {mapped or 'nothing'})")
-    # the old folder, resume cache included, is removed once the new one is in place
-    write_built(out, entries, channels=list(CHANNELS), labels=labels, lattice=lattice,
-                size=shape["size"], resolution=cfg.scenes.windows.resolution,
-                provenance={"sources": sources, "config": _jsonable(asdict(cfg)),
-                            "map_files": {k: {"path": getattr(cfg.map, k), "sha256": d}
-                                          for k, d in files.items()},
-                            "skipped": summary.skipped, "ingest": summary.ingest,
-                            "label_source": {name: "detected" if name in DETECTED_LABELS
-                                             else "truth" for name in labels}})
-    return summary
+    return entries
 
 
 def _build_bags(todo: list[tuple[Any, str, str]], cfg: BuildConfig, labels: list[str],
