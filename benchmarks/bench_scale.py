@@ -46,7 +46,7 @@ def write_copies(base: Path, out: Path, n: int) -> None:
     shard by shard (memory holds one shard's rows), statistics merged as the build does."""
     from offroad_data.dataset import shards
     from offroad_data.dataset.buildcache import Moments, count_rows
-    from offroad_data.dataset.rows import arrow_schema
+    from offroad_data.dataset.rows import arrow_schema, rows_table
     from offroad_data.lattice import Lattice
 
     info = shards.read_info(base)
@@ -61,7 +61,7 @@ def write_copies(base: Path, out: Path, n: int) -> None:
             chunk.append(replace(row, scene_id=f"copy-{k:05d}", split="train",
                                  features=row.features * np.float32(1 + 1e-5 * (k % 100 + 1))))
         listed.append(shards.write_shard(out, f"{shards.DATA}/{shards.SHARD.format(part)}",
-                                         shards._table(chunk, schema)))
+                                         rows_table(chunk, schema)))
         m = Moments.of(np.stack([r.features for r in chunk]))
         moments = m if moments is None else moments.merge(m)
         for what, by in count_rows(chunk).items():

@@ -99,13 +99,13 @@ def test_a_damaged_cache_entry_is_built_again(spaced, tmp_path, monkeypatch, dam
 def test_a_failed_overwrite_leaves_the_old_dataset(spaced, tmp_path, monkeypatch):
     import shutil
 
-    from offroad_data.dataset import shards as shards_mod
+    from offroad_data.dataset import buildcache as cache_mod
 
     out = tmp_path / "d"
     shutil.copytree(spaced, out)
     before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
     calls = []
-    real = shards_mod.rows_table
+    real = cache_mod.rows_table
 
     def fail_second(*args, **kwargs):  # the first shard is written, then the write fails
         calls.append(1)
@@ -113,7 +113,7 @@ def test_a_failed_overwrite_leaves_the_old_dataset(spaced, tmp_path, monkeypatch
             raise OSError("disk full")
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(shards_mod, "rows_table", fail_second)
+    monkeypatch.setattr(cache_mod, "rows_table", fail_second)
     cfg = load_build_config(None, spacing=5.0)
     cfg = BuildConfig(map=cfg.map, scenes=cfg.scenes, shard_size=1)
     with pytest.raises(OSError, match="disk full"):

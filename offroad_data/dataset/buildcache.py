@@ -38,7 +38,7 @@ import pyarrow as pa
 from offroad_data.atomic import atomic_write, staged
 from offroad_data.dataset import remote, shards
 from offroad_data.dataset.remote import RemoteStore
-from offroad_data.dataset.rows import SceneRow, arrow_schema
+from offroad_data.dataset.rows import SceneRow, arrow_schema, rows_table
 from offroad_data.dataset.tensors import same_schema
 from offroad_data.errors import OffroadDataError
 from offroad_data.files import check_own_file
@@ -135,7 +135,7 @@ def write_entry(cache: Path, key: str, rows: list[SceneRow], *, channels: int, l
     schema = arrow_schema(channels, labels, size)
     parts = []
     for k in range(0, len(rows), shard_size):
-        table = shards._table(rows[k:k + shard_size], schema)  # looked up here: tests patch it
+        table = rows_table(rows[k:k + shard_size], schema)
         parts.append(shards.write_shard(cache, PART.format(key=key, part=k // shard_size),
                                         table))
     train = [r for r in rows if r.split == "train"]
