@@ -178,21 +178,29 @@ def figure(table: dict, path: Path, all_sizes: dict[str, int]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    for cond, by_n in table.items():
+    fig, ax = plt.subplots(figsize=(7.0, 4.4))
+    lines = [(cond, arm) for cond, by_n in table.items()
+             for arm in by_n[next(iter(by_n))]["ratios"]]
+    for i, (cond, arm) in enumerate(lines):
+        by_n = table[cond]
         ns = sorted(by_n, key=lambda n: int(n) or all_sizes[cond])
-        x = [int(n) or all_sizes[cond] for n in ns]
-        for arm in by_n[ns[0]]["ratios"]:
-            r = [by_n[n]["ratios"][arm] for n in ns]
-            y = [e["ratio"] for e in r]
-            err = [np.subtract(y, [e["by_seed_min"] for e in r]),
-                   np.subtract([e["by_seed_max"] for e in r], y)]
-            ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=f"{cond}, {arm}")
+        # each line a little aside of the others, so that equal sizes do not hide each other
+        dodge = 1 + 0.035 * (i - (len(lines) - 1) / 2)
+        x = [(int(n) or all_sizes[cond]) * dodge for n in ns]
+        r = [by_n[n]["ratios"][arm] for n in ns]
+        y = [e["ratio"] for e in r]
+        err = [np.subtract(y, [e["by_seed_min"] for e in r]),
+               np.subtract([e["by_seed_max"] for e in r], y)]
+        ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=f"{cond}, {arm}")
     ax.axhline(1.0, color="k", lw=0.8)
-    ax.axhline(0.8, color="k", lw=0.8, ls=":")
+    ax.axhline(0.8, color="k", lw=0.8, ls=":",
+               label="0.8: the threshold asked (the paper's ratios: 0.24-0.91)")
     ax.set_xscale("log")
-    ax.set_xlabel("training scenes")
+    ax.set_xticks([25, 50, 100, 200, 300, 500], ["25", "50", "100", "200", "300", "500"])
+    ax.minorticks_off()
+    ax.set_xlabel("training scenes (the rightmost point of a line: all of them)")
     ax.set_ylabel("Hausdorff distance, arm / Wulfmeier")
+    ax.set_title("mean over 3 seeds; bars: the seeds' min-max of the ratio", fontsize=9)
     if table:
         ax.legend(fontsize=8)
     fig.tight_layout()
