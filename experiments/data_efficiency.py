@@ -99,20 +99,22 @@ def _job(key: str, data: Path, run: Path, kept: Path, cfg, samples: int, jobs: i
 
 def summarise(done: dict[str, dict], conditions: dict[str, Path], sizes: list[int],
               seeds: list[int], arms: list[str]) -> dict:
-    """Per condition and N: each arm's figures by seed, and each arm's ratio to Wulfmeier's."""
+    """Per condition and N: each arm's figures by seed, and each arm's ratio to Wulfmeier's
+    (the arms run with every seed there, beside Wulfmeier's; none without it)."""
     table: dict = {}
     for cond in conditions:
         for n in sizes:
             per = {a: [done.get(f"{cond}-{a}-n{n}-s{s}", {}).get("hd_cells") for s in seeds]
                    for a in arms}
-            if any(v is None for vs in per.values() for v in vs):
+            per = {a: vs for a, vs in per.items() if all(v is not None for v in vs)}
+            if "wulfmeier" not in per or len(per) < 2:
                 continue
             entry: dict = {a: {"by_seed": vs, "mean": float(np.mean(vs)),
                                "min": float(min(vs)), "max": float(max(vs))}
                            for a, vs in per.items()}
             base = entry["wulfmeier"]
             entry["ratios"] = {}
-            for a in arms:
+            for a in per:
                 if a == "wulfmeier":
                     continue
                 pairs = [x / y for x, y in zip(per[a], per["wulfmeier"], strict=True)]
@@ -179,11 +181,12 @@ def figure(table: dict, path: Path, all_sizes: dict[str, int]) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7.0, 4.4))
-    lines = [(cond, arm) for cond, by_n in table.items()
-             for arm in by_n[next(iter(by_n))]["ratios"]]
+    lines = list(dict.fromkeys((cond, arm) for cond, by_n in table.items()
+                               for e in by_n.values() for arm in e["ratios"]))
     for i, (cond, arm) in enumerate(lines):
         by_n = table[cond]
-        ns = sorted(by_n, key=lambda n: int(n) or all_sizes[cond])
+        ns = sorted((n for n in by_n if arm in by_n[n]["ratios"]),
+                    key=lambda n: int(n) or all_sizes[cond])
         # each line a little aside of the others, so that equal sizes do not hide each other
         dodge = 1 + 0.035 * (i - (len(lines) - 1) / 2)
         x = [(int(n) or all_sizes[cond]) * dodge for n in ns]
@@ -312,7 +315,7 @@ def main() -> None:
     for cond, by_n in table.items():
         for n, e in by_n.items():
             arms_text = ", ".join(f"{a} {e[a]['mean']:.2f} ({e[a]['min']:.2f}-{e[a]['max']:.2f})"
-                                  for a in arms)
+                                  for a in arms if a in e)
             ratios = ", ".join(f"{a} / wulfmeier {r['ratio']:.2f}"
                                for a, r in e["ratios"].items())
             print(f"{cond:>16} N={n:>4}: {arms_text}; {ratios}")

@@ -65,6 +65,13 @@ def test_the_runner_trains_each_size_and_resumes(tmp_path):
     # (the 4 Wulfmeier runs are done; turning's are not trained, only counted out)
     assert summary.returncode == 0 and "0 runs to train and evaluate, 4 done" in summary.stdout
     assert not (tmp_path / "de" / "runs" / "blocks-turning-n4-s0").exists()
+    # an arm not run yet leaves the rows of the arms run as they are
+    partial = subprocess.run(cmd + ["--arms", "kinematic", "turning", "--summarise"],
+                             capture_output=True, text=True, timeout=600)
+    assert partial.returncode == 0, partial.stderr
+    got = json.loads((tmp_path / "de" / "data_efficiency.json").read_text())
+    assert {n: set(e["ratios"]) for n, e in got["table"]["blocks"].items()} == \
+        {"4": {"kinematic"}, "0": {"kinematic"}}
     # the table, with the known-cost ratio of a truth_planner file ([eval] samples = 3: its
     # sampled_x3 figures, the arm's lattice over the grid's)
     truth = tmp_path / "truth.json"
