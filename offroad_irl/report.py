@@ -316,6 +316,24 @@ def _cost_functions_section(doc: dict[str, Any], table: dict[str, Any],
                             summary: list[tuple[str, bool]]) -> list[str]:
     """The Fig. 8 claims, and how well each cost function tells pits from road (its
     targets into ``summary``)."""
+    mean = {name: table["experiments"][name]["models"].get("kinematic", {}).get("mean", {})
+            for name in EXPERIMENTS}
+    checks = _behaviour_checks(mean)
+    L = _cost_functions_table(doc, table)
+    L += [""] + [f"- {what}: {'met' if ok else 'NOT met'}" for what, ok in checks] + [""]
+    shown = {"F_avoid-obs crosses": "E2", "F_cross-obs2 crosses": "E4"}
+    for what, ok in checks:
+        name = next((e for k, e in shown.items() if what.startswith(k)), None)
+        fig = f" ({mean[name]['crosses']:.0%})" if name else ""
+        summary.append((what + fig, ok))
+    if not all(ok for _, ok in checks):
+        L += [GAPS, ""]
+    return L
+
+
+def _cost_functions_table(doc: dict[str, Any], table: dict[str, Any]) -> list[str]:
+    """The kinematic cost function of each experiment on the shared test scenes: crossings,
+    pit / road cost, AUC and rank correlation, full and online map."""
     study = doc["study"]
     seeds = ", ".join(map(str, study.seeds))
     L: list[str] = []
@@ -332,8 +350,6 @@ def _cost_functions_section(doc: dict[str, Any], table: dict[str, Any],
           "| cost function | crosses | cost ratio | AUC | rank corr. | online: crosses | "
           "online: cost ratio | online: AUC |",
           "| --- | --- | --- | --- | --- | --- | --- | --- |"]
-    mean = {name: table["experiments"][name]["models"].get("kinematic", {}).get("mean", {})
-            for name in EXPERIMENTS}
     for name in EXPERIMENTS:
         k = table["experiments"][name]["models"].get("kinematic")
         if not k or "crosses" not in k["mean"]:
@@ -342,6 +358,13 @@ def _cost_functions_section(doc: dict[str, Any], table: dict[str, Any],
                  f"{_spread(k, 'cost_ratio')} | {_spread(k, 'cost_auc')} | "
                  f"{_spread(k, 'rank_corr')} | {_spread(k, 'online_crosses', pct=True)} | "
                  f"{_spread(k, 'online_cost_ratio')} | {_spread(k, 'online_cost_auc')} |")
+    return L
+
+
+def _behaviour_checks(mean: dict[str, dict[str, float]]) -> list[tuple[str, bool]]:
+    """The paper's behaviour and cost-recovery targets, each met or not, from the kinematic
+    cost functions' means over seeds (``mean[experiment][figure]``); a target whose figures
+    are missing is left out."""
 
     def got(name: str, what: str) -> float | None:
         return mean[name].get(what)
@@ -362,15 +385,7 @@ def _cost_functions_section(doc: dict[str, Any], table: dict[str, Any],
     if got("E2", "cost_auc") is not None and got("E4", "cost_auc") is not None:
         checks += [("pit-vs-road AUC of F_avoid-obs at least 0.9", got("E2", "cost_auc") >= 0.9),
                    ("pit-vs-road AUC of F_cross-obs2 at most 0.5", got("E4", "cost_auc") <= 0.5)]
-    L += [""] + [f"- {what}: {'met' if ok else 'NOT met'}" for what, ok in checks] + [""]
-    shown = {"F_avoid-obs crosses": "E2", "F_cross-obs2 crosses": "E4"}
-    for what, ok in checks:
-        name = next((e for k, e in shown.items() if what.startswith(k)), None)
-        fig = f" ({got(name, 'crosses'):.0%})" if name else ""
-        summary.append((what + fig, ok))
-    if not all(ok for _, ok in checks):
-        L += [GAPS, ""]
-    return L
+    return checks
 
 
 def _table3_section(timing: dict[str, Any]) -> list[str]:

@@ -159,3 +159,20 @@ def test_the_circle_finder_finds_circles():
 
 def test_no_modules_import_each_other_in_a_circle():
     assert _circles(_graph()) == []
+
+
+def test_every_dataset_writer_goes_through_the_one_output():
+    """Where a dataset is written (a folder or a URI) is decided in ``dataset.output`` alone:
+    no other module branches on the kind of store, locks or stages a dataset folder itself,
+    or names the folder check it replaced."""
+    own = {"offroad_data.dataset.output", "offroad_data.dataset.remote"}
+    writers = [m for m in MODULES if m.startswith(("offroad_data.dataset.",
+                                                   "offroad_data.demos."))]
+    assert "offroad_data.dataset.build" in writers and "offroad_data.demos.split" in writers
+    for name in writers:
+        if name in own:
+            continue
+        imports = MODULES[name]
+        assert "offroad_data.dataset.remote.RemoteStore" not in imports, name
+        assert not {"offroad_data.atomic.locked", "offroad_data.atomic.staged"} & imports, name
+        assert not any(m.endswith(".check_output") for m in imports), name

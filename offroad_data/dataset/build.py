@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import tempfile
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from functools import lru_cache
@@ -32,10 +31,7 @@ from typing import Any
 import numpy as np
 
 from offroad_data import __version__
-from offroad_data.atomic import locked
-from offroad_data.dataset import remote
 from offroad_data.dataset.buildcache import (
-    CACHE,
     CACHE_VERSION,
     BagEntry,
     read_entry,
@@ -49,11 +45,10 @@ from offroad_data.dataset.labels import (
     TruthLabels,
     scene_labels,
 )
+from offroad_data.dataset.output import CACHE, FolderOutput, Output, entry_folder, open_output
 from offroad_data.dataset.rayexec import build_on_ray, check_executor
-from offroad_data.dataset.remote import RemoteStore, open_output
 from offroad_data.dataset.rows import SceneRow
 from offroad_data.dataset.scenes import CHANNELS, Scene, WindowCutter, assemble_scenes
-from offroad_data.dataset.shards import check_output
 from offroad_data.errors import OffroadDataError
 from offroad_data.groundtruth import Truth, has_truth, truth_dir_for
 from offroad_data.hashing import hash_file
@@ -119,9 +114,7 @@ def build_dataset(bags: Sequence[str | Path], out: str | Path, config: BuildConf
     options = {"overwrite": overwrite, "progress": progress, "jobs": jobs, "kitti": kitti,
                "executor": executor, "ray_address": ray_address}
     where = open_output(out)
-    if isinstance(where, RemoteStore):  # no lock at a URI: one build at a time (``remote``)
-        return _build(bags, where, config or BuildConfig(), **options)
-    with locked(where):
+    with where.lock():
         return _build(bags, where, config or BuildConfig(), **options)
 
 
@@ -143,7 +136,7 @@ def open_drives(folders: Sequence[str | Path], cfg: MapConfig, with_bags: bool
     return [open_drive(f, cfg.calib) for f in folders]
 
 
-def _build(bags: Sequence[str | Path], out: Path | RemoteStore, cfg: BuildConfig, *,
+def _build(bags: Sequence[str | Path], out: Output, cfg: BuildConfig, *,
            overwrite: bool,
            progress: bool, jobs: int | None, kitti: Sequence[str | Path], executor: str,
            ray_address: str | None) -> BuildSummary:
@@ -152,30 +145,13 @@ def _build(bags: Sequence[str | Path], out: Path | RemoteStore, cfg: BuildConfig
     the dataset written from them."""
     files = map_file_digests(cfg.map)  # before hashing the bags: a wrong name fails at once
     inputs, labels = _inputs(bags, kitti, cfg)
-    if isinstance(out, RemoteStore):
-        remote.check_output(out, overwrite)
-        cache: Path | RemoteStore = out.child(CACHE)
-        work: Path | str = cache.uri  # what workers write to: they open the URI themselves
-    else:
-        check_output(out, overwrite)
-        cache = work = out / CACHE
+    out.check(overwrite)
     shape = {"channels": len(CHANNELS), "labels": len(labels), "size": cfg.scenes.windows.size}
     summary = BuildSummary()
-    sources, keys, todo = _list_entries(inputs, cfg, labels, files, cache, shape, summary)
-    if isinstance(cache, RemoteStore):
-        cache.mkdir()
-        _build_bags(todo, cfg, labels, work, executor, ray_address, jobs, progress)
-    else:
-        made = [p for p in (out, cache) if not p.exists()]
-        cache.mkdir(parents=True, exist_ok=True)
-        try:
-            _build_bags(todo, cfg, labels, work, executor, ray_address, jobs, progress)
-        except BaseException:
-            for folder in reversed(made):  # a failure leaves no empty cache, nor output
-                if folder.is_dir() and not any(folder.iterdir()):
-                    folder.rmdir()
-            raise
-    entries = _read_entries(sources, keys, cache, shape, summary)
+    sources, keys, todo = _list_entries(inputs, cfg, labels, files, out, shape, summary)
+    with out.cache_ready():  # a failure leaves no empty cache, nor output folder
+        _build_bags(todo, cfg, labels, out, executor, ray_address, jobs, progress)
+    entries = _read_entries(sources, keys, out, shape, summary)
     # the old folder, resume cache included, is removed once the new one is in place
     write_built(out, entries, channels=list(CHANNELS), labels=labels,
                 lattice=Lattice.kinematic(), size=shape["size"],
@@ -206,7 +182,7 @@ def _inputs(bags: Sequence[str | Path], kitti: Sequence[str | Path], cfg: BuildC
 
 
 def _list_entries(inputs: list[Path | KittiDrive], cfg: BuildConfig, labels: list[str],
-                  files: dict[str, str], cache: Path | RemoteStore, shape: dict[str, int],
+                  files: dict[str, str], out: Output, shape: dict[str, int],
                   summary: BuildSummary
                   ) -> tuple[list[dict[str, str]], list[str], list[tuple[Any, str, str]]]:
     """Each input's source record and cache key, and those the cache has no entry of yet
@@ -233,21 +209,21 @@ def _list_entries(inputs: list[Path | KittiDrive], cfg: BuildConfig, labels: lis
             summary.bags.append(name)
         key = cache_key(digest, cfg, labels, files)
         keys.append(key)
-        if read_entry(cache, key, **shape) is None:  # else: finished by an interrupted build
+        if read_entry(out.cache, key, **shape) is None:  # else: finished by an interrupted build
             todo.append((bag, digest, key))
     return sources, keys, todo
 
 
-def _read_entries(sources: list[dict[str, str]], keys: list[str], cache: Path | RemoteStore,
+def _read_entries(sources: list[dict[str, str]], keys: list[str], out: Output,
                   shape: dict[str, int], summary: BuildSummary) -> list[BagEntry]:
     """Every input's entry from the cache, in the order the inputs were given, their counts
     into ``summary``; a build that cut no scene at all is an error saying why."""
     entries: list[BagEntry] = []
     for src, key in zip(sources, keys, strict=True):
         name = src.get("bag") or src["kitti"]
-        entry = read_entry(cache, key, **shape)
+        entry = read_entry(out.cache, key, **shape)
         if entry is None:
-            raise OffroadDataError(f"{cache}: the scenes of {name} were written but "
+            raise OffroadDataError(f"{out.cache}: the scenes of {name} were written but "
                                    "cannot be read back (another build in this folder?)")
         entries.append(entry)
         summary.ingest[name] = entry.ingest
@@ -267,12 +243,13 @@ def _read_entries(sources: list[dict[str, str]], keys: list[str], cache: Path | 
 
 
 def _build_bags(todo: list[tuple[Any, str, str]], cfg: BuildConfig, labels: list[str],
-                work: Path | str, executor: str, ray_address: str | None, jobs: int | None,
+                out: Output, executor: str, ray_address: str | None, jobs: int | None,
                 progress: bool) -> None:
     """Build the bags (or drives) of ``todo`` (bag, digest, cache key), each writing its
-    entry into the cache ``work``: in this process, a process pool or on Ray."""
+    entry into the cache of ``out``: in this process, a process pool or on Ray."""
+    work = out.cache_where  # what workers write to: a folder or a URI they open themselves
     if executor == "ray":
-        build_on_ray(todo, cfg, labels, work, build_one=build_bag, name_of=input_name,
+        build_on_ray(todo, cfg, labels, out, build_one=build_bag, name_of=input_name,
                      address=ray_address, cpus=jobs, progress=progress)
     elif (jobs or 1) > 1 and len(todo) > 1:
         from concurrent.futures import ProcessPoolExecutor
@@ -316,19 +293,15 @@ def _named(bag: Path | KittiDrive, call: Any) -> Any:
 
 
 def build_bag(bag: Path | KittiDrive, digest: str, cfg: BuildConfig, labels: list[str],
-              cache: Path | str, progress: bool, key: str) -> None:
+              cache: str, progress: bool, key: str) -> None:
     """Map one bag (or KITTI drive), cut and assemble its scenes, and write them as its
-    shards into the build cache (``buildcache.write_entry``): a folder, or a URI (``str``) to
-    which they are copied from a local temporary folder (``remote.upload_entry``)."""
-    if isinstance(cache, str):
-        with tempfile.TemporaryDirectory(prefix="offroad-data-bag-") as tmp:
-            build_bag(bag, digest, cfg, labels, Path(tmp), progress, key)
-            remote.upload_entry(RemoteStore.open(cache), key, Path(tmp))
-        return
+    shards into the build cache ``cache`` (an ``Output.cache_where``: a folder, or a URI to
+    which they are copied from a local temporary folder: ``output.entry_folder``)."""
     cutter = WindowCutter(cfg.scenes)
     truth = _truth_of(bag)
     result = _map_bag(bag, cfg.map, progress, cutter, truth)
-    _write_bag(bag, digest, cfg, labels, cache, key, result, cutter, truth)
+    with entry_folder(cache, key) as folder:
+        _write_bag(bag, digest, cfg, labels, folder, key, result, cutter, truth)
 
 
 def _truth_of(bag: Path | KittiDrive) -> Truth | None:
@@ -422,12 +395,12 @@ def build_views(bag: str | Path, views: Sequence[tuple[str | Path, BuildConfig]]
     truth = Truth.of_bag(bag)
     labels = list(DETECTED_LABELS) + (list(TRUTH_LABELS) if truth is not None else [])
     todo = []
-    for out, cfg in zip(outs, (c for _, c in views), strict=True):
-        check_output(out, overwrite)
+    for out, cfg in zip(map(FolderOutput, outs), (c for _, c in views), strict=True):
+        out.check(overwrite)
         key = cache_key(digest, cfg, labels, files)
         shape = {"channels": len(CHANNELS), "labels": len(labels),
                  "size": cfg.scenes.windows.size}
-        if read_entry(out / CACHE, key, **shape) is None:
+        if read_entry(out.cache, key, **shape) is None:
             todo.append((out, cfg, key, WindowCutter(cfg.scenes)))
     if todo:
         cutters = [c for *_, c in todo]
@@ -438,19 +411,12 @@ def build_views(bag: str | Path, views: Sequence[tuple[str | Path, BuildConfig]]
 
         result = _named(bag, lambda: _map_bag(bag, views[0][1].map, False, every, truth))
         for out, cfg, key, cutter in todo:
-            with locked(out):
-                made = [p for p in (out, out / CACHE) if not p.exists()]
-                (out / CACHE).mkdir(parents=True, exist_ok=True)
-                try:
-                    _named(bag, lambda o=out, c=cfg, k=key, cu=cutter: _write_bag(
-                        bag, digest, c, labels, o / CACHE, k, result, cu, truth))
-                except BaseException:
-                    for folder in reversed(made):  # a failure leaves no empty folder
-                        if folder.is_dir() and not any(folder.iterdir()):
-                            folder.rmdir()
-                    raise
+            with out.lock(), out.cache_ready():  # a failure leaves no empty folder
+                _named(bag, lambda o=out, c=cfg, k=key, cu=cutter: _write_bag(
+                    bag, digest, c, labels, o.folder / CACHE, k, result, cu, truth))
     return [build_dataset([bag], out, cfg, overwrite=overwrite) for out, (_, cfg)
             in zip(outs, views, strict=True)]
+
 
 def _row(sc: Scene, bag: Path | KittiDrive, stem: str, digest: str, rmse: np.ndarray,
          detected: Any, truth: TruthLabels | None) -> SceneRow:

@@ -13,10 +13,10 @@ key and every shard it lists is there with its sha256 and the build's schema; an
 built again (``read_entry``). The driver never reads a scene back: it links each bag's shards
 into the new dataset as ``data/shard-<source>-<part>.parquet`` (``shards.SOURCE_SHARD``; source:
 the bag's index in ``provenance.sources``), merges the summaries in the order the bags were
-given and writes stats.json and info.json last, inside ``atomic.staged`` (``write_built``).
+given and writes stats.json and info.json last (``write_built``, through ``output.Output``).
 So the dataset, its bytes and its statistics are the same whichever executor built the bags,
 and memory holds one bag's scenes per worker, never the whole dataset's. An output at a URI
-(``s3://...``) has the same cache and dataset, copied rather than linked (``remote``).
+(``s3://...``) has the same cache and dataset, copied rather than linked (``output``).
 
 Per-channel statistics: each bag keeps the count, mean and sum of squared deviations of every
 channel's values (float64); ``Moments.merge`` combines two exactly as the pairwise update of
@@ -26,8 +26,6 @@ Chan, Golub and LeVeque (1979) does, without the cancellation of sums of squares
 from __future__ import annotations
 
 import json
-import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,16 +33,15 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-from offroad_data.atomic import atomic_write, staged
-from offroad_data.dataset import remote, shards
-from offroad_data.dataset.remote import RemoteStore
+from offroad_data.atomic import atomic_write
+from offroad_data.dataset import shards
+from offroad_data.dataset.output import Output
+from offroad_data.dataset.remote import Store
 from offroad_data.dataset.rows import SceneRow, arrow_schema, rows_table
 from offroad_data.dataset.tensors import same_schema
 from offroad_data.errors import OffroadDataError
-from offroad_data.files import check_own_file
 from offroad_data.lattice import Lattice
 
-CACHE = ".build-cache"
 CACHE_VERSION = 4  # 4: a bag's own shards and its moments; 3: one rows file a bag (format 2)
 PART = "{key}-{part:05d}.parquet"
 
@@ -153,12 +150,11 @@ def write_entry(cache: Path, key: str, rows: list[SceneRow], *, channels: int, l
     return entry
 
 
-def read_entry(cache: Path | RemoteStore, key: str, *, channels: int, labels: int, size: int
+def read_entry(files: Store, key: str, *, channels: int, labels: int, size: int
                ) -> BagEntry | None:
-    """A finished bag's entry (in a local cache folder or at a URI); None where it is
-    missing, of another key, does not parse, or a shard it lists is missing, changed or of
-    another schema (the bag is built again)."""
-    files = remote.store(cache)
+    """A finished bag's entry in the cache ``files`` (an ``Output.cache``: a local folder or
+    a URI); None where it is missing, of another key, does not parse, or a shard it lists is
+    missing, changed or of another schema (the bag is built again)."""
     if not files.is_file(f"{key}.json"):
         return None
     try:
@@ -209,14 +205,13 @@ def channel_stats(entries: list[BagEntry], channels: list[str]) -> dict[str, Any
                          for i, c in enumerate(channels)}}
 
 
-def write_built(out: Path | RemoteStore, entries: list[BagEntry], *, channels: list[str],
+def write_built(out: Output, entries: list[BagEntry], *, channels: list[str],
                 labels: list[str], lattice: Lattice, size: int, resolution: float,
                 provenance: dict[str, Any]) -> dict[str, Any]:
     """The dataset of the bags' entries (in the order of ``provenance.sources``) from the
-    resume cache in ``out``: their shards linked in (copied where the file system has no hard
-    links), then stats.json and info.json, into a folder swapped in for ``out`` when complete;
-    returns the info. A failure leaves ``out`` as it was, resume cache included. At a URI the
-    shards are copied in place (``remote.write_built``)."""
+    resume cache of ``out``: their shards moved in, then stats.json, the card and info.json
+    (``Output.write``: a folder replaced whole when complete, a URI's files copied in place);
+    returns the info. A failure leaves a folder as it was, resume cache included."""
     counts: dict[str, Any] = {"scenes": sum(e.scenes for e in entries), "by_behavior": {},
                               "by_tag": {}, "by_split": {}}
     for e in entries:
@@ -234,21 +229,4 @@ def write_built(out: Path | RemoteStore, entries: list[BagEntry], *, channels: l
                                  labels=labels, lattice=lattice, counts=counts, shards=listed,
                                  provenance=provenance, where=Path(str(out)))
 
-    if isinstance(out, RemoteStore):
-        return remote.write_built(out, CACHE, [(src, dst) for src, dst, _ in moved], write_rest)
-    with staged([out]) as (new,):
-        (new / shards.DATA).mkdir(parents=True)
-        for src, dst, _ in moved:
-            _link(out / CACHE / src, new / dst)
-        return write_rest(new)
-
-
-
-def _link(src: Path, dst: Path) -> None:
-    """A hard link (the resume cache keeps its file until the swap); a copy where the file
-    system has none. Never of a symbolic link (``read_entry`` refuses those already)."""
-    check_own_file(src, "build cache file")
-    try:
-        os.link(src, dst)
-    except OSError:
-        shutil.copyfile(src, dst)
+    return out.write([(src, dst) for src, dst, _ in moved], write_rest)

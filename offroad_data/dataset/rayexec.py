@@ -5,7 +5,8 @@ it to ``build_on_ray``, which imports nothing of the build) and writes the bag's
 the output folder's resume cache (``buildcache``), so the output folder, the bags and the files
 the config names must be seen at the same path by every worker: local disk for a local Ray,
 a shared mount (NFS, ...) for a cluster; paths are made absolute before they are sent. The
-output may instead be a URI (``s3://...``: ``remote``), which each worker opens itself. The
+output may instead be a URI (``s3://...``: ``remote``, ``output``), which each worker opens
+itself. The
 driver waits for the tasks, then writes the dataset as every executor does. A worker that
 dies (killed, out of memory, its node lost) is retried up to ``RETRIES`` times by Ray; an
 error of the toolkit (a bad bag) is not retried and reaches the user naming the bag, the
@@ -16,7 +17,6 @@ from __future__ import annotations
 
 import logging
 import os
-import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import replace
@@ -25,6 +25,7 @@ from typing import Any
 
 from offroad_data.choices import EXECUTORS
 from offroad_data.dataset.buildconfig import BuildConfig
+from offroad_data.dataset.output import Output
 from offroad_data.errors import OffroadDataError
 from offroad_data.ingest.kitti import KittiDrive
 from offroad_data.mapping.mapconfig import MAP_FILES
@@ -32,7 +33,6 @@ from offroad_data.mapping.mapconfig import MAP_FILES
 INSTALL = 'pip install -e ".[ray]"'
 RETRIES = 3  # attempts after the first of a task whose worker died
 OBJECT_STORE = 256 * 2**20  # bytes: a local Ray's object store (tasks return no data)
-VISIBLE_S = 60.0  # how long a finished bag's files may take to show (NFS attribute caches)
 
 
 def import_ray() -> Any:
@@ -89,20 +89,19 @@ def connected(address: str | None, cpus: int | None) -> Iterator[Any]:
 
 
 def build_on_ray(todo: Sequence[tuple[Path | KittiDrive, str, str]], cfg: BuildConfig,
-                 labels: list[str], cache: Path | str, *, build_one: Callable[..., Any],
+                 labels: list[str], out: Output, *, build_one: Callable[..., Any],
                  name_of: Callable[[Path | KittiDrive], str], address: str | None,
                  cpus: int | None, progress: bool) -> None:
     """Build the bags of ``todo`` ((bag, sha256, cache key) each) as Ray tasks, one CPU each,
     each task ``build_one`` (``build.build_bag``) of one bag; returns when every bag's entry
-    is in ``cache`` (a folder, or a URI: ``remote``), raises the first failure naming its bag
+    is in the cache of ``out`` (a folder, or a URI: ``output``), raises the first failure naming its bag
     (``name_of`` it)."""
     if not todo:
         return
     with connected(address, cpus) as ray:
         task = ray.remote(num_cpus=1, max_retries=RETRIES, retry_exceptions=False)(build_one)
         work_cfg = portable_config(cfg)
-        work_cache = cache if isinstance(cache, str) else cache.absolute()
-        refs = {task.remote(portable(bag), digest, work_cfg, labels, work_cache, False, key):
+        refs = {task.remote(portable(bag), digest, work_cfg, labels, out.cache_where, False, key):
                 (name_of(bag), key) for bag, digest, key in todo}
         pending = list(refs)
         from tqdm import tqdm
@@ -121,8 +120,7 @@ def build_on_ray(todo: Sequence[tuple[Path | KittiDrive, str, str]], cfg: BuildC
             for ref in pending:  # a failed bag (or Ctrl-C) stops the others
                 ray.cancel(ref, force=True)
             raise
-    if not isinstance(cache, str):  # a store's objects show once written
-        _wait_visible(cache, [key for _, key in refs.values()])
+    out.wait_visible([key for _, key in refs.values()])  # a shared mount may show them late
 
 
 def portable(bag: Path | KittiDrive) -> Path | KittiDrive:
@@ -154,11 +152,3 @@ def _toolkit_error(ray: Any, err: Exception, name: str) -> BaseException:
     return OffroadDataError(f"{name}: the Ray worker building it was lost on each of "
                             f"{RETRIES + 1} attempts ({type(err).__name__}: {err}); the bags "
                             "finished are kept: run the same command again to resume")
-
-
-def _wait_visible(cache: Path, keys: list[str]) -> None:
-    """Wait (up to ``VISIBLE_S``) until every finished bag's summary shows in the cache: on a
-    shared mount a file written on another node may take a while to show here."""
-    deadline = time.monotonic() + VISIBLE_S
-    while not all((cache / f"{k}.json").is_file() for k in keys) and time.monotonic() < deadline:
-        time.sleep(0.5)

@@ -5,9 +5,10 @@
 Storage), ``hdfs://host:port/path``, ``file:///path``; credentials as pyarrow finds them (the
 environment, the cloud's configuration files). Each worker builds its bag's shards in a local
 temporary folder, as every build does, then copies them into ``URI/.build-cache/`` and its
-summary last (``upload_entry``); the driver checks each summary as it does on disk (the
-shards' sha256, rows and schema, read back from the store: ``buildcache.read_entry``), then copies
-the shards into ``URI/data/``, writes stats.json, and info.json last (``write_built``).
+summary last (``RemoteStore.upload_entry``); the driver checks each summary as it does on
+disk (the shards' sha256, rows and schema, read back from the store:
+``buildcache.read_entry``), then copies the shards into ``URI/data/``, writes stats.json, and
+info.json last (``output.UriOutput.write``).
 
 An object store has no rename, so the dataset is not swapped in as a folder is:
 - until info.json is written the URI is no dataset (every reader refuses it) and the resume
@@ -18,7 +19,8 @@ An object store has no rename, so the dataset is not swapped in as a folder is:
 - there is no lock: run one build into a URI at a time.
 
 ``Store`` is the few file operations the build needs, on a local folder (``LocalStore``) or
-at a URI (``RemoteStore``), so that one ``read_entry`` serves both.
+at a URI (``RemoteStore``), so that one ``read_entry`` serves both; ``output`` builds the
+dataset's destination (``FolderOutput``, ``UriOutput``) on them.
 """
 
 from __future__ import annotations
@@ -26,7 +28,6 @@ from __future__ import annotations
 import hashlib
 import json
 import re
-import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -38,8 +39,6 @@ import pyarrow as pa
 import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 
-from offroad_data.dataset import shards
-from offroad_data.dataset.card import CARD
 from offroad_data.errors import OffroadDataError
 from offroad_data.files import is_own_file
 from offroad_data.hashing import sha256_file
@@ -51,17 +50,6 @@ BLOCK = 1 << 20  # bytes hashed at a time
 def is_uri(out: str | Path) -> bool:
     """Whether ``out`` names a URI (``scheme://...``) rather than a folder path."""
     return isinstance(out, str) and bool(SCHEME.match(out))
-
-
-def open_output(out: str | Path) -> Path | RemoteStore:
-    """A build's output: a folder, or the store at a URI; a name that looks like a URI with
-    a slash lost (``s3:/bucket``, what ``pathlib.Path("s3://bucket")`` makes) is refused."""
-    if is_uri(out):
-        return RemoteStore.open(str(out))
-    if shards.MANGLED_URI.match(str(out)):  # (one letter, C:/..., is a path)
-        raise OffroadDataError(f"--out {out}: neither a folder path nor a URI (a URI has "
-                               "'://'; from Python, pass it as a str, not a pathlib.Path)")
-    return Path(out)
 
 
 class Store(Protocol):
@@ -187,6 +175,14 @@ class RemoteStore:
                             source_filesystem=pafs.LocalFileSystem(),
                             destination_filesystem=self.fs)
 
+    def upload_entry(self, key: str, local: Path) -> None:
+        """A bag's cache entry (``buildcache.write_entry``) from a local folder: its shards,
+        then (last) its summary, which marks it complete."""
+        doc = json.loads((local / f"{key}.json").read_text())
+        for p in doc["parts"]:
+            self.upload(local / p["file"], p["file"])
+        self.upload(local / f"{key}.json", f"{key}.json")
+
     def copy(self, name: str, to_name: str) -> None:
         """Copy ``name`` to ``to_name`` in the store (server side where it can)."""
         with self._io(name):
@@ -204,53 +200,3 @@ class RemoteStore:
 
     def __str__(self) -> str:
         return self.shown
-
-
-def store(folder: Path | RemoteStore) -> Store:
-    return folder if isinstance(folder, RemoteStore) else LocalStore(Path(folder))
-
-
-def check_output(out: RemoteStore, overwrite: bool) -> None:
-    """As ``shards.check_output`` for a folder: refuse a URI that holds another dataset
-    (without overwrite) or other files."""
-    if out.is_file(shards.INFO):
-        if not overwrite:
-            raise OffroadDataError(f"{out} already holds a dataset; pass --overwrite to "
-                                   "replace it")
-        return
-    other = [n for n in out.names()
-             if n not in (shards.DATA, shards.STATS, CARD, ".build-cache")]
-    if other:
-        raise OffroadDataError(f"{out} is not empty and is not a dataset (it holds "
-                               f"{', '.join(other[:3])}); choose another URI")
-
-
-def upload_entry(cache: RemoteStore, key: str, local: Path) -> None:
-    """A bag's shards, then (last) its summary, from a local cache folder into ``cache``."""
-    doc = json.loads((local / f"{key}.json").read_text())
-    for p in doc["parts"]:
-        cache.upload(local / p["file"], p["file"])
-    cache.upload(local / f"{key}.json", f"{key}.json")
-
-
-def write_built(out: RemoteStore, cache: str, listed: list[tuple[str, str]],
-                write_rest: Any) -> dict[str, Any]:
-    """The dataset at ``out``: the shards of its cache folder ``cache`` copied in
-    (``listed``: (cache file, dataset file) each), then stats.json and info.json, which
-    ``write_rest(folder)`` writes into a local folder (as on disk) to be copied last; the
-    cache is removed after. Returns the info."""
-    out.delete(shards.INFO)  # first: from here until the new one, no dataset is read here
-    out.delete(shards.STATS)
-    out.delete(CARD)
-    out.delete_dir(shards.DATA)
-    data = out.child(shards.DATA)
-    data.mkdir()
-    for src, dst in listed:
-        out.copy(f"{cache}/{src}", dst)
-    with tempfile.TemporaryDirectory(prefix="offroad-data-") as tmp:
-        info = write_rest(Path(tmp))
-        out.upload(Path(tmp) / shards.STATS, shards.STATS)
-        out.upload(Path(tmp) / CARD, CARD)
-        out.upload(Path(tmp) / shards.INFO, shards.INFO)
-    out.delete_dir(cache)
-    return info

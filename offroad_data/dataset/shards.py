@@ -36,17 +36,15 @@ import pyarrow.parquet as pq
 
 import schemas
 from offroad_data import __version__
-from offroad_data.atomic import atomic_path, atomic_write, staged
+from offroad_data.atomic import atomic_path, atomic_write
 from offroad_data.dataset.card import CARD, dataset_card
+from offroad_data.dataset.output import DATA, INFO, STATS, FolderOutput
 from offroad_data.dataset.rows import SceneRow, arrow_schema, rows_of_table, rows_table
 from offroad_data.dataset.tensors import same_schema, tensor_numpy
 from offroad_data.errors import OffroadDataError
-from offroad_data.files import check_output_folder, check_own_file
+from offroad_data.files import check_own_file
 from offroad_data.lattice import Lattice
 
-INFO = "info.json"
-STATS = "stats.json"
-DATA = "data"
 SHARD = "shard-{:05d}.parquet"
 SOURCE_SHARD = "shard-{:05d}-{:05d}.parquet"  # a build's: source (bag) index, part
 FORMAT = "offroad-scenes"
@@ -58,33 +56,23 @@ OLD_VERSIONS = (1,)  # read by offroad-data upgrade only
 CONTENT_VERSION = 1
 
 
-def check_output(out: Path, overwrite: bool) -> None:
-    """Refuse an output folder that holds another dataset (without overwrite) or other files."""
-    out = Path(out)
-    check_output_folder(out)
-    if (out / INFO).exists() and not overwrite:
-        raise OffroadDataError(f"{out} already holds a dataset; pass --overwrite to replace it")
-    if out.exists() and not (out / INFO).exists() and any(
-            p.name not in (DATA, ".build-cache") for p in out.iterdir()):
-        raise OffroadDataError(f"{out} is not empty and is not a dataset; choose another folder")
-
-
 def write_dataset(out: Path, rows: list[SceneRow], *, channels: list[str], labels: list[str],
                   lattice: Lattice, resolution: float, provenance: dict[str, Any],
                   shard_size: int = 64, overwrite: bool = False) -> dict[str, Any]:
     """Write rows as shards, stats.json and (last) info.json; returns the info.
 
     The dataset is written into a folder beside ``out`` and swapped in when complete
-    (``atomic.staged``): a write that fails leaves what ``out`` held (an older dataset
+    (``output.FolderOutput.replacing``): a write that fails leaves what ``out`` held (an older dataset
     included) as it was."""
     out = Path(out)
-    check_output(out, overwrite)
+    dest = FolderOutput(out)
+    dest.check(overwrite)
     if not rows:
         raise OffroadDataError("no scenes to write")
     if not channels or not labels:
         raise OffroadDataError(f"{out}: a dataset needs at least one channel and one label "
                                f"(got {len(channels)} and {len(labels)})")
-    with staged([out]) as (new,):
+    with dest.replacing() as (new,):
         return _write_into(new, rows, channels=channels, labels=labels, lattice=lattice,
                            resolution=resolution, provenance=provenance,
                            shard_size=shard_size, where=out)
@@ -156,7 +144,6 @@ def is_dataset(path: Path) -> bool:
     return (path / INFO).exists() or (path.is_dir() and (path / DATA).is_dir())
 
 
-MANGLED_URI = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]+:/(?!/)")  # s3://b as a Path: s3:/b
 
 
 def refuse_uri(path: str | Path) -> None:

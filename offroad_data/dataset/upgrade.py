@@ -18,14 +18,14 @@ import pyarrow as pa
 
 import schemas
 from offroad_data import __version__
-from offroad_data.atomic import atomic_write, locked, staged
+from offroad_data.atomic import atomic_write
 from offroad_data.dataset.card import CARD, dataset_card
+from offroad_data.dataset.output import FolderOutput
 from offroad_data.dataset.rows import arrow_schema
 from offroad_data.dataset.shards import (
     INFO,
     STATS,
     VERSION,
-    check_output,
     read_info,
     read_shard,
     write_shard,
@@ -68,9 +68,10 @@ def upgrade_dataset(src: Path, out: Path, *, overwrite: bool = False) -> dict[st
     info = read_info(src, old_versions=True)
     if info["version"] == VERSION:
         raise OffroadDataError(f"{src} is already format version {VERSION}: nothing to upgrade")
-    check_output(out, overwrite)
+    output = FolderOutput(out)
+    output.check(overwrite)
     expected = v1_schema(len(info["channels"]), len(info["labels"]), info["grid"]["height"])
-    with locked(out), staged([out]) as (new,):
+    with output.lock(), output.replacing() as (new,):
         shards = []
         for shard in info["shards"]:
             table = upgrade_table(read_shard(src, shard, expected, info))

@@ -11,9 +11,10 @@ from typing import Any
 
 import numpy as np
 
-from offroad_data.atomic import atomic_write, locked, staged
+from offroad_data.atomic import atomic_write
 from offroad_data.config import load_section
-from offroad_data.dataset.shards import SceneRow, check_output, read_info, read_rows, write_dataset
+from offroad_data.dataset.output import FolderOutput
+from offroad_data.dataset.shards import SceneRow, read_info, read_rows, write_dataset
 from offroad_data.demos.synth import SynthConfig
 from offroad_data.demos.synthio import check_labels, synth_rows
 from offroad_data.errors import OffroadDataError
@@ -103,7 +104,7 @@ def split_experiments(folders: list[str | Path], out: str | Path, *,
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise OffroadDataError(f"{out} is not empty; pass --overwrite to replace its E1-E4")
     for name in ("E1", "E2", "E3", "E4"):
-        check_output(out / name, overwrite)
+        FolderOutput(out / name).check(overwrite)
     held = _hold_out(rows, split)
     made, shared = _assign(rows, held)
     summaries = {}
@@ -242,7 +243,8 @@ def _write_experiments(out: Path, made: dict[str, list[SceneRow]], info0: dict[s
     in together: a split that fails half-way leaves the old E1-E4 as they were, never a mix
     of old and new. Adds each dataset's counts to ``report``."""
     lattice = Lattice.from_dict(info0["lattice"])
-    with locked(out), staged([out]) as (new,):
+    folder = FolderOutput(out)
+    with folder.lock(), folder.replacing() as (new,):
         new.mkdir()
         for name, dataset_rows in made.items():
             counts = {s: sum(r.split == s for r in dataset_rows)

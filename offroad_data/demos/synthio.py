@@ -8,10 +8,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from offroad_data.atomic import locked
 from offroad_data.choices import LABEL_SOURCES, SYNTH_BEHAVIORS
 from offroad_data.config import load_section
-from offroad_data.dataset.shards import INFO, SceneRow, check_output, read_info, read_rows, write_dataset
+from offroad_data.dataset.output import FolderOutput
+from offroad_data.dataset.shards import INFO, SceneRow, read_info, read_rows, write_dataset
 from offroad_data.demos.synth import SynthConfig, synth_row, synthesize
 from offroad_data.errors import OffroadDataError
 from offroad_data.lattice import Lattice
@@ -97,14 +97,15 @@ def synth_dataset(src: str | Path, dst: str | Path, behavior: str, *,
     check_labels(info, labels, src)
     if dst.resolve() == src.resolve():
         raise OffroadDataError(f"{dst}: the output must not be the source dataset")
-    check_output(dst, overwrite)
+    output = FolderOutput(dst)
+    output.check(overwrite)
     cfg = cfg or SynthConfig()
     rows, summary = synth_rows(read_rows(src), info, behavior, labels=labels, cfg=cfg,
                                progress=progress)
     if not rows:
         raise OffroadDataError(f"{src}: no scene allows {behavior} (skipped: "
                                f"{summary.skipped or 'none'}); nothing written")
-    with locked(dst):
+    with output.lock():
         write_dataset(dst, rows, channels=info["channels"], labels=info["labels"],
                       lattice=Lattice.from_dict(info["lattice"]),
                       resolution=float(info["grid"]["resolution"]), overwrite=overwrite,
