@@ -62,8 +62,8 @@ def write_dataset(out: Path, rows: list[SceneRow], *, channels: list[str], label
     """Write rows as shards, stats.json and (last) info.json; returns the info.
 
     The dataset is written into a folder beside ``out`` and swapped in when complete
-    (``output.FolderOutput.replacing``): a write that fails leaves what ``out`` held (an older dataset
-    included) as it was."""
+    (``output.FolderOutput.replacing``): a write that fails leaves what ``out`` held (an
+    older dataset included) as it was."""
     out = Path(out)
     dest = FolderOutput(out)
     dest.check(overwrite)
@@ -142,8 +142,6 @@ def is_dataset(path: Path) -> bool:
     """Whether ``path`` is a dataset folder (or an unfinished one: ``data/`` without info)."""
     path = Path(path)
     return (path / INFO).exists() or (path.is_dir() and (path / DATA).is_dir())
-
-
 
 
 def refuse_uri(path: str | Path) -> None:
