@@ -22,7 +22,13 @@ float32, denormals flushed; the kinematic lattice (8 orientations x 6 actions) a
     lattice, "state", first thread count only (they take seconds);
 (d) the study's path ("length") on scenes laid out as the study's windows (start on the
     near edge, goal on the far one), where the planner skips the rows not reached yet;
-(e) one training step of the cost network on the kinematic lattice with "length".
+(e) the early stop (``tolerance`` 0, the default: value iteration ends once an iteration
+    leaves V unchanged bit for bit) on those windows with costs of 2.5-4.5 a cell, where
+    the soft value converges (the random costs of (a) are below log 8 in places, so the sum
+    over ever longer paths grows and V never settles): the iterations run, and RL against
+    all K iterations on the same costs (every other RL figure runs all K: ``tolerance=None``);
+(f) one training step of the cost network on the kinematic lattice with "length", the
+    early stop on (as the study trains).
 
 Times are per sample (batch time / 5). The last line is
 ``rl_ms=<> svf_ms=<> rl_x_floor=<> svf_x_floor=<> step_ms=<>``: the study's path (kinematic,
@@ -158,9 +164,11 @@ def stage_times(lattice: Lattice, move_reward: str, reward, goal, start, k: int,
     dev = reward.device
     st = torch.tensor([[r, c, o % m] for r, c, o in start], device=dev)
     with torch.no_grad():
-        _, _, lp = soft_value_iteration(reward, goal, lattice, n_iter=k, move_reward=move_reward)
+        _, _, lp = soft_value_iteration(reward, goal, lattice, n_iter=k, move_reward=move_reward,
+                                        tolerance=None)
         rl = median_ms(lambda: soft_value_iteration(reward, goal, lattice, n_iter=k,
-                                                    move_reward=move_reward), repeat, sync)
+                                                    move_reward=move_reward, tolerance=None),
+                       repeat, sync)
         svf = median_ms(lambda: state_visitation(lp, st, goal, lattice, n_steps=t), repeat, sync)
         x = torch.rand(B, m, n, *reward.shape[1:], device=dev) - 1.0
         e = torch.empty_like(x)
@@ -241,11 +249,25 @@ def main() -> None:
               f"edge, goal on the far one)  RL {r['rl']:7.1f} ms ({r['rl'] / r['floor_rl']:4.2f}x "
               f"its floor)  Svf {r['svf']:7.1f} ms ({r['svf'] / r['floor_svf']:4.2f}x)",
               flush=True)
+    dear = -(2.5 + 2.0 * torch.rand(B, h, w, generator=gen)).to(dev)
+    for lname, lattice in lattices.items():
+        with torch.no_grad():
+            ran: dict = {}
+            soft_value_iteration(dear, s_goal, lattice, n_iter=k, move_reward="length",
+                                 stats=ran)
+            full = median_ms(lambda lat=lattice: soft_value_iteration(
+                dear, s_goal, lat, n_iter=k, move_reward="length", tolerance=None),
+                repeat, sync)
+            stop = median_ms(lambda lat=lattice: soft_value_iteration(
+                dear, s_goal, lat, n_iter=k, move_reward="length"), repeat, sync)
+        print(f"threads {first} {lname:9s} length, the study's windows, costs 2.5-4.5: the "
+              f"early stop ran {ran['iterations']} of {k} iterations, RL {stop:7.1f} ms against "
+              f"{full:7.1f} ms for all {k} ({stop / full:4.2f}x)", flush=True)
     if not args.quick:
         lattice = lattices["kinematic"]
         with torch.no_grad():
             st = torch.tensor(start, device=dev)
-            v, _, lp = soft_value_iteration(reward, goal, lattice, n_iter=k)
+            v, _, lp = soft_value_iteration(reward, goal, lattice, n_iter=k, tolerance=None)
             pull, push = kernels(lattice, False, dev), kernels(lattice, True, dev)
             v_lit = literal_rl(reward, goal, lattice, pull, k)  # the literal runs agree
             fin = torch.isfinite(v)

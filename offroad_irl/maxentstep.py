@@ -112,9 +112,10 @@ def make_batch(scenes: SceneSet, index: list[int], lattice: Lattice,
                  torch.from_numpy(mu).float().to(device), sub.paths, own)
 
 
-def plan(net: CostNet, batch: Batch, lattice: Lattice, cfg: TrainConfig
-         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """cost (B, H, W) with autograd, soft values V and log-policy (no autograd)."""
+def plan(net: CostNet, batch: Batch, lattice: Lattice, cfg: TrainConfig,
+         stats: dict | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """cost (B, H, W) with autograd, soft values V and log-policy (no autograd); ``stats``
+    gets the value iterations run (``iterations``)."""
     cost = net(batch.features)
     bad = ~torch.isfinite(cost.detach()).flatten(1).all(1)
     if bad.any():
@@ -122,7 +123,8 @@ def plan(net: CostNet, batch: Batch, lattice: Lattice, cfg: TrainConfig
                             "gives NaN or inf costs")
     v, _, log_policy = soft_value_iteration(-cost.detach(), batch.goal, lattice,
                                             n_iter=cfg.n_iter, discount=cfg.discount,
-                                            move_reward=cfg.move_reward)
+                                            move_reward=cfg.move_reward,
+                                            tolerance=cfg.vi_tolerance, stats=stats)
     check_reachable(v, batch.start, scene_ids=batch.ids)
     return cost, v, log_policy
 
@@ -139,7 +141,9 @@ def policy_visitation(log_policy: torch.Tensor, batch: Batch, lattice: Lattice,
     return (d * expected_move_length(log_policy, lattice)).sum(1)
 
 
-FIGURES = ("loss", "expert_reward", "policy_reward", "mu_mass_expert", "mu_mass_policy")
+# vi_iterations: the value iterations a scene's batch ran (of n_iter; train.vi_tolerance)
+FIGURES = ("loss", "expert_reward", "policy_reward", "mu_mass_expert", "mu_mass_policy",
+           "vi_iterations")
 
 
 def train_step(net: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: Batch,
@@ -176,7 +180,8 @@ def _step_figures(net: torch.nn.Module, batch: Batch, lattice: Lattice, cfg: Tra
     if b == 0:  # a rank without a scene this step still joins the gradients' all-reduce
         cost = net(batch.features)
         return cost, torch.zeros_like(cost.detach()), dict.fromkeys((*FIGURES, "scenes"), 0.0)
-    cost, v, log_policy = plan(net, batch, lattice, cfg)
+    ran: dict = {}
+    cost, v, log_policy = plan(net, batch, lattice, cfg, ran)
     mu_e = policy_visitation(log_policy, batch, lattice, cfg)
     bi = torch.arange(b, device=mu_e.device)
     mu_e[bi, batch.goal[:, 0], batch.goal[:, 1]] = 0.0
@@ -194,7 +199,8 @@ def _step_figures(net: torch.nn.Module, batch: Batch, lattice: Lattice, cfg: Tra
     return cost, mu_e, {"loss": float(nll.double().sum()), "expert_reward": float(np.sum(expert_r)),
                         "policy_reward": float(np.sum(policy_r)),
                         "mu_mass_expert": float(batch.mu_d.double().sum()),
-                        "mu_mass_policy": float(mu_e.double().sum()), "scenes": float(b)}
+                        "mu_mass_policy": float(mu_e.double().sum()),
+                        "vi_iterations": float(ran["iterations"] * b), "scenes": float(b)}
 
 
 @torch.no_grad()

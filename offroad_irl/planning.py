@@ -35,6 +35,41 @@ from offroad_irl.latticeindex import RowMajor, Tables, lattice_tables
 MOVE_REWARDS = ("state", "length")
 NEG = -1e30  # sentinel for "cannot reach the goal" inside the loops
 _UNREACHED = NEG / 2  # anything below this is the sentinel plus rounding
+SETTLE_EVERY = 4  # iterations between the checks of whether V has stopped changing
+
+
+class _Settle:
+    """Whether value iteration may stop: every ``SETTLE_EVERY`` iterations the values before
+    one iteration are kept and compared with those after it. ``ran``: iterations run."""
+
+    def __init__(self, tolerance: float | None, n_iter: int) -> None:
+        self.tolerance = None if tolerance is None or tolerance < 0 else tolerance
+        self.n_iter = self.ran = n_iter
+        self._prev: torch.Tensor | None = None
+
+    def before(self, it: int, v: torch.Tensor) -> bool:
+        """Keep V before iteration ``it`` if this iteration is checked; True if it is."""
+        if self.tolerance is None or it % SETTLE_EVERY != SETTLE_EVERY - 1 or \
+                it == self.n_iter - 1:
+            return False
+        if self._prev is None:
+            self._prev = torch.empty_like(v)
+        self._prev.copy_(v)
+        return True
+
+    def after(self, it: int, v: torch.Tensor) -> bool:
+        """After a checked iteration ``it``: True (and ``ran`` set) if V moved no more than the
+        tolerance (at 0: not at all)."""
+        assert self._prev is not None
+        if self.tolerance == 0:
+            settled = torch.equal(self._prev, v)
+        else:
+            same = v == self._prev  # -inf (a cell of -inf reward) or the sentinel in both
+            moved = torch.where(same, 0.0, (v - self._prev).abs())
+            settled = bool(moved.max() <= self.tolerance)
+        if settled:
+            self.ran = it + 1
+        return settled
 
 
 def check_cells(name: str, cells: torch.Tensor, shape: tuple[int, int], batch: int,
@@ -97,7 +132,8 @@ def expected_move_length(log_policy: torch.Tensor, lattice: Lattice) -> torch.Te
 
 def soft_value_iteration(reward: torch.Tensor, goal: torch.Tensor, lattice: Lattice, *,
                          n_iter: int = 150, discount: float = 1.0,
-                         move_reward: str = "state"
+                         move_reward: str = "state", tolerance: float | None = 0.0,
+                         stats: dict | None = None
                          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Algorithm 3 (RL ConvNet): soft value iteration with an absorbing goal.
 
@@ -112,6 +148,14 @@ def soft_value_iteration(reward: torch.Tensor, goal: torch.Tensor, lattice: Latt
     ``n_iter`` steps have Q = -inf (probability 0); states that cannot reach it at all have
     V = -inf and log_policy = -inf for every action. Differentiable in ``reward`` when it
     requires grad (a slower path that keeps every iteration); otherwise in place.
+
+    ``tolerance``: the in-place paths stop before ``n_iter`` (the cap, the paper's K) once
+    an iteration changes no value by more than this (checked every ``SETTLE_EVERY``
+    iterations). At 0, the default, they stop once an iteration leaves V unchanged bit for
+    bit: an iteration is a fixed function of V, so every later one would too, and the
+    results are those of all ``n_iter`` iterations exactly. On the study's scenes that is
+    after 113-120 of 150 (docs/results/ablations/vi_convergence). ``None``: always
+    ``n_iter``. ``stats``, where given, receives ``iterations``: how many ran.
     """
     if reward.ndim != 3:
         raise PlanningError(f"reward must be (B, H, W), got {tuple(reward.shape)}")
@@ -119,6 +163,8 @@ def soft_value_iteration(reward: torch.Tensor, goal: torch.Tensor, lattice: Latt
         raise PlanningError(f"discount must be in (0.5, 1], got {discount}")
     if n_iter < 1:
         raise PlanningError(f"n_iter must be at least 1, got {n_iter}")
+    if tolerance is not None and not np.isfinite(tolerance):
+        raise PlanningError(f"tolerance must be None or finite, got {tolerance}")
     b, h, w = reward.shape
     goal = torch.as_tensor(goal, dtype=torch.long, device=reward.device)
     check_cells("goal", goal, (h, w), b, 2, None)
@@ -132,27 +178,30 @@ def soft_value_iteration(reward: torch.Tensor, goal: torch.Tensor, lattice: Latt
     if move_reward == "length":  # per-move rewards: the swept code paths take any
         swr = length_rewards(reward, lattice)
         by_group = None if grad else _group_lengths(t)
+    settle = _Settle(tolerance, n_iter)
     if not grad and _is_grid8(lattice):
         with torch.no_grad():
             v, vp = _value_iteration_grid8(reward, goal, n_iter, discount,
-                                           length=move_reward == "length")
+                                           length=move_reward == "length", settle=settle)
     elif by_group is not None:  # each group of shifted maps has one move length: factored
         with torch.no_grad():
             v, vp = _value_iteration_inplace(reward, goal, t, lattice.n_orientations, n_iter,
-                                             discount, group_lengths=by_group)
+                                             discount, group_lengths=by_group, settle=settle)
     elif swr is not None and grad:
         v, vp = _value_iteration_swept(reward, swr, goal, lattice, t.pad, n_iter, discount)
     elif swr is not None:
         with torch.no_grad():
             v, vp = _value_iteration_swept_inplace(reward, swr, goal, lattice, t.pad, n_iter,
-                                                   discount)
+                                                   discount, settle=settle)
     elif reward.requires_grad and torch.is_grad_enabled():
         v, vp = _value_iteration_autograd(reward, goal, t, lattice.n_orientations, n_iter,
                                           discount)
     else:
         with torch.no_grad():
             v, vp = _value_iteration_inplace(reward, goal, t, lattice.n_orientations, n_iter,
-                                             discount)
+                                             discount, settle=settle)
+    if stats is not None:
+        stats["iterations"] = settle.ran
     p = t.pad
     nxt, off = lattice.next_orientation, lattice.offsets
     # indexed as q[b, j, i, row, col]
@@ -227,7 +276,7 @@ def _value_iteration_swept(reward, swr, goal, lattice: Lattice, pad: int, n_iter
 
 
 def _value_iteration_swept_inplace(reward, swr, goal, lattice: Lattice, pad: int, n_iter: int,
-                                   discount: float):
+                                   discount: float, settle: _Settle | None = None):
     """``_value_iteration_swept`` in preallocated buffers (no autograd): per iteration the
     M x N successor maps are copied side by side, the swept rewards added in one go, and one
     logsumexp over the actions gives V."""
@@ -245,7 +294,9 @@ def _value_iteration_swept_inplace(reward, swr, goal, lattice: Lattice, pad: int
     reads = [(j, i, int(nxt[j, i]), int(off[j, i, 0]), int(off[j, i, 1]))
              for j in range(m) for i in range(n)]
     r = reward.unsqueeze(1)
+    settle = settle or _Settle(None, n_iter)
     for it in range(n_iter):
+        checked = settle.before(it, vint)
         vp[bi, :, gr, gc] = 0.0
         if discount != 1.0:
             torch.mul(vp, discount, out=src)
@@ -262,6 +313,10 @@ def _value_iteration_swept_inplace(reward, swr, goal, lattice: Lattice, pad: int
                 torch.logaddexp(vint, q[:, i], out=vint)
         vint += r
         vint.masked_fill_(vint < _UNREACHED, NEG)
+        if checked and settle.after(it, vint):
+            out = vint.clone()
+            vp[bi, :, gr, gc] = 0.0
+            return out, (vp.clone() if discount == 1.0 else torch.mul(vp, discount))
     return vint.clone(), src
 
 
@@ -314,7 +369,8 @@ def _circulant_successors(t: Tables, m: int) -> list[int] | None:
 
 
 def _value_iteration_inplace(reward, goal, t: Tables, m: int, n_iter: int, discount: float,
-                             group_lengths: list[float] | None = None):
+                             group_lengths: list[float] | None = None,
+                             settle: _Settle | None = None):
     """The same iterations in preallocated buffers (no autograd): a pairwise logaddexp per
     group of shifted maps, then over each orientation's successor groups. With
     ``group_lengths`` (move_reward "length") each group adds length x R(s) before the
@@ -364,6 +420,7 @@ def _value_iteration_inplace(reward, goal, t: Tables, m: int, n_iter: int, disco
                 None if r_group is None else (parts[:, :, r0:r1], r_group[:, :, r0:r1]))
 
     vp_read = src
+    settle = settle or _Settle(None, n_iter)
     cache: dict[tuple[int, int], tuple] = {}
     for it in range(n_iter):
         # rows that can reach a goal within it + 1 moves (rounded up to blocks of 8, so
@@ -374,6 +431,7 @@ def _value_iteration_inplace(reward, goal, t: Tables, m: int, n_iter: int, disco
         if key not in cache:
             cache[key] = views(*key)
         groups, wraps, succ_views, vi, ri, lengths = cache[key]
+        checked = settle.before(it, vint)
         vp[bi, :, gr, gc] = 0.0
         if discount != 1.0:
             torch.mul(vp, discount, out=src)
@@ -396,6 +454,11 @@ def _value_iteration_inplace(reward, goal, t: Tables, m: int, n_iter: int, disco
             vi += ri
         if discount != 1.0:  # discounting lifts the sentinel; put it back
             vi.masked_fill_(vi < _UNREACHED, NEG)
+        if checked and settle.after(it, vint):
+            # a fixed point: V and the maps Q reads are those of the last iteration
+            out = vint.clone()
+            vp[bi, :, gr, gc] = 0.0
+            return out, (vp.clone() if discount == 1.0 else torch.mul(vp, discount))
     return vint.clone(), src
 
 
@@ -417,7 +480,8 @@ def _is_grid8(lattice: Lattice) -> bool:
             and {tuple(int(x) for x in o) for o in lattice.offsets[0]} == eight)
 
 
-def _value_iteration_grid8(reward, goal, n_iter: int, discount: float, length: bool):
+def _value_iteration_grid8(reward, goal, n_iter: int, discount: float, length: bool,
+                           settle: _Settle | None = None):
     """In-place iterations for the 8-neighbour grid, its soft maximum over the 3 x 3
     neighbourhood taken separably: a logaddexp of the left and right neighbours of every
     cell, a second of that above and below (the diagonals), one of the cells above and
@@ -443,6 +507,7 @@ def _value_iteration_grid8(reward, goal, n_iter: int, discount: float, length: b
     extra = (float(np.sqrt(2.0)) - 1.0) * r if length else None
     goal_at = lay.index(goal[:, 0], goal[:, 1])
     g_lo, g_hi = (int(x) for x in (goal[:, 0].min(), goal[:, 0].max())) if b else (0, 0)
+    settle = settle or _Settle(None, n_iter)
     cache: dict[tuple[int, int], tuple] = {}
     for it in range(n_iter):
         k = min(-(-(it + 1) // 8) * 8, n_iter)
@@ -455,6 +520,7 @@ def _value_iteration_grid8(reward, goal, n_iter: int, discount: float, length: b
                            (sf[a - row:e - row], sf[a + row:e + row], straight[:n]),
                            pair[a:e], vf[a:e], r[a:e], None if extra is None else extra[a:e])
         lr, ud, vert, mid, out, ri, ei = cache[a, e]
+        checked = settle.before(it, vf)
         vf.index_fill_(0, goal_at, 0.0)
         if discount != 1.0:
             torch.mul(vf, discount, out=sf)
@@ -470,6 +536,11 @@ def _value_iteration_grid8(reward, goal, n_iter: int, discount: float, length: b
         out += ri
         if discount != 1.0:  # discounting lifts the sentinel; put it back
             out.masked_fill_(out < _UNREACHED, NEG)
+        if checked and settle.after(it, vf):
+            v = lay.unpad(vf).unsqueeze(1).clone()
+            vf.index_fill_(0, goal_at, 0.0)
+            sf = vf.clone() if discount == 1.0 else torch.mul(vf, discount)
+            return v, lay.standard(sf).unsqueeze(1)
     return lay.unpad(vf).unsqueeze(1).clone(), lay.standard(sf).unsqueeze(1)
 
 

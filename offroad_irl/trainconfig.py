@@ -27,7 +27,11 @@ class TrainConfig:
     batch_size: int = 5
     lr: float = 1e-4
     lr_decay: float = 0.99  # multiplied into the learning rate after every epoch
-    n_iter: int = 150  # K, value iterations
+    n_iter: int = 150  # K, value iterations (the cap)
+    # value iteration stops once an iteration changes no value by more than this: at 0 once
+    # V stops changing bit for bit (the result of all K iterations exactly, after 108-124 of
+    # 150 on the study's scenes); negative: always K
+    vi_tolerance: float = 0.0
     n_steps: int = 120  # T, visitation steps
     discount: float = 1.0
     hidden: int = 32
@@ -65,6 +69,8 @@ class TrainConfig:
         if int(self.train_scenes) < 0:
             raise OffroadIrlError(f"train_scenes must be 0 (all) or more, got "
                                   f"{self.train_scenes}")
+        if not math.isfinite(self.vi_tolerance):
+            raise OffroadIrlError(f"vi_tolerance must be finite, got {self.vi_tolerance}")
         if not 0.5 < self.discount <= 1:
             raise OffroadIrlError(f"discount must be in (0.5, 1], got {self.discount}")
         if not (math.isfinite(self.lr) and self.lr > 0) or not 0 < self.lr_decay <= 1:

@@ -630,3 +630,70 @@ def test_visitation_agrees_with_the_previous_kernels(name):
     bi = torch.arange(3)
     assert torch.allclose(mu.sum(1)[bi, goal[:, 0], goal[:, 1]],
                           ref.sum(1)[bi, goal[:, 0], goal[:, 1]], rtol=1e-5)
+
+
+# ---- stopping once V stops changing (tolerance) ----
+
+EARLY_CASES = [("kinematic", "state", 1.0), ("kinematic", "length", 1.0),
+               ("kinematic", "state", 0.9), ("holonomic", "state", 1.0),
+               ("holonomic", "length", 0.95), ("odd", "state", 1.0), ("turning", "state", 1.0),
+               ("turning", "state", 0.9)]
+
+
+def _early_case(dtype=torch.float32):
+    """Costs above log 8 (the most moves a state has on these lattices): the soft value
+    converges (with cheaper cells the sum over ever longer paths grows without bound)."""
+    gen = torch.Generator().manual_seed(11)
+    reward = -(2.5 + 2.0 * torch.rand(3, 24, 26, generator=gen)).to(dtype)
+    reward[1, 5:20, 12] = float("-inf")  # a wall: some states never reach the goal
+    return reward, torch.tensor([[2, 23], [12, 20], [21, 1]])
+
+
+@pytest.mark.parametrize("name,move_reward,discount", EARLY_CASES)
+def test_stopping_at_a_fixed_point_changes_nothing(name, move_reward, discount):
+    """At tolerance 0 value iteration stops once an iteration leaves V unchanged bit for bit,
+    and V, Q and the log-policy are those of all n_iter iterations bit for bit (every path:
+    the grid's, the factored lattice's, the general and the swept one)."""
+    reward, goal = _early_case()
+    lattice = LATTICES[name]
+    stats: dict = {}
+    early = soft_value_iteration(reward, goal, lattice, n_iter=400, discount=discount,
+                                 move_reward=move_reward, stats=stats)
+    full = soft_value_iteration(reward, goal, lattice, n_iter=400, discount=discount,
+                                move_reward=move_reward, tolerance=None)
+    # on a 24 x 26 window every path that still counts is a few dozen moves long
+    assert stats["iterations"] < 400
+    for a, b in zip(early, full, strict=True):
+        assert torch.equal(a, b)
+    fin = torch.isfinite(full[0])
+    assert 0.3 < fin.float().mean() < 1.0  # reached and unreached states both present
+
+
+@pytest.mark.parametrize("name", ["kinematic", "holonomic"])
+def test_a_tolerance_stops_where_an_iteration_moves_v_that_little(name):
+    """tolerance t > 0: the iterations reported are the first checked k at which iteration k
+    changed no value by more than t (so V after k - 1 and after k differ by at most t), and
+    a negative tolerance always runs n_iter."""
+    reward, goal = _early_case(torch.float64)
+    lattice = LATTICES[name]
+    exact: dict = {}
+    soft_value_iteration(reward, goal, lattice, n_iter=400, stats=exact)
+    for tol in (1e-3, 1e-6):
+        stats: dict = {}
+        v, _, _ = soft_value_iteration(reward, goal, lattice, n_iter=400, tolerance=tol,
+                                       stats=stats)
+        k = stats["iterations"]
+        assert k <= exact["iterations"]
+        before, _, _ = soft_value_iteration(reward, goal, lattice, n_iter=k - 1, tolerance=None)
+        fin = torch.isfinite(v)
+        assert torch.equal(fin, torch.isfinite(before))
+        assert float((v[fin] - before[fin]).abs().max()) <= tol
+        earlier, _, _ = soft_value_iteration(reward, goal, lattice, n_iter=k - 4, tolerance=None)
+        prior, _, _ = soft_value_iteration(reward, goal, lattice, n_iter=k - 5, tolerance=None)
+        moved = (earlier - prior)[torch.isfinite(earlier) & torch.isfinite(prior)].abs().max()
+        assert not torch.equal(torch.isfinite(earlier), torch.isfinite(prior)) or moved > tol
+    stats = {}
+    soft_value_iteration(reward, goal, lattice, n_iter=400, tolerance=-1.0, stats=stats)
+    assert stats["iterations"] == 400
+    with pytest.raises(PlanningError, match="tolerance"):
+        soft_value_iteration(reward, goal, lattice, n_iter=5, tolerance=float("nan"))
