@@ -66,15 +66,27 @@ class Registrar:
         self._prev_prior: np.ndarray | None = None
         self._prev_t: int | None = None
 
-    def register(self, points: np.ndarray, prior: np.ndarray, t_ns: int) -> Registration:
-        """Refine ``prior`` (4x4 world <- lidar from GNSS/IMU) for deskewed lidar points."""
+    def source(self, points: np.ndarray) -> o3d.geometry.PointCloud | None:
+        """The ICP source cloud of deskewed lidar points: near the sensor (not its own body),
+        voxel-downsampled. Depends on the points alone (no state), so the mapping chain makes
+        it for the next sweep while this one registers; None when registration is off."""
         cfg = self.config
         if not cfg.enabled:
-            return Registration(prior, np.nan, np.nan, False)
+            return None
         r2 = points[:, 0] ** 2 + points[:, 1] ** 2
         pts = points[(r2 < cfg.map_range**2) & (r2 > 9.0)]  # not the vehicle's own body
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-        source = cloud.voxel_down_sample(cfg.scan_voxel)
+        return cloud.voxel_down_sample(cfg.scan_voxel)
+
+    def register(self, points: np.ndarray, prior: np.ndarray, t_ns: int,
+                 source: o3d.geometry.PointCloud | None = None) -> Registration:
+        """Refine ``prior`` (4x4 world <- lidar from GNSS/IMU) for deskewed lidar points
+        (``source``: their ``self.source(points)``, where already made)."""
+        cfg = self.config
+        if not cfg.enabled:
+            return Registration(prior, np.nan, np.nan, False)
+        if source is None:
+            source = self.source(points)
         if self._prev_refined is None:
             refined, fitness, rmse, used = prior, np.nan, np.nan, False
         else:
