@@ -47,8 +47,10 @@ def record_stage(work: Path, stage: str, seconds: float) -> dict[str, Any]:
 def stage_timing(work: Path, *, quick: bool = False) -> dict[str, Any]:
     """RL and Svf per sample at the paper's setting (100 x 100, 8 x 6, K 150, T 120, batch 5;
     the median of 3 runs): with the paper's reward per step and (``*_rl_length_s``) with the
-    study's per cell of length (visitation does not depend on it). Kept in ``timing.json``
-    beside the stages' wall times; measured once per study folder."""
+    study's per cell of length (visitation does not depend on it), all 150 iterations, as the
+    paper's (these random costs never let V settle, so the early stop would not end them
+    sooner either). Kept in ``timing.json`` beside the stages' wall times; measured once per
+    study folder."""
     import torch
 
     from offroad_data.lattice import Lattice
@@ -74,13 +76,14 @@ def stage_timing(work: Path, *, quick: bool = False) -> dict[str, Any]:
         rl, rl_len, svf = [], [], []
         for _ in range(1 if quick else 3):
             t = time.perf_counter()
-            _, _, lp = soft_value_iteration(reward, goal, lat, n_iter=150)
+            _, _, lp = soft_value_iteration(reward, goal, lat, n_iter=150, tolerance=None)
             rl.append(time.perf_counter() - t)
             t = time.perf_counter()
             state_visitation(lp, st, goal, lat, n_steps=120)
             svf.append(time.perf_counter() - t)
             t = time.perf_counter()
-            soft_value_iteration(reward, goal, lat, n_iter=150, move_reward="length")
+            soft_value_iteration(reward, goal, lat, n_iter=150, move_reward="length",
+                                 tolerance=None)
             rl_len.append(time.perf_counter() - t)
         out[f"{name}_rl_s"] = float(np.median(rl)) / 5
         out[f"{name}_svf_s"] = float(np.median(svf)) / 5

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 CHUNK = 64
+_SHIFT = 6  # CHUNK == 2 ** _SHIFT: i >> _SHIFT is i // CHUNK, i & _LOW is i % CHUNK (i < 0 too)
+_LOW = CHUNK - 1
 
 @dataclass(frozen=True)
 class HeightMapConfig:
@@ -64,10 +66,12 @@ class HeightMap:
 
     def _flat(self, xy: np.ndarray, create: bool) -> np.ndarray:
         """Flat index into the pools for each point (-1 where no chunk and not create)."""
-        ij = np.floor(xy / self.res).astype(np.int64)
-        if len(ij) == 0:
+        # column by column: numpy is several times slower on the strided (N, 2) view
+        i = np.floor(xy[:, 0] / self.res).astype(np.int64)
+        j = np.floor(xy[:, 1] / self.res).astype(np.int64)
+        if len(i) == 0:
             return np.zeros(0, np.int64)
-        ci, cj = ij[:, 0] // CHUNK, ij[:, 1] // CHUNK
+        ci, cj = i >> _SHIFT, j >> _SHIFT
         # Chunks touched by one scan form a small box: a dense lookup table, no sorting.
         i_lo, j_lo = int(ci.min()), int(cj.min())
         nj = int(cj.max()) - j_lo + 1
@@ -84,19 +88,22 @@ class HeightMap:
                 self._n += 1
             table[k] = -1 if s is None else s
         slot = table[key]
-        local = (ij[:, 1] - cj * CHUNK) * CHUNK + (ij[:, 0] - ci * CHUNK)
+        local = ((j & _LOW) << _SHIFT) | (i & _LOW)  # the cell within its chunk, column-major
         return np.where(slot < 0, -1, slot * CHUNK * CHUNK + local)
 
     def add(self, points: np.ndarray, sensor: np.ndarray, t_ns: int) -> int:
         """Accumulate world points (N, 3) seen from ``sensor`` (3,) at ``t_ns``; returns N used."""
         d2 = (points[:, 0] - sensor[0]) ** 2 + (points[:, 1] - sensor[1]) ** 2
-        pts = points[(d2 <= self.config.max_range**2) & (d2 >= self.config.min_range**2)]
+        # np.compress: the rows picked as boolean indexing picks them, in a third of its time
+        pts = np.compress((d2 <= self.config.max_range**2) & (d2 >= self.config.min_range**2),
+                          points, axis=0)
         if len(pts) == 0:
             return 0
-        flat = self._flat(pts[:, :2], create=True)
-        z = pts[:, 2]
-        np.maximum.at(self._zmax.reshape(-1), flat, z.astype(np.float32))
-        np.minimum.at(self._zmin.reshape(-1), flat, z.astype(np.float32))
+        flat = self._flat(pts, create=True)
+        z = np.ascontiguousarray(pts[:, 2])
+        z32 = z.astype(np.float32)
+        np.maximum.at(self._zmax.reshape(-1), flat, z32)
+        np.minimum.at(self._zmin.reshape(-1), flat, z32)
         # Sums by bincount over the touched span of the pools (much cheaper than add.at).
         lo = int(flat.min())
         local = flat - lo
@@ -115,21 +122,22 @@ class HeightMap:
         cfg = self.config
         ends = pts[:: max(1, len(pts) // (2 * cfg.free_space_rays))]
         near = (ends[:, 0] - sensor[0]) ** 2 + (ends[:, 1] - sensor[1]) ** 2
-        ends = ends[near <= cfg.free_space_range**2]
+        ends = np.compress(near <= cfg.free_space_range**2, ends, axis=0)
         vec = sensor[None, :] - ends
         horiz = np.hypot(vec[:, 0], vec[:, 1])
         ok = horiz > 2 * self.res
-        ends, vec, horiz = ends[ok], vec[ok], horiz[ok]
+        ends, vec = np.compress(ok, ends, axis=0), np.compress(ok, vec, axis=0)
+        horiz = horiz[ok]
         n_steps = int(cfg.free_space_length / self.res)
         # Samples every cell back from the end, skipping the end's own cell.
         s = (np.arange(1, n_steps + 1) * self.res)[None, :]
         frac = np.minimum(s / horiz[:, None], 1.0)
         valid = s < horiz[:, None]
         samples = ends[:, None, :] + frac[..., None] * vec[:, None, :]
-        samples = samples[valid]
+        samples = np.compress(valid.ravel(), samples.reshape(-1, 3), axis=0)
         if len(samples) == 0:
             return
-        flat = self._flat(samples[:, :2], create=False)
+        flat = self._flat(samples, create=False)
         hit = flat >= 0
         flat = flat[hit]
         if len(flat) == 0:

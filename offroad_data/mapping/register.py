@@ -74,7 +74,7 @@ class Registrar:
         if not cfg.enabled:
             return None
         r2 = points[:, 0] ** 2 + points[:, 1] ** 2
-        pts = points[(r2 < cfg.map_range**2) & (r2 > 9.0)]  # not the vehicle's own body
+        pts = np.compress((r2 < cfg.map_range**2) & (r2 > 9.0), points, axis=0)  # not the body
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
         return cloud.voxel_down_sample(cfg.scan_voxel)
 
