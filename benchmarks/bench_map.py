@@ -6,10 +6,7 @@
 Simulates 30 s and 60 s drives at 10 Hz (kept in --work to reuse), maps each in a fresh
 process (so peak memory is that of the mapping alone), and prints the time per stage
 (decode, poses, deskew, registration, accumulation), the real-time factor (bag seconds over
-wall seconds, registration included) and peak memory. The chain reads, deskews and
-downsamples the next sweep in a second thread (``read_ahead``), so the stage times add up to
-more than the wall time; the 60 s drive is mapped in one thread too, the reference its rtf
-is compared with. The decode rate is measured on clouds
+wall seconds, registration included) and peak memory. The decode rate is measured on clouds
 already read from the bag (deserialisation, field decoding and NaN filtering), next to the
 rate with the bag reading included. A 10 s drive written as raw HDL-64E packets
 (velodyne_msgs/VelodyneScan, 348 packets a sweep) gives the packet decode rate the same way
@@ -35,7 +32,7 @@ CHILD = """
 import json, resource, sys, time
 from offroad_data.mapping.chain import build_map
 t = time.perf_counter()
-res = build_map([sys.argv[1]], read_ahead=sys.argv[2] == "1")
+res = build_map([sys.argv[1]])
 wall = time.perf_counter() - t
 print(json.dumps({"wall": wall, "bag": res.bag_seconds, "scans": len(res.records),
                   "timings": res.timings,
@@ -43,9 +40,9 @@ print(json.dumps({"wall": wall, "bag": res.bag_seconds, "scans": len(res.records
 """
 
 
-def map_in_child(bag: Path, read_ahead: bool = True) -> dict:
-    out = subprocess.run([sys.executable, "-c", CHILD, str(bag), "1" if read_ahead else "0"],
-                         capture_output=True, text=True, check=True)
+def map_in_child(bag: Path) -> dict:
+    out = subprocess.run([sys.executable, "-c", CHILD, str(bag)], capture_output=True,
+                         text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -120,11 +117,6 @@ def main() -> None:
     results = {s: map_in_child(b) for s, b in bags.items()}
     for s, r in results.items():
         print(line(f"{s:g} s drive (10 Hz, HDL-64E)", r))
-    one = map_in_child(bags[long], read_ahead=False)  # the reference: one thread
-    print(line(f"{long:g} s drive, one thread (read_ahead=False)", one))
-    print(f"read ahead: rtf {results[long]['bag'] / results[long]['wall']:.2f} against "
-          f"{one['bag'] / one['wall']:.2f} in one thread (ratio "
-          f"{one['wall'] / results[long]['wall']:.2f})")
     m30, m60 = results[short]["peak_mb"], results[long]["peak_mb"]
     print(f"peak memory {short:g} s -> {long:g} s: {m30:.0f} -> {m60:.0f} MB "
           f"(ratio {m60 / m30:.2f})")

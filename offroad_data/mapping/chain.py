@@ -11,13 +11,11 @@ scan, so a caller can read the map as it was at that moment (windows "as seen on
 from __future__ import annotations
 
 import json
-import queue
-import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -39,7 +37,6 @@ MAP_FORMAT = "offroad-map"
 MAP_VERSION = 1
 MAX_RANGE_M = 1000.0  # points farther than this are no return of a vehicle LiDAR
 MAX_POINT_TIME_S = 1.0  # per-point times further than this from the stamp are damage
-T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -83,13 +80,11 @@ class MapResult:
 
 
 def build_map(inputs: MapInput, config: MapConfig | None = None, *, progress: bool = False,
-              on_scan: Callable[[ScanRecord, HeightMap], None] | None = None,
-              read_ahead: bool = True) -> MapResult:
+              on_scan: Callable[[ScanRecord, HeightMap], None] | None = None) -> MapResult:
     """Run ingest, poses, deskew, registration and accumulation over a drive: the file(s) of
     a ROS bag, or a KITTI raw drive (``ingest.kitti.open_drive``). An error of bad input
     names the bag(s) or the drive's folder; a file the config names that does not exist,
-    the option. ``read_ahead``: the next sweep is read, deskewed and downsampled in a second
-    thread while the current one registers (the same map bit for bit; False: one thread)."""
+    the option."""
     cfg = config or MapConfig()
     check_map_files(cfg)
     report = IngestReport()
@@ -98,7 +93,7 @@ def build_map(inputs: MapInput, config: MapConfig | None = None, *, progress: bo
         with open_source(inputs, cfg, report) as source:
             opened_s = time.perf_counter() - t0
             return _run_chain(source, cfg, report, opened_s=opened_s, progress=progress,
-                              on_scan=on_scan, read_ahead=read_ahead)
+                              on_scan=on_scan)
     except OffroadDataError as err:
         names = input_names(inputs)
         if any(n in str(err) for n in names):
@@ -107,15 +102,11 @@ def build_map(inputs: MapInput, config: MapConfig | None = None, *, progress: bo
 
 
 def _run_chain(source: DriveSource, cfg: MapConfig, report: IngestReport, *, opened_s: float,
-               progress: bool, on_scan: Callable[[ScanRecord, HeightMap], None] | None,
-               read_ahead: bool = True) -> MapResult:
-    """The stage chain over one drive source (opened, poses read, in ``opened_s``): the
-    sweeps read, checked, deskewed and downsampled for ICP (``_sweeps``; with ``read_ahead``
-    one sweep ahead, in a thread of its own), then registered and accumulated here in
-    order."""
+               progress: bool, on_scan: Callable[[ScanRecord, HeightMap], None] | None
+               ) -> MapResult:
+    """The stage chain over one drive source (opened, poses read, in ``opened_s``)."""
     timings = dict.fromkeys(("decode", "poses", "deskew", "registration", "accumulation"), 0.0)
     timings["poses"] = opened_s
-    front = dict.fromkeys(("decode", "deskew", "registration"), 0.0)  # _sweeps' share
     name, stream, lidar = source.lidar_name, source.stream, source.lidar
     base_lidar = lidar.matrix()
     lidar_base = np.linalg.inv(base_lidar)
@@ -123,53 +114,13 @@ def _run_chain(source: DriveSource, cfg: MapConfig, report: IngestReport, *, ope
     heightmap = HeightMap(cfg.heightmap)
     records: list[ScanRecord] = []
     bar = tqdm(total=source.total, desc="map", unit="scan", disable=not progress, leave=False)
-    sweeps = _sweeps(source, cfg, report, registrar, front, bar)
-    for scan, xyz, icp_source in (ahead(sweeps) if read_ahead else sweeps):
-        # register: scan-to-local-map ICP from the GNSS/IMU prior, anchored to it
-        t = time.perf_counter()
-        prior = stream.matrix(scan.stamp_ns) @ base_lidar
-        reg = registrar.register(xyz, prior, scan.stamp_ns, icp_source)
-        timings["registration"] += time.perf_counter() - t
-        # accumulate: the registered scan into the height map
-        t = time.perf_counter()
-        world = xyz @ reg.pose[:3, :3].T + reg.pose[:3, 3]
-        heightmap.add(world, reg.pose[:3, 3], scan.stamp_ns)
-        timings["accumulation"] += time.perf_counter() - t
-        rec = ScanRecord(scan.index, scan.stamp_ns, len(xyz), scan.dropped, reg.fitness,
-                         reg.rmse, reg.used_icp, reg.pose @ lidar_base, prior @ lidar_base)
-        records.append(rec)
-        if on_scan is not None:
-            on_scan(rec, heightmap)
-    bar.close()
-    for k, v in front.items():
-        timings[k] += v
-    total = source.total
-    if not records:
-        raise OffroadDataError(f"{name}: no cloud could be placed (see the summary: "
-                               f"{'; '.join(report.lines()) or 'none'})")
-    if total - len(records) > cfg.max_lost_share * total:
-        raise OffroadDataError(
-            f"{name}: {total - len(records)} of {total} clouds could not be placed "
-            f"(more than {cfg.max_lost_share:.0%}; {'; '.join(report.lines())}): raise "
-            "map.max_lost_share to accept a drive this thin")
-    return MapResult(records, heightmap, stream.datum, source.topics, report, timings,
-                     source.seconds, stream)
-
-
-def _sweeps(source: DriveSource, cfg: MapConfig, report: IngestReport, registrar: Registrar,
-            timings: dict[str, float], bar: tqdm) -> Iterator[tuple[Any, np.ndarray, Any]]:
-    """Each sweep that can be placed, as (scan, deskewed points, ICP source cloud): the
-    stages that need no registration state. Sweeps that cannot be placed (empty, back in
-    time, outside the GNSS/IMU span) are counted in ``report`` and skipped; the seconds of
-    each stage are added to ``timings``."""
-    name, stream, lidar = source.lidar_name, source.stream, source.lidar
     last_stamp = None
     while True:
         t = time.perf_counter()  # reading and decoding a sweep
         scan = next(source.scans, None)
         timings["decode"] += time.perf_counter() - t
         if scan is None:
-            return
+            break
         bar.update(1)
         if scan.dropped:
             report.add(f"{name}: NaN or infinite points, dropped", scan.dropped)
@@ -191,60 +142,33 @@ def _sweeps(source: DriveSource, cfg: MapConfig, report: IngestReport, registrar
             times = scan.time if scan.time is not None else azimuth_times(xyz, cfg.sweep_s)
             xyz = deskew(xyz, times, stream, scan.stamp_ns, lidar)
         timings["deskew"] += time.perf_counter() - t
-        t = time.perf_counter()  # the ICP source: stateless, so made ahead too
-        icp_source = registrar.source(xyz)
+        # register: scan-to-local-map ICP from the GNSS/IMU prior, anchored to it
+        t = time.perf_counter()
+        prior = stream.matrix(scan.stamp_ns) @ base_lidar
+        reg = registrar.register(xyz, prior, scan.stamp_ns)
         timings["registration"] += time.perf_counter() - t
-        yield scan, xyz, icp_source
-
-
-_END = object()
-
-
-def ahead(items: Iterator[T], depth: int = 2) -> Iterator[T]:
-    """``items`` made in a thread of their own, up to ``depth`` ahead of their consumer (numpy,
-    scipy and the bag's decompression release the GIL, so the two overlap on two cores). An
-    exception there is raised here, where its item would have come; when the consumer stops
-    early, the thread is stopped and ``items`` closed."""
-    q: queue.Queue = queue.Queue(maxsize=depth)
-    stop = threading.Event()
-
-    def make() -> None:
-        try:
-            for item in items:
-                while not stop.is_set():
-                    try:
-                        q.put((item, None), timeout=0.05)
-                        break
-                    except queue.Full:
-                        continue
-                if stop.is_set():
-                    return
-            q.put((_END, None))
-        except BaseException as err:  # handed to the consumer, raised there
-            q.put((_END, err))
-        finally:
-            close = getattr(items, "close", None)
-            if close is not None:
-                close()
-
-    thread = threading.Thread(target=make, name="map-read-ahead", daemon=True)
-    thread.start()
-    try:
-        while True:
-            item, err = q.get()
-            if item is _END:
-                if err is not None:
-                    raise err
-                return
-            yield item
-    finally:
-        stop.set()
-        while thread.is_alive():  # free the queue so that a blocked put returns
-            try:
-                q.get(timeout=0.05)
-            except queue.Empty:
-                pass
-        thread.join()
+        # accumulate: the registered scan into the height map
+        t = time.perf_counter()
+        world = xyz @ reg.pose[:3, :3].T + reg.pose[:3, 3]
+        heightmap.add(world, reg.pose[:3, 3], scan.stamp_ns)
+        timings["accumulation"] += time.perf_counter() - t
+        rec = ScanRecord(scan.index, scan.stamp_ns, len(xyz), scan.dropped, reg.fitness,
+                         reg.rmse, reg.used_icp, reg.pose @ lidar_base, prior @ lidar_base)
+        records.append(rec)
+        if on_scan is not None:
+            on_scan(rec, heightmap)
+    bar.close()
+    total = source.total
+    if not records:
+        raise OffroadDataError(f"{name}: no cloud could be placed (see the summary: "
+                               f"{'; '.join(report.lines()) or 'none'})")
+    if total - len(records) > cfg.max_lost_share * total:
+        raise OffroadDataError(
+            f"{name}: {total - len(records)} of {total} clouds could not be placed "
+            f"(more than {cfg.max_lost_share:.0%}; {'; '.join(report.lines())}): raise "
+            "map.max_lost_share to accept a drive this thin")
+    return MapResult(records, heightmap, stream.datum, source.topics, report, timings,
+                     source.seconds, stream)
 
 
 def _plausible(scan: Any, topic: str, report: IngestReport) -> Any:

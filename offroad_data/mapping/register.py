@@ -66,27 +66,15 @@ class Registrar:
         self._prev_prior: np.ndarray | None = None
         self._prev_t: int | None = None
 
-    def source(self, points: np.ndarray) -> o3d.geometry.PointCloud | None:
-        """The ICP source cloud of deskewed lidar points: near the sensor (not its own body),
-        voxel-downsampled. Depends on the points alone (no state), so the mapping chain makes
-        it for the next sweep while this one registers; None when registration is off."""
-        cfg = self.config
-        if not cfg.enabled:
-            return None
-        r2 = points[:, 0] ** 2 + points[:, 1] ** 2
-        pts = np.compress((r2 < cfg.map_range**2) & (r2 > 9.0), points, axis=0)  # not the body
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-        return cloud.voxel_down_sample(cfg.scan_voxel)
-
-    def register(self, points: np.ndarray, prior: np.ndarray, t_ns: int,
-                 source: o3d.geometry.PointCloud | None = None) -> Registration:
-        """Refine ``prior`` (4x4 world <- lidar from GNSS/IMU) for deskewed lidar points
-        (``source``: their ``self.source(points)``, where already made)."""
+    def register(self, points: np.ndarray, prior: np.ndarray, t_ns: int) -> Registration:
+        """Refine ``prior`` (4x4 world <- lidar from GNSS/IMU) for deskewed lidar points."""
         cfg = self.config
         if not cfg.enabled:
             return Registration(prior, np.nan, np.nan, False)
-        if source is None:
-            source = self.source(points)
+        r2 = points[:, 0] ** 2 + points[:, 1] ** 2
+        pts = np.compress((r2 < cfg.map_range**2) & (r2 > 9.0), points, axis=0)  # not the body
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+        source = cloud.voxel_down_sample(cfg.scan_voxel)
         if self._prev_refined is None:
             refined, fitness, rmse, used = prior, np.nan, np.nan, False
         else:
