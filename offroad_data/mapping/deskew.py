@@ -40,7 +40,13 @@ def deskew(xyz: np.ndarray, times: np.ndarray, stream: PoseStream, stamp_ns: int
     off = np.einsum("ij,nj->ni", r_l.T,
                     rel_r.apply(np.tile(lidar.t, (len(rel_t), 1))) + rel_t - lidar.t)
     out = np.empty_like(xyz, dtype=np.float64)
-    for k in range(3):  # row by row: cheaper than gathering a 3x3 matrix per point
-        out[:, k] = (m[inverse, k, 0] * xyz[:, 0] + m[inverse, k, 1] * xyz[:, 1]
-                     + m[inverse, k, 2] * xyz[:, 2] + off[inverse, k])
+    # row by row: cheaper than gathering a 3x3 matrix per point; each entry's bins gathered
+    # from a contiguous column, and the points' coordinates as contiguous columns (numpy is
+    # slower on the strided views)
+    cols = [np.ascontiguousarray(xyz[:, k], dtype=np.float64) for k in range(3)]
+    mc = m.reshape(len(m), 9).T.copy()
+    oc = off.T.copy()
+    for k in range(3):
+        out[:, k] = (mc[3 * k].take(inverse) * cols[0] + mc[3 * k + 1].take(inverse) * cols[1]
+                     + mc[3 * k + 2].take(inverse) * cols[2] + oc[k].take(inverse))
     return out

@@ -119,7 +119,8 @@ class Registrar:
             fitness = float(ok.mean()) if len(ok) else 0.0
             if ok.sum() < 30:
                 break
-            p, q, n = p[ok], tgt[idx[ok]], normals[idx[ok]]
+            near = idx[ok]
+            p, q, n = np.compress(ok, p, axis=0), tgt.take(near, axis=0), normals.take(near, axis=0)
             rmse = float(np.sqrt(np.mean(dist[ok] ** 2)))
             r = ((p - q) * n).sum(1)
             c = pose[:3, 3]
