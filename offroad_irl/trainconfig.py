@@ -29,8 +29,9 @@ class TrainConfig:
     lr_decay: float = 0.99  # multiplied into the learning rate after every epoch
     n_iter: int = 150  # K, value iterations (the cap)
     # value iteration stops once an iteration changes no value by more than this: at 0 once
-    # V stops changing bit for bit (the result of all K iterations exactly, after 108-124 of
-    # 150 on the study's scenes); negative: always K
+    # V stops changing bit for bit (the result of all K iterations exactly: after 108-124 of
+    # 150 on the study's scenes with a trained model, 139 on average in its trainings);
+    # negative: always K
     vi_tolerance: float = 0.0
     n_steps: int = 120  # T, visitation steps
     discount: float = 1.0
