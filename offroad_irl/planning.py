@@ -152,10 +152,12 @@ def soft_value_iteration(reward: torch.Tensor, goal: torch.Tensor, lattice: Latt
     ``tolerance``: the in-place paths stop before ``n_iter`` (the cap, the paper's K) once
     an iteration changes no value by more than this (checked every ``SETTLE_EVERY``
     iterations). At 0, the default, they stop once an iteration leaves V unchanged bit for
-    bit: an iteration is a fixed function of V, so every later one would too, and the
-    results are those of all ``n_iter`` iterations exactly. On the study's scenes that is
-    after 113-120 of 150 (docs/results/ablations/vi_convergence). ``None``: always
-    ``n_iter``. ``stats``, where given, receives ``iterations``: how many ran.
+    bit: an iteration is a fixed function of V, so every later one would leave it unchanged
+    too, and the results are those of all ``n_iter`` iterations exactly. On the study's
+    scenes that is after 108-124 of 150 with a trained model, 139 on average in its
+    trainings (docs/results/ablations/vi_convergence); costs cheaper than log(moves a
+    state has) never settle. ``None`` or negative: always ``n_iter``. ``stats``, where
+    given, receives ``iterations``: how many ran.
     """
     if reward.ndim != 3:
         raise PlanningError(f"reward must be (B, H, W), got {tuple(reward.shape)}")
