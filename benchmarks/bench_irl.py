@@ -7,7 +7,10 @@ conv2d, for both move rewards and both lattices, on 1 and 2 threads.
 Setting: 100 x 100 cells, K = 150 value iterations, T = 120 visitation steps, batch 5,
 float32, denormals flushed; the kinematic lattice (8 orientations x 6 actions) and the grid
 (1 x 8, the Wulfmeier baseline); ``move_reward`` "length" (what the study trains with) and
-"state" (the paper's). In one process it times, each the median of ``--repeat`` runs:
+"state" (the paper's). In one process it times, each the median of ``--repeat`` runs
+(each stage and its floor in turns, and the ratio to the floor the median of the ratios of
+those pairs: this machine's speed drifts by a third from one minute to the next, which moves
+both runs of a pair alike):
 
 (a) this toolkit's ``soft_value_iteration`` (RL) and ``state_visitation`` (Svf);
 (b) the floors, measured in the same run on the same (B, M, N, H, W) shape: for RL the
@@ -158,6 +161,29 @@ def study_scene(h: int, w: int, dev):
     return goal, start
 
 
+def paired_ms(fn, floor_fn, repeat: int, sync) -> tuple[float, float, float]:
+    """``fn`` and its floor timed in turns, after one warm-up run of each: the medians of
+    both (ms a sample) and the median of the ``repeat`` ratios, each of a run and the floor
+    run right after it. A machine whose speed drifts (this one's moves by a third between
+    minutes) moves both runs of a pair alike, so the ratio holds where the milliseconds do
+    not."""
+    fn()
+    floor_fn()
+    ours, floor, ratio = [], [], []
+    for _ in range(repeat):
+        pair = []
+        for f in (fn, floor_fn):
+            sync()
+            t = time.perf_counter()
+            f()
+            sync()
+            pair.append((time.perf_counter() - t) * 1e3 / B)
+        ours.append(pair[0])
+        floor.append(pair[1])
+        ratio.append(pair[0] / pair[1])
+    return statistics.median(ours), statistics.median(floor), statistics.median(ratio)
+
+
 def stage_times(lattice: Lattice, move_reward: str, reward, goal, start, k: int, t: int,
                 repeat: int, sync) -> dict[str, float]:
     m, n = lattice.next_orientation.shape
@@ -166,18 +192,20 @@ def stage_times(lattice: Lattice, move_reward: str, reward, goal, start, k: int,
     with torch.no_grad():
         _, _, lp = soft_value_iteration(reward, goal, lattice, n_iter=k, move_reward=move_reward,
                                         tolerance=None)
-        rl = median_ms(lambda: soft_value_iteration(reward, goal, lattice, n_iter=k,
-                                                    move_reward=move_reward, tolerance=None),
-                       repeat, sync)
-        svf = median_ms(lambda: state_visitation(lp, st, goal, lattice, n_steps=t), repeat, sync)
         x = torch.rand(B, m, n, *reward.shape[1:], device=dev) - 1.0
         e = torch.empty_like(x)
         s = torch.rand(B, m, *reward.shape[1:], device=dev) + 1.0
         out = torch.empty_like(s)
-        fl_rl = median_ms(lambda: floor_rl(x, e, s, out, k), repeat, sync)
+        rl, fl_rl, x_rl = paired_ms(
+            lambda: soft_value_iteration(reward, goal, lattice, n_iter=k,
+                                         move_reward=move_reward, tolerance=None),
+            lambda: floor_rl(x, e, s, out, k), repeat, sync)
         y, z = torch.full_like(x, 1e-3), torch.full_like(x, 0.5)
-        fl_svf = median_ms(lambda: floor_svf(x, y, z, t), repeat, sync)
-    return {"rl": rl, "svf": svf, "floor_rl": fl_rl, "floor_svf": fl_svf}
+        svf, fl_svf, x_svf = paired_ms(
+            lambda: state_visitation(lp, st, goal, lattice, n_steps=t),
+            lambda: floor_svf(x, y, z, t), repeat, sync)
+    return {"rl": rl, "svf": svf, "floor_rl": fl_rl, "floor_svf": fl_svf,
+            "rl_x": x_rl, "svf_x": x_svf}
 
 
 def training_step_ms(lattice: Lattice, h: int, w: int, k: int, t: int, dev, gen, sync,
@@ -236,8 +264,8 @@ def main() -> None:
                 r = stage_times(lattice, mr, reward, goal, start, k, t, repeat, sync)
                 results[nt, lname, mr] = r
                 print(f"threads {nt} {lname:9s} {mr:6s}  RL {r['rl']:7.1f} ms "
-                      f"({r['rl'] / r['floor_rl']:4.2f}x its floor {r['floor_rl']:6.1f})  "
-                      f"Svf {r['svf']:7.1f} ms ({r['svf'] / r['floor_svf']:4.2f}x its floor "
+                      f"({r['rl_x']:4.2f}x its floor {r['floor_rl']:6.1f})  "
+                      f"Svf {r['svf']:7.1f} ms ({r['svf_x']:4.2f}x its floor "
                       f"{r['floor_svf']:6.1f})", flush=True)
     first = threads[0]
     if dev.type == "cpu":
@@ -246,8 +274,8 @@ def main() -> None:
     for lname, lattice in lattices.items():
         r = stage_times(lattice, "length", reward, s_goal, s_start, k, t, repeat, sync)
         print(f"threads {first} {lname:9s} length, the study's windows (start on the near "
-              f"edge, goal on the far one)  RL {r['rl']:7.1f} ms ({r['rl'] / r['floor_rl']:4.2f}x "
-              f"its floor)  Svf {r['svf']:7.1f} ms ({r['svf'] / r['floor_svf']:4.2f}x)",
+              f"edge, goal on the far one)  RL {r['rl']:7.1f} ms ({r['rl_x']:4.2f}x "
+              f"its floor)  Svf {r['svf']:7.1f} ms ({r['svf_x']:4.2f}x)",
               flush=True)
     dear = -(2.5 + 2.0 * torch.rand(B, h, w, generator=gen)).to(dev)
     for lname, lattice in lattices.items():
@@ -290,8 +318,8 @@ def main() -> None:
           f"{'GPU memory allocated' if dev.type == 'cuda' else 'process peak RSS'} "
           f"{peak:.0f} MB")
     r = results[first, "kinematic", "length"]
-    print(f"rl_ms={r['rl']:.1f} svf_ms={r['svf']:.1f} rl_x_floor={r['rl'] / r['floor_rl']:.2f} "
-          f"svf_x_floor={r['svf'] / r['floor_svf']:.2f} step_ms={step:.0f}")
+    print(f"rl_ms={r['rl']:.1f} svf_ms={r['svf']:.1f} rl_x_floor={r['rl_x']:.2f} "
+          f"svf_x_floor={r['svf_x']:.2f} step_ms={step:.0f}")
 
 
 if __name__ == "__main__":
