@@ -106,6 +106,50 @@ def test_bad_settings_are_refused():
         RoadDetectorConfig(grow_m=-1)
     with pytest.raises(OffroadDataError, match="min_points"):
         RoadDetectorConfig(min_points=0)
+    with pytest.raises(OffroadDataError, match="continuity_reach_m"):
+        RoadDetectorConfig(continuity_reach_m=-1)
+    with pytest.raises(OffroadDataError, match="continuity_tolerance_m"):
+        RoadDetectorConfig(continuity_tolerance_m=0)
+
+
+def _seen_from_afar():
+    """``_world`` driven only between y = 20 and 30 m; the road more than 6 m past either end
+    seen as from afar: every 4 rows (a ring's strip) at a height step of their own (4 mm,
+    the lasers' biases), 3 mm more noise a cell, 3 returns a cell. Returns grids, T, the
+    driven path, the true road and the far rows."""
+    grids, T, path, truth = _world()
+    h, w = truth.shape
+    y = (h - np.arange(h) - 0.5) * RES
+    path = path[(path[:, 1] > 20.0) & (path[:, 1] < 30.0)]
+    far = (y < 14.0) | (y > 36.0)
+    rng = np.random.default_rng(3)
+    mean, count = grids["mean"].copy(), grids["count"].copy()
+    for r0 in np.nonzero(far)[0][::4]:
+        mean[r0:r0 + 4] += rng.normal(0, 0.004)
+    mean[far] += rng.normal(0, 0.003, (int(far.sum()), w))
+    count[far] = 3
+    return {**grids, "mean": mean, "count": count}, T, path, truth, far[:, None]
+
+
+def test_growth_by_height_reaches_the_far_road_and_not_the_verge():
+    """Where the far road is as rough as the verge to the plane fit (the strips' steps), the
+    smooth area stops near the driven part; growing the road by height continuity reaches
+    most of the far road (0.71 of it here; 0.6 asked) and adds no cell past the shoulder,
+    since the verge's rise leaves the road's plane. Without it (the default) nothing
+    changes."""
+    grids, T, path, truth, far = _seen_from_afar()
+    plain = detect_road(grids, T, path)
+    assert np.array_equal(plain, detect_road(grids, T, path,
+                                             RoadDetectorConfig(continuity_reach_m=0.0)))
+    grown = detect_road(grids, T, path, RoadDetectorConfig(continuity_reach_m=25.0))
+    assert plain[truth & far].mean() < 0.2  # the case has content: the detector misses it
+    assert grown[truth & far].mean() >= 0.6
+    assert (grown >= plain).all()  # it only grows
+    edge = ndimage.distance_transform_edt(~truth) * RES
+    assert not (grown & (edge > 1.0)).any()
+    near = ~far & np.ones_like(truth)
+    iou = (grown & truth & near).sum() / ((grown | truth) & near).sum()
+    assert iou >= 0.85, iou
 
 
 def test_the_sample_bags_road_label_matches_the_truth(sample_shards):

@@ -40,12 +40,21 @@ class RoadDetectorConfig:
     opening_cells: int = 2
     grow_m: float = 0.5
     pit_gap_m: float = 0.5  # a negative obstacle this near the road is on it
+    # growth by height continuity (off at 0): how far past the smooth area the road may grow
+    # cell by cell into observed cells whose mean height lies within ``continuity_tolerance_m``
+    # of the plane through the road cells round them (``continuity_window_m`` square) and whose
+    # roughness is below ``continuity_max_roughness_ratio`` times the driven line's median
+    continuity_reach_m: float = 0.0
+    continuity_window_m: float = 2.25
+    continuity_tolerance_m: float = 0.015
+    continuity_max_roughness_ratio: float = 2.5
 
     def __post_init__(self) -> None:
-        for name in ("window_m", "max_roughness_ratio"):
+        for name in ("window_m", "max_roughness_ratio", "continuity_window_m",
+                     "continuity_tolerance_m", "continuity_max_roughness_ratio"):
             if getattr(self, name) <= 0:
                 raise OffroadDataError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("grow_m", "pit_gap_m"):
+        for name in ("grow_m", "pit_gap_m", "continuity_reach_m"):
             if getattr(self, name) < 0:
                 raise OffroadDataError(f"{name} must not be negative, got {getattr(self, name)}")
         for name in ("min_points", "opening_cells"):
@@ -114,7 +123,54 @@ def detect_road(grids: dict[str, np.ndarray], T: np.ndarray, path_xy: np.ndarray
         road = _touching(ndimage.binary_opening(road, iterations=cfg.opening_cells), on_path)
     road = ndimage.binary_fill_holes(road)
     grow = int(round(cfg.grow_m / res))
-    return ndimage.binary_dilation(road, iterations=grow) if grow and road.any() else road
+    road = ndimage.binary_dilation(road, iterations=grow) if grow and road.any() else road
+    steps = int(round(cfg.continuity_reach_m / res))
+    if steps and road.any():
+        ok = obs & (rough < cfg.continuity_max_roughness_ratio * float(np.median(rough[seen])))
+        k = max(3, int(round(cfg.continuity_window_m / res)) | 1)
+        road = grow_by_height(road, np.nan_to_num(grids["mean"]), ok, k,
+                              cfg.continuity_tolerance_m, steps)
+    return road
+
+
+def grow_by_height(road: np.ndarray, z: np.ndarray, candidate: np.ndarray, k: int,
+                   tolerance: float, steps: int, min_support: int = 8) -> np.ndarray:
+    """``road`` grown by up to ``steps`` cells: each step adds the ``candidate`` cells next to
+    it whose height ``z`` lies within ``tolerance`` of the least-squares plane through the
+    road cells of the k x k window round them (at least ``min_support`` of them). Far from the
+    sensor the LiDAR's rings cross the road in strips too sparse for a roughness to tell road
+    from verge, but the road's surface still continues the road's plane, and the verge
+    leaves it (its rise past the shoulder)."""
+    def box(a: np.ndarray) -> np.ndarray:
+        return ndimage.uniform_filter(a, k, mode="constant")
+
+    road = road.copy()
+    h, w = road.shape
+    rr, cc = np.mgrid[0:h, 0:w].astype(np.float64)
+    for _ in range(steps):
+        front = ndimage.binary_dilation(road) & ~road & candidate
+        if not front.any():
+            break
+        wt = (road & candidate).astype(np.float64)
+        n = box(wt)
+        fit = front & (n * k * k >= min_support)
+        n = np.where(fit, n, 1.0)
+        mx, my, mz = box(wt * cc) / n, box(wt * rr) / n, box(wt * z) / n
+        sxx = box(wt * cc * cc) / n - mx * mx
+        syy = box(wt * rr * rr) / n - my * my
+        sxy = box(wt * cc * rr) / n - mx * my
+        sxz = box(wt * cc * z) / n - mx * mz
+        syz = box(wt * rr * z) / n - my * mz
+        det = sxx * syy - sxy * sxy
+        fit &= det > 1e-6  # road cells on one line: no plane
+        det = np.where(fit, det, 1.0)
+        b = (syy * sxz - sxy * syz) / det
+        c = (sxx * syz - sxy * sxz) / det
+        add = fit & (np.abs(z - (mz + b * (cc - mx) + c * (rr - my))) < tolerance)
+        if not add.any():
+            break
+        road |= add
+    return road
 
 
 def pits_on_road(negative: np.ndarray, road: np.ndarray, resolution: float,
