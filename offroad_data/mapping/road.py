@@ -10,7 +10,9 @@ smooth where its roughness (median over 3 x 3 cells) is below ``max_roughness_ra
 the median roughness along the driven line, which is road. The road is the smooth area
 connected to the driven line, opened by ``opening_cells`` (no thin tongues along the edge),
 its holes filled, and grown by ``grow_m`` (the plane window straddles the edge, so the smooth
-area stops short of it by about half a window).
+area stops short of it by about half a window). Optionally (``continuity_reach_m`` > 0) it
+then grows by height continuity into the road seen only from afar, which the plane fit finds
+no smoother than the verge (``grow_by_height``).
 
 A pit is a negative obstacle on that road: a group of the negative-obstacle detector's mask
 (``offroad_data.mapping.negobs``) within ``pit_gap_m`` of the road. Those groups are the
