@@ -66,31 +66,44 @@ class RoadDetectorConfig:
                                        f"{getattr(self, name)}")
 
 
-def plane_roughness(z: np.ndarray, weight: np.ndarray, k: int) -> np.ndarray:
-    """RMS residual of the least-squares plane through the cells of each k x k window
-    (weights 0 or 1), per cell; +inf where the window holds too few cells to fit a plane."""
-    def box(a: np.ndarray) -> np.ndarray:
-        return ndimage.uniform_filter(a, k, mode="constant")
+def _box(a: np.ndarray, k: int) -> np.ndarray:
+    return ndimage.uniform_filter(a, k, mode="constant")
 
-    w = weight.astype(np.float64)
-    z = np.where(w > 0, z - (z[w > 0].mean() if (w > 0).any() else 0.0), 0.0)
-    h, wd = z.shape
-    rr, cc = np.mgrid[0:h, 0:wd].astype(np.float64)
-    n = box(w)
-    ok = n * k * k >= 4  # at least four cells: a plane and one residual
+
+def _planes(z: np.ndarray, w: np.ndarray, k: int, min_cells: int, rr: np.ndarray,
+            cc: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The least-squares plane z = mz + b (col - mx) + c (row - my) through the cells of each
+    k x k window (weights ``w`` 0 or 1; ``rr``, ``cc`` the cells' rows and columns): ``ok``
+    where the window holds at least ``min_cells`` cells not all on one line, the weight
+    ``n`` (the share of the window's cells; 1 where not ok), mx, my, mz, b, c, and the
+    covariances sxz, syz a residual needs."""
+    n = _box(w, k)
+    ok = n * k * k >= min_cells
     n = np.where(ok, n, 1.0)
-    mx, my, mz = box(w * cc) / n, box(w * rr) / n, box(w * z) / n
-    sxx = box(w * cc * cc) / n - mx * mx
-    syy = box(w * rr * rr) / n - my * my
-    sxy = box(w * cc * rr) / n - mx * my
-    sxz = box(w * cc * z) / n - mx * mz
-    syz = box(w * rr * z) / n - my * mz
-    szz = box(w * z * z) / n - mz * mz
+    mx, my, mz = _box(w * cc, k) / n, _box(w * rr, k) / n, _box(w * z, k) / n
+    sxx = _box(w * cc * cc, k) / n - mx * mx
+    syy = _box(w * rr * rr, k) / n - my * my
+    sxy = _box(w * cc * rr, k) / n - mx * my
+    sxz = _box(w * cc * z, k) / n - mx * mz
+    syz = _box(w * rr * z, k) / n - my * mz
     det = sxx * syy - sxy * sxy
     ok &= det > 1e-6  # cells on one line: no plane
     det = np.where(ok, det, 1.0)
     b = (syy * sxz - sxy * syz) / det
     c = (sxx * syz - sxy * sxz) / det
+    return ok, n, mx, my, mz, b, c, sxz, syz
+
+
+def plane_roughness(z: np.ndarray, weight: np.ndarray, k: int) -> np.ndarray:
+    """RMS residual of the least-squares plane through the cells of each k x k window
+    (weights 0 or 1), per cell; +inf where the window holds too few cells to fit a plane."""
+    w = weight.astype(np.float64)
+    z = np.where(w > 0, z - (z[w > 0].mean() if (w > 0).any() else 0.0), 0.0)
+    h, wd = z.shape
+    rr, cc = np.mgrid[0:h, 0:wd].astype(np.float64)
+    # at least four cells: a plane and one residual
+    ok, n, _, _, mz, b, c, sxz, syz = _planes(z, w, k, 4, rr, cc)
+    szz = _box(w * z * z, k) / n - mz * mz
     return np.where(ok, np.sqrt(np.maximum(szz - b * sxz - c * syz, 0.0)), np.inf)
 
 
@@ -143,9 +156,6 @@ def grow_by_height(road: np.ndarray, z: np.ndarray, candidate: np.ndarray, k: in
     sensor the LiDAR's rings cross the road in strips too sparse for a roughness to tell road
     from verge, but the road's surface still continues the road's plane, and the verge
     leaves it (its rise past the shoulder)."""
-    def box(a: np.ndarray) -> np.ndarray:
-        return ndimage.uniform_filter(a, k, mode="constant")
-
     road = road.copy()
     h, w = road.shape
     rr, cc = np.mgrid[0:h, 0:w].astype(np.float64)
@@ -154,21 +164,8 @@ def grow_by_height(road: np.ndarray, z: np.ndarray, candidate: np.ndarray, k: in
         if not front.any():
             break
         wt = (road & candidate).astype(np.float64)
-        n = box(wt)
-        fit = front & (n * k * k >= min_support)
-        n = np.where(fit, n, 1.0)
-        mx, my, mz = box(wt * cc) / n, box(wt * rr) / n, box(wt * z) / n
-        sxx = box(wt * cc * cc) / n - mx * mx
-        syy = box(wt * rr * rr) / n - my * my
-        sxy = box(wt * cc * rr) / n - mx * my
-        sxz = box(wt * cc * z) / n - mx * mz
-        syz = box(wt * rr * z) / n - my * mz
-        det = sxx * syy - sxy * sxy
-        fit &= det > 1e-6  # road cells on one line: no plane
-        det = np.where(fit, det, 1.0)
-        b = (syy * sxz - sxy * syz) / det
-        c = (sxx * syz - sxy * sxz) / det
-        add = fit & (np.abs(z - (mz + b * (cc - mx) + c * (rr - my))) < tolerance)
+        ok, _, mx, my, mz, b, c, _, _ = _planes(z, wt, k, min_support, rr, cc)
+        add = front & ok & (np.abs(z - (mz + b * (cc - mx) + c * (rr - my))) < tolerance)
         if not add.any():
             break
         road |= add
